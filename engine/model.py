@@ -1,0 +1,80 @@
+"""Model: a Scene discretised and checked, ready to run (lattice, bonds, constants, time step)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .discretization.lattice import Bonds, Points, build_bonds, make_offsets, plate_points
+from .errors import SceneError
+from .physics.constants import BondConstants, bond_constants
+from .physics.nose import NOSE_CODES
+from .scene import Scene, resolve_symmetry
+from .solver.kernels import stable_dt_per_point
+
+
+@dataclass(frozen=True)
+class Model:
+    scene: Scene
+    symmetry: str          # 'full' or 'quarter'
+    points: Points
+    bonds: Bonds
+    constants: BondConstants
+    dt_stable: float       # s
+    dt: float              # s
+    n_steps: int           # steps to end_time
+    share: float           # fraction of the plate the model holds (1 or 1/4)
+
+    @property
+    def model_mass(self) -> float:
+        """Projectile mass carried by the model (a quarter of it in a quarter model), kg."""
+        return self.scene.projectile.mass * self.share
+
+    @property
+    def nose_code(self) -> int:
+        return NOSE_CODES[self.scene.projectile.nose]
+
+    @property
+    def tan_half_angle(self) -> float:
+        return math.tan(math.radians(self.scene.projectile.cone_angle_deg) / 2)
+
+
+def stable_dt(points: Points, bonds: Bonds, density: float) -> float:
+    out = np.empty(len(points.x))
+    stable_dt_per_point(bonds.start, bonds.koff, bonds.offsets.length, bonds.weight, density, out)
+    free = points.fixed == 0
+    return float(out[free].min())
+
+
+def build_model(scene: Scene, symmetry: str | None = None) -> Model:
+    """Discretise and check a scene; raises SceneError with what to change."""
+    try:
+        sym = symmetry or resolve_symmetry(scene)
+    except ValueError as e:
+        raise SceneError(str(e)) from None
+    dx = scene.effective_dx
+    delta = scene.horizon
+    const = bond_constants(scene.material, delta)
+    points = plate_points(scene.plate.span_shape, scene.plate.span_diameter, scene.plate.thickness,
+                          dx, delta, quarter=(sym == "quarter"))
+    offs = make_offsets(dx, scene.numerics.horizon_factor, scene.numerics.volume_correction)
+    bonds = build_bonds(points, offs, const.micromodulus, scene.material.youngs_modulus,
+                        scene.numerics.surface_correction)
+    dt_c = stable_dt(points, bonds, scene.material.density)
+    num = scene.numerics
+    if num.dt is not None:
+        if num.dt > dt_c:
+            raise SceneError(
+                f"numerics.dt ({num.dt:.4g} s) is above the stable bound {dt_c:.4g} s for dx = {dx:.4g} m: "
+                f"use numerics.dt <= {dt_c:.4g} or leave it unset")
+        dt = num.dt
+    else:
+        dt = num.dt_safety * dt_c
+    # a point of the sheet must not be crossed by the projectile in one step
+    if scene.projectile.impact_velocity * dt > 0.25 * dx:
+        raise SceneError(
+            f"projectile.impact_velocity ({scene.projectile.impact_velocity} m/s) moves the projectile "
+            f"more than dx/4 per step (dt = {dt:.3g} s): lower numerics.dt_safety or the velocity")
+    n_steps = int(math.ceil(num.end_time / dt))
+    return Model(scene, sym, points, bonds, const, dt_c, dt, n_steps, 0.25 if sym == "quarter" else 1.0)

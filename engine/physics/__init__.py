@@ -1,0 +1,1 @@
+"""Material laws (one module per law family) and the nose geometry for contact."""

@@ -1,0 +1,223 @@
+"""simulate(scene) -> Result: the time loop in chunks, with ledger, guards, outcome and outputs."""
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable, Optional
+
+import numba
+import numpy as np
+
+from . import __version__
+from .errors import Cancelled, SimulationError
+from .model import Model, build_model
+from .physics.nose import nose_length
+from .result import HISTORY_FIELDS, History, Result, Snapshot
+from .scene import Scene
+from .solver import kernels as K
+
+ProgressFn = Callable[[float, float], None]  # (fraction 0..1, simulated time s)
+
+QUIET_WINDOW = 10e-6  # s without axial contact impulse before the outcome counts as settled
+
+
+class _State:
+    """The arrays one run mutates, allocated once before the loop."""
+
+    def __init__(self, model: Model):
+        n, nb = len(model.points.x), model.bonds.count
+        self.u = np.zeros((n, 3))
+        self.v = np.zeros((n, 3))
+        self.a = np.zeros((n, 3))
+        self.w = model.bonds.weight.copy()
+        self.sp = np.zeros(nb)
+        self.e_plastic = np.zeros(n)
+        self.e_broken = np.zeros(n)
+        self.e_scratch = np.zeros(n)
+        self.intact = np.zeros(n, np.int32)
+        self.c_index = np.zeros(n, np.int64)  # contact scratch: points moved this step, their impulse
+        self.c_impulse = np.zeros((n, 3))
+        # tip height (starts at the top face), axial velocity (-z is the flight direction),
+        # accumulated axial impulse on the projectile, contact dissipation
+        self.proj = np.array([model.scene.plate.thickness, -model.scene.projectile.impact_velocity, 0.0, 0.0])
+
+
+def _kernel_args(model: Model, st: _State):
+    b, p = model.bonds, model.points
+    return (b.start, b.nbr, b.koff, b.mirror, b.offsets.xi, b.offsets.length, p.fixed, st.w, st.sp, st.u)
+
+
+def ledger(model: Model, st: _State) -> dict:
+    """Energies of the whole plate, J (a quarter model's figures times 4)."""
+    scale = 1.0 / model.share
+    K.elastic_energy(*_kernel_args(model, st), model.points.volume, st.e_scratch)
+    m_pt = model.scene.material.density * model.points.volume
+    e = {
+        "ke_projectile": 0.5 * model.scene.projectile.mass * st.proj[1] ** 2,
+        "ke_plate": scale * 0.5 * m_pt * float(np.sum(st.v * st.v)),
+        "elastic": scale * float(np.sum(st.e_scratch)),
+        "plastic": scale * float(np.sum(st.e_plastic)),
+        "broken": scale * float(np.sum(st.e_broken)),
+        "contact_loss": scale * st.proj[3],
+    }
+    e0 = 0.5 * model.scene.projectile.mass * model.scene.projectile.impact_velocity ** 2
+    total = sum(e.values())
+    e["balance_error"] = abs(e0 - total) / e0
+    e["mechanical_error"] = abs(e0 - (total - e["contact_loss"])) / e0
+    return e
+
+
+def damage(model: Model, st: _State) -> np.ndarray:
+    K.intact_bonds(model.bonds.start, st.w, st.intact)
+    n0 = model.bonds.n_initial
+    return np.where(n0 > 0, 1.0 - st.intact / np.maximum(n0, 1), 0.0)
+
+
+def _candidates(model: Model, st: _State, horizon_time: float) -> np.ndarray:
+    """Free points the projectile can reach within horizon_time (contact work only near it)."""
+    p = model.points
+    y = p.x + st.u
+    vmax = float(np.sqrt(np.max(np.sum(st.v * st.v, axis=1)))) if len(y) else 0.0
+    reach = 2.0 * p.dx + (vmax + abs(st.proj[1])) * horizon_time * 1.5
+    radius = 0.5 * model.scene.projectile.diameter
+    near = (y[:, 0] ** 2 + y[:, 1] ** 2 < (radius + reach) ** 2) & (y[:, 2] > st.proj[0] - reach)
+    return np.flatnonzero(near & (p.fixed == 0)).astype(np.int64)
+
+
+def _cleared(model: Model, st: _State) -> bool:
+    """Nothing still attached to the clamp lies ahead of the tip inside the projectile's radius
+    (a plug or fragments flying ahead do not count)."""
+    p = model.points
+    y = p.x + st.u
+    radius = 0.5 * model.scene.projectile.diameter
+    ahead = np.flatnonzero((y[:, 0] ** 2 + y[:, 1] ** 2 < radius**2) & (y[:, 2] < st.proj[0]))
+    if len(ahead) == 0:
+        return True
+    return not np.any(_attached_to_clamp(model, st)[ahead])
+
+
+def _attached_to_clamp(model: Model, st: _State) -> np.ndarray:
+    """(n,) bool: points joined to a fixed point through intact bonds."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    b, n = model.bonds, len(model.points.x)
+    intact = st.w != 0.0
+    rows = np.repeat(np.arange(n), np.diff(b.start))[intact]
+    g = csr_matrix((np.ones(len(rows), np.int8), (rows, b.nbr[intact])), shape=(n, n))
+    _, label = connected_components(g, directed=False)
+    return np.isin(label, np.unique(label[model.points.fixed == 1]))
+
+
+def _guard(model: Model, st: _State, step: int, t: float, energy: dict) -> None:
+    where = f"at step {step} (t = {t * 1e6:.2f} us)"
+    if not (np.isfinite(st.proj).all() and np.isfinite(st.u).all() and np.isfinite(st.v).all()):
+        raise SimulationError(f"non-finite state {where}: lower numerics.dt_safety or use a finer numerics.dx")
+    vmax = float(np.sqrt(np.max(np.sum(st.v * st.v, axis=1))))
+    vlim = 0.25 * model.points.dx / model.dt
+    if vmax > vlim:
+        raise SimulationError(
+            f"a point moves at {vmax:.4g} m/s {where}, over the stability limit dx/(4 dt) = {vlim:.4g} m/s: "
+            f"lower numerics.dt_safety")
+    lim = model.scene.numerics.max_energy_error
+    if energy["balance_error"] > lim:
+        raise SimulationError(
+            f"energy balance error {energy['balance_error']:.3g} over numerics.max_energy_error = {lim} {where}: "
+            f"lower numerics.dt_safety or use a finer numerics.dx")
+
+
+def _snapshot(model: Model, st: _State, t: float) -> Snapshot:
+    return Snapshot(time=t, position=model.points.x + st.u, displacement=st.u.copy(), damage=damage(model, st))
+
+
+def simulate(scene: Scene, progress: Optional[ProgressFn] = None,
+             should_stop: Optional[Callable[[], bool]] = None, model: Optional[Model] = None) -> Result:
+    """Run one impact. progress(fraction, simulated_time_s) and should_stop() are called between
+    chunks of steps; should_stop() returning True raises Cancelled."""
+    t_setup = time.perf_counter()
+    if scene.numerics.threads:
+        numba.set_num_threads(min(scene.numerics.threads, numba.config.NUMBA_NUM_THREADS))
+    model = model or build_model(scene)
+    st = _State(model)
+    num, proj = scene.numerics, scene.projectile
+    dt, n_total = model.dt, model.n_steps
+    chunk = max(1, n_total // num.history_points)
+    snap_every = max(1, n_total // num.snapshots) if num.snapshots else 0
+    c = model.constants
+    radius = 0.5 * proj.diameter
+    rows = {k: [] for k in HISTORY_FIELDS}
+    snapshots: list[Snapshot] = []
+    args = _kernel_args(model, st)
+    b = model.bonds
+    setup_s = time.perf_counter() - t_setup
+
+    def record(t: float, force: float, n_contact: int) -> dict:
+        e = ledger(model, st)
+        for k, val in (("time", t), ("tip_z", st.proj[0]), ("velocity", -st.proj[1]),
+                       ("contact_force", force), ("contact_points", n_contact / model.share)):
+            rows[k].append(val)
+        for k in ("ke_projectile", "ke_plate", "elastic", "plastic", "broken", "contact_loss", "balance_error"):
+            rows[k].append(e[k])
+        return e
+
+    energy = record(0.0, 0.0, 0)
+    t0 = time.perf_counter()
+    step, quiet, settle = 0, 0.0, None
+    outcome, decided = None, False
+    next_snap = snap_every
+    while step < n_total:
+        if should_stop is not None and should_stop():
+            raise Cancelled(f"cancelled at step {step} (t = {step * dt * 1e6:.2f} us)")
+        n = min(chunk, n_total - step)
+        cand = _candidates(model, st, n * dt)
+        impulse_before = st.proj[2]
+        n_contact = K.run_steps(n, dt, model.points.x, st.u, st.v, st.a, model.points.fixed, cand,
+                                b.start, b.nbr, b.koff, b.mirror, b.offsets.xi, b.offsets.length, st.w, st.sp,
+                                c.law, c.yield_stretch, c.break_stretch, scene.material.density,
+                                model.points.volume, st.e_plastic, st.e_broken, st.proj, model.model_mass,
+                                model.nose_code, radius, model.tan_half_angle, proj.edge_radius,
+                                st.c_index, st.c_impulse)
+        step += n
+        t = step * dt
+        impulse = (st.proj[2] - impulse_before) / model.share  # whole projectile, N s
+        energy = record(t, impulse / (n * dt), n_contact)
+        _guard(model, st, step, t, energy)
+        if snap_every and step >= next_snap and len(snapshots) < num.snapshots:
+            snapshots.append(_snapshot(model, st, t))
+            next_snap += snap_every
+        if progress is not None:
+            progress(step / n_total, t)
+        # outcome: decided from contact, not from a fixed depth (petals can grip the nose)
+        quiet = quiet + n * dt if abs(impulse) < 1e-9 * proj.mass * proj.impact_velocity else 0.0
+        speed = -st.proj[1]
+        if speed > 0 and st.proj[0] < 0 and quiet >= QUIET_WINDOW and _cleared(model, st):
+            outcome, decided = "perforated", True
+            break
+        if speed <= 0 and settle is None:
+            settle = t
+        if settle is not None and t - settle >= QUIET_WINDOW:
+            outcome, decided = ("rebounded" if -speed > 0.01 * proj.impact_velocity else "embedded"), True
+            break
+    wall = time.perf_counter() - t0
+    t_end = step * dt
+    speed = -st.proj[1]
+    if outcome is None:  # end_time came first
+        length = nose_length(proj.nose, radius, proj.cone_angle_deg)
+        if speed > 0 and st.proj[0] < -length and _cleared(model, st):
+            outcome = "perforated"
+        else:
+            outcome = "rebounded" if speed < -0.01 * proj.impact_velocity else "embedded"
+    if not snapshots or snapshots[-1].time < t_end:
+        snapshots.append(_snapshot(model, st, t_end))
+    hist = History({k: np.asarray(v, dtype=np.float64) for k, v in rows.items()})
+    return Result(
+        scene=scene, symmetry=model.symmetry, outcome=outcome, decided=decided,
+        residual_velocity=float(speed) if outcome == "perforated" else 0.0,
+        history=hist, snapshots=snapshots, fixed=model.points.fixed.copy(), reference=model.points.x.copy(),
+        n_points=len(model.points.x), n_bonds=b.count, n_steps=step, dt=dt, dt_stable=model.dt_stable,
+        simulated_time=t_end, wall_time_s=wall, setup_time_s=setup_s,
+        energy_balance_error=float(energy["balance_error"]),
+        mechanical_balance_error=float(energy["mechanical_error"]),
+        max_damage=float(max(np.max(s.damage) for s in snapshots)) if snapshots else 0.0,
+        engine_version=__version__,
+    )

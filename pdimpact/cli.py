@@ -1,0 +1,187 @@
+"""`pdimpact` command line: simulate, scene, serve, bench (contracts in DESIGN.md §3)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line and exit code 2, no usage dump
+        sys.stderr.write(f"pdimpact: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _fail(message: str) -> None:
+    sys.stderr.write(f"pdimpact: error: {message}\n")
+    raise SystemExit(2)
+
+
+class Progress:
+    """Progress on stderr (simulated time, steps per second, time left) once a run passes `after` s."""
+
+    def __init__(self, n_steps: int, stream=sys.stderr, after: float = 2.0, every: float = 0.5):
+        self.n_steps, self.stream, self.after, self.every = n_steps, stream, after, every
+        self.t0 = time.perf_counter()
+        self.last = 0.0
+        self.shown = False
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+
+    def __call__(self, fraction: float, sim_time: float) -> None:
+        now = time.perf_counter() - self.t0
+        if now < self.after or (now - self.last < (self.every if self.tty else 5.0) and fraction < 1.0):
+            return
+        self.last = now
+        rate = fraction * self.n_steps / max(now, 1e-9)
+        left = (1.0 - fraction) * self.n_steps / max(rate, 1e-9)
+        bar = "#" * int(30 * fraction)
+        line = (f"[{bar:<30}] {100 * fraction:5.1f}%  t = {sim_time * 1e6:7.1f} us  "
+                f"{rate:8.0f} steps/s  ~{left:5.0f} s left")
+        self.stream.write(("\r" + line) if self.tty else (line + "\n"))
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown and self.tty:
+            self.stream.write("\n")
+
+
+def _scene_from_args(args):
+    from engine.presets import preset
+    from engine.scene import Scene, describe_error, parse_assignments, with_overrides
+
+    try:
+        if args.scene:
+            with open(args.scene) as f:
+                scene = Scene.model_validate(json.load(f))
+        else:
+            scene = preset(args.preset)
+        over = parse_assignments(args.set or [])
+        proj = over.setdefault("projectile", {})
+        if getattr(args, "nose", None):
+            proj["nose"] = args.nose
+        if getattr(args, "velocity", None) is not None:
+            proj["impact_velocity"] = args.velocity
+        num = over.setdefault("numerics", {})
+        if getattr(args, "dx", None) is not None:
+            num["dx"] = args.dx
+        if getattr(args, "threads", None) is not None:
+            num["threads"] = args.threads
+        return with_overrides(scene, {k: v for k, v in over.items() if v})
+    except FileNotFoundError as e:
+        _fail(f"--scene: no such file {e.filename}")
+    except json.JSONDecodeError as e:
+        _fail(f"--scene: not valid JSON ({e})")
+    except ValueError as e:
+        _fail(describe_error(e))
+
+
+def cmd_simulate(args) -> int:
+    from engine import SceneError, SimulationError, simulate
+    from engine.io.hdf5 import write_result
+    from engine.model import build_model
+
+    scene = _scene_from_args(args)
+    try:
+        model = build_model(scene)
+    except SceneError as e:
+        _fail(str(e))
+    bar = Progress(model.n_steps)
+    try:
+        result = simulate(scene, progress=bar, model=model)
+    except SimulationError as e:
+        bar.close()
+        sys.stderr.write(f"pdimpact: simulation stopped: {e}\n")
+        return 1
+    except KeyboardInterrupt:
+        bar.close()
+        sys.stderr.write("pdimpact: interrupted\n")
+        return 130
+    bar.close()
+    if args.out:
+        write_result(result, args.out)
+    summary = result.summary()
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"{summary['nose']} nose at {summary['impact_velocity']:g} m/s: {summary['outcome']}, "
+              f"residual velocity {summary['residual_velocity']:.2f} m/s")
+        print(f"{summary['n_points']:,} points ({result.symmetry} model), {summary['n_bonds']:,} bonds, "
+              f"{summary['n_steps']:,} steps of {summary['dt'] * 1e9:.2f} ns, {summary['wall_time_s']:.1f} s wall, "
+              f"{summary['bond_updates_per_s'] / 1e9:.3f} G bond updates/s")
+        print(f"energy balance error {summary['energy_balance_error']:.2e} "
+              f"(mechanical only {result.mechanical_balance_error:.2e}), max damage {summary['max_damage']:.2f}")
+        if args.out:
+            print(f"fields written to {args.out}")
+    return 0
+
+
+def cmd_scene(args) -> int:
+    scene = _scene_from_args(args)
+    print(json.dumps(scene.model_dump(mode="json"), indent=2))
+    return 0
+
+
+def cmd_serve(args) -> int:
+    from service.server import serve
+
+    return serve(host=args.host, port=args.port, data=args.data, workers=args.workers)
+
+
+def cmd_bench(args) -> int:
+    from bench_runner import run_bench  # noqa: F401  (replaced below)
+    return 0
+
+
+def _add_scene_args(p, with_projectile: bool = True):
+    from engine.presets import PRESET_NAMES
+
+    if with_projectile:
+        p.add_argument("--nose", choices=["hemispherical", "conical", "blunt"])
+        p.add_argument("--velocity", type=float, help="impact velocity, m/s")
+    p.add_argument("--preset", choices=PRESET_NAMES, default="standard")
+    p.add_argument("--dx", type=float, help="lattice spacing, m")
+    p.add_argument("--threads", type=int, help="Numba threads")
+    p.add_argument("--set", action="append", metavar="SECTION.FIELD=VALUE",
+                   help="override any scene field (repeatable)")
+    p.add_argument("--scene", metavar="FILE.json", help="read the whole scene from a JSON file")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="pdimpact", description="Peridynamic perforation of thin sheets by rigid projectiles")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    s = sub.add_parser("simulate", help="run one impact")
+    _add_scene_args(s)
+    s.add_argument("--out", metavar="FILE.h5", help="write history and snapshots to HDF5 (+ .xdmf)")
+    s.add_argument("--json", action="store_true", help="print the result summary as one JSON object")
+    s.set_defaults(func=cmd_simulate)
+    sc = sub.add_parser("scene", help="print the fully resolved scene as JSON")
+    _add_scene_args(sc)
+    sc.set_defaults(func=cmd_scene)
+    sv = sub.add_parser("serve", help="run the HTTP job service")
+    sv.add_argument("--host", default="127.0.0.1")
+    sv.add_argument("--port", type=int, default=8000)
+    sv.add_argument("--data", default=None, help="data folder (default: $PDIMPACT_DATA or ./data)")
+    sv.add_argument("--workers", type=int, default=None, help="worker processes (default: $PDIMPACT_WORKERS or 1)")
+    sv.set_defaults(func=cmd_serve)
+    b = sub.add_parser("bench", help="kernel speed and speed-against-error benchmarks")
+    b.add_argument("--json", action="store_true")
+    b.add_argument("--accuracy", action="store_true", help="grid-spacing ladder: residual velocity against wall time")
+    b.add_argument("--threads", type=int)
+    b.add_argument("--steps", type=int, default=200, help="time steps to time (speed benchmark)")
+    b.add_argument("--preset", default="standard")
+    b.add_argument("--symmetry", choices=["full", "quarter"], default="full")
+    b.add_argument("--no-lammps", action="store_true", help="skip the LAMMPS side-by-side run")
+    b.add_argument("--out", default="docs", help="folder for the accuracy table and PNG")
+    b.set_defaults(func=cmd_bench)
+    return ap
+
+
+def main(argv: list | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args) or 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
