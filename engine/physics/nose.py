@@ -49,21 +49,17 @@ def nearest_surface(nose: int, radius: float, tan_half: float, edge: float,
         return True, xs, ys, h
     if nose == CONICAL:
         length = radius / tan_half
-        if h < length:
-            if r >= h * tan_half:
-                return False, x, y, h
-            # foot of the perpendicular on the generatrix in the (r, h) half-plane
-            sa = tan_half / math.sqrt(1.0 + tan_half * tan_half)
-            ca = 1.0 / math.sqrt(1.0 + tan_half * tan_half)
-            t = r * sa + h * ca
-            t_max = radius / sa
-            if t > t_max:
-                t = t_max
-            rs, hs = t * sa, t * ca
-            xs, ys = _radial(x, y, r, rs)
-            return True, xs, ys, hs
-        xs, ys = _radial(x, y, r, radius)
-        return True, xs, ys, h
+        if h < length and r >= h * tan_half:
+            return False, x, y, h
+        # foot of the perpendicular on the generatrix in the (r, h) half-plane, kept on the segment
+        sa = tan_half / math.sqrt(1.0 + tan_half * tan_half)
+        ca = 1.0 / math.sqrt(1.0 + tan_half * tan_half)
+        t = min(r * sa + h * ca, radius / sa)
+        rs, hs = t * sa, t * ca
+        if h >= length and radius - r < math.hypot(rs - r, hs - h):
+            rs, hs = radius, h  # in the shank: its side is nearer than the cone
+        xs, ys = _radial(x, y, r, rs)
+        return True, xs, ys, hs
     # BLUNT: flat face at h = 0 with an edge rounded to radius `edge`
     rc = radius - edge
     if edge > 0.0 and r > rc and h < edge:

@@ -63,12 +63,13 @@ def forces(start, nbr, koff, mirror, xi, length, fixed, w, sp, u, law, s_y, s_br
                 se, spn, broken = ductile(s, spb, s_y, s_break)
             else:
                 se, spn, broken = brittle(s, spb, s_break, 0.0)
-            share = 1.0 if fixed[j] else 0.5
             if broken:
+                share = 1.0 if fixed[j] else 0.5
                 eb += share * 0.5 * wb * se * se * L  # stored energy 1/2 c s_e^2 |xi| V_i V_j
                 w[b] = 0.0
                 continue
             if spn != spb:
+                share = 1.0 if fixed[j] else 0.5
                 ep += share * wb * s_y * abs(spn - spb) * L  # plastic work c s_y |d sp| |xi| V_i V_j
                 sp[b] = spn
             f = wb * se / d

@@ -1,0 +1,61 @@
+"""The CLI contract of DESIGN.md §3: JSON keys, exit code 2 with one line for bad arguments."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from engine.scene import Scene
+
+CONTRACT_KEYS = {"nose", "impact_velocity", "residual_velocity", "perforated", "outcome", "n_points", "n_bonds",
+                 "n_steps", "dt", "simulated_time", "wall_time_s", "bond_updates_per_s", "energy_balance_error",
+                 "max_damage", "preset", "dx", "engine_version", "scene_hash"}
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "pdimpact.cli", *args], capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_simulate_json_has_exactly_the_contract_keys(tmp_path):
+    out = tmp_path / "r.h5"
+    p = run("simulate", "--nose", "hemispherical", "--velocity", "150", "--preset", "tiny", "--json",
+            "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    d = json.loads(p.stdout)
+    assert set(d) == CONTRACT_KEYS
+    assert d["nose"] == "hemispherical" and d["impact_velocity"] == 150.0 and d["preset"] == "tiny"
+    assert d["outcome"] in ("perforated", "embedded", "rebounded") and d["perforated"] == (d["outcome"] == "perforated")
+    assert d["residual_velocity"] >= 0 and 0 <= d["max_damage"] <= 1
+    assert out.exists() and out.with_suffix(".xdmf").exists()
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["simulate", "--nose", "ogive", "--velocity", "100"], "--nose"),
+    (["simulate", "--nose", "conical", "--velocity", "fast"], "--velocity"),
+    (["simulate", "--nose", "conical", "--velocity", "-1", "--preset", "tiny"], "projectile.impact_velocity"),
+    (["simulate", "--nose", "conical", "--velocity", "100", "--preset", "tiny", "--set", "numerics.dx=0.0003"],
+     "numerics.dx"),
+    (["simulate", "--nose", "conical", "--velocity", "100", "--preset", "tiny", "--set", "plate.colour=red"],
+     "plate.colour"),
+    (["simulate", "--nose", "conical", "--velocity", "100", "--preset", "tiny", "--set", "numerics.dt=1e-5"],
+     "numerics.dt"),
+    (["simulate", "--scene", "/nonexistent.json"], "--scene"),
+])
+def test_bad_arguments_exit_2_with_one_line(args, needle):
+    p = run(*args)
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], p.stderr
+    assert "Traceback" not in p.stderr
+
+
+def test_scene_prints_a_scene_that_reads_back(tmp_path):
+    p = run("scene", "--preset", "tiny", "--set", "material.bond_law=brittle")
+    assert p.returncode == 0
+    scene = Scene.model_validate(json.loads(p.stdout))
+    assert scene.material.bond_law == "brittle" and scene.preset == "tiny"
+    f = tmp_path / "s.json"
+    f.write_text(p.stdout)
+    p2 = run("scene", "--scene", str(f))
+    assert Scene.model_validate(json.loads(p2.stdout)).scene_hash() == scene.scene_hash()

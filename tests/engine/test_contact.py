@@ -1,0 +1,90 @@
+"""Contact: nearest-surface relocation for each nose, and momentum exchange with the projectile."""
+import math
+
+import numpy as np
+import pytest
+
+from engine.physics.nose import BLUNT, CONICAL, HEMISPHERICAL, nearest_surface
+from engine.solver.kernels import contact
+
+R = 0.0065
+TAN45 = math.tan(math.radians(45))  # 90 degree cone
+
+
+def surface_samples(nose, edge=0.0, n=400):
+    """Dense samples of the nose surface in the (r, h) half-plane, for a brute-force nearest point."""
+    t = np.linspace(0, 1, n)
+    if nose == HEMISPHERICAL:
+        a = t * np.pi / 2
+        curve = np.c_[R * np.sin(a), R - R * np.cos(a)]
+        top = R
+    elif nose == CONICAL:
+        length = R / TAN45
+        curve = np.c_[t * R, t * length]
+        top = length
+    else:
+        face = np.c_[t * (R - edge), 0 * t]
+        a = t * np.pi / 2
+        arc = np.c_[R - edge + edge * np.sin(a), edge - edge * np.cos(a)]
+        curve, top = np.r_[face, arc], edge
+    side = np.c_[np.full(n, R), top + t * 0.01]
+    return np.r_[curve, side]
+
+
+CASES = [(HEMISPHERICAL, 0.0), (CONICAL, 0.0), (BLUNT, 0.0), (BLUNT, 0.002)]
+
+
+@pytest.mark.parametrize("nose,edge", CASES, ids=["hemispherical", "conical", "blunt-sharp", "blunt-rounded"])
+def test_points_inside_move_to_the_nearest_surface_point(nose, edge):
+    rng = np.random.default_rng(7)
+    samples = surface_samples(nose, edge)
+    moved = 0
+    for _ in range(300):
+        x, y, h = rng.uniform(-R, R), rng.uniform(-R, R), rng.uniform(0, 1.2 * R)
+        inside, xs, ys, hs = nearest_surface(nose, R, TAN45, edge, x, y, h)
+        r = math.hypot(x, y)
+        if not inside:
+            continue
+        moved += 1
+        rs = math.hypot(xs, ys)
+        # on the surface: distance to the sampled surface ~0 (sampling resolution R/400)
+        assert np.min(np.hypot(samples[:, 0] - rs, samples[:, 1] - hs)) < 3 * R / 400
+        # nearest: no sampled surface point is closer to the original point
+        d = math.hypot(rs - r, hs - h)
+        assert d <= np.min(np.hypot(samples[:, 0] - r, samples[:, 1] - h)) + 3 * R / 400
+        # stays in the same meridian plane
+        if r > 1e-9:
+            assert xs * y == pytest.approx(ys * x, abs=1e-12)
+        # a little further along the move it is outside
+        if d > 1e-9:
+            f = 1 + 1e-6 * R / d
+            assert not nearest_surface(nose, R, TAN45, edge, x + f * (xs - x), y + f * (ys - y), h + f * (hs - h))[0]
+    assert moved > 50
+
+
+def test_points_outside_are_untouched():
+    for nose in (HEMISPHERICAL, CONICAL, BLUNT):
+        assert not nearest_surface(nose, R, TAN45, 0.0, 0.0, 0.0, -1e-6)[0]  # below the tip
+        assert not nearest_surface(nose, R, TAN45, 0.0, 1.01 * R, 0.0, 0.01)[0]  # beside the shank
+    assert not nearest_surface(CONICAL, R, TAN45, 0.0, 0.5 * R, 0.0, 0.4 * R)[0]  # outside the cone
+
+
+@pytest.mark.parametrize("nose", [HEMISPHERICAL, CONICAL, BLUNT])
+def test_contact_momentum_lost_by_projectile_is_gained_by_plate(nose):
+    rng = np.random.default_rng(3)
+    n, dt, m_pt, M = 200, 1e-8, 1e-7, 0.03
+    x = np.c_[rng.uniform(-R, R, n), rng.uniform(-R, R, n), rng.uniform(-0.002, 0.004, n)]
+    u = np.zeros((n, 3))
+    v = rng.normal(scale=5.0, size=(n, 3))
+    a = rng.normal(scale=1e6, size=(n, 3))
+    proj = np.array([0.0, -150.0, 0.0, 0.0])
+    p_plate0 = m_pt * v.sum(axis=0)
+    p_proj0 = M * proj[1]
+    n_in = contact(x, u, v, a, np.arange(n, dtype=np.int64), m_pt, proj, M, nose, R, TAN45, 0.0, dt,
+                   np.zeros(n, np.int64), np.zeros((n, 3)))
+    assert n_in > 10
+    gain = m_pt * v.sum(axis=0)[2] - p_plate0[2]
+    loss = p_proj0 - M * proj[1]
+    assert gain != 0.0
+    assert gain == pytest.approx(loss, rel=1e-12)  # axial momentum exchange is exact
+    assert proj[2] == pytest.approx(M * proj[1] - p_proj0, rel=1e-12)  # impulse on the projectile

@@ -1,0 +1,54 @@
+"""Outcomes on tiny plates, determinism, and quarter-vs-full symmetry."""
+import numpy as np
+import pytest
+
+from engine import preset, simulate
+from engine.model import build_model
+
+
+@pytest.mark.parametrize("nose", ["hemispherical", "conical", "blunt"])
+def test_fast_projectile_perforates_and_slows(nose):
+    r = simulate(preset("tiny", nose=nose, impact_velocity=300.0))
+    assert r.outcome == "perforated" and r.perforated and r.decided
+    assert 0.0 < r.residual_velocity < 300.0
+    assert r.residual_velocity == pytest.approx(r.history["velocity"][-1])
+    assert r.max_damage > 0.5
+    # the velocity never rises during the impact (the sheet only resists)
+    assert np.all(np.diff(r.history["velocity"]) <= 1e-9)
+
+
+@pytest.mark.parametrize("nose", ["hemispherical", "blunt"])
+def test_slow_projectile_does_not_perforate(nose):
+    r = simulate(preset("tiny", nose=nose, impact_velocity=15.0))
+    assert r.outcome in ("embedded", "rebounded") and not r.perforated
+    assert r.residual_velocity == 0.0
+    assert r.history["velocity"].min() < 15.0 * 0.5  # it was really stopped by the sheet
+
+
+def test_same_scene_same_result_twice(tiny_hemi_150):
+    again = simulate(tiny_hemi_150.scene)
+    for k, col in tiny_hemi_150.history.columns.items():
+        np.testing.assert_array_equal(col, again.history[k], err_msg=k)
+    np.testing.assert_array_equal(tiny_hemi_150.snapshots[-1].damage, again.snapshots[-1].damage)
+    assert again.summary()["scene_hash"] == tiny_hemi_150.summary()["scene_hash"]
+
+
+def test_quarter_model_matches_full_model(tiny_hemi_150):
+    scene = tiny_hemi_150.scene
+    assert tiny_hemi_150.symmetry == "quarter"  # auto picks the quarter model for a normal impact
+    full = simulate(scene, model=build_model(scene, "full"))
+    assert full.n_points == pytest.approx(4 * tiny_hemi_150.n_points, rel=0.0)
+    # mirror bonds reproduce the full lattice exactly; only summation order differs
+    assert full.residual_velocity == pytest.approx(tiny_hemi_150.residual_velocity, rel=1e-9)
+    assert full.history["plastic"][-1] == pytest.approx(tiny_hemi_150.history["plastic"][-1], rel=1e-6)
+
+
+def test_snapshots_and_history_shapes(tiny_hemi_150):
+    r = tiny_hemi_150
+    assert 1 <= len(r.snapshots) <= r.scene.numerics.snapshots + 1
+    times = [s.time for s in r.snapshots]
+    assert times == sorted(times) and times[-1] == pytest.approx(r.simulated_time)
+    for s in r.snapshots:
+        assert s.position.shape == (r.n_points, 3) and s.damage.shape == (r.n_points,)
+        assert np.all((s.damage >= 0) & (s.damage <= 1))
+    assert len(r.history) >= 10

@@ -1,0 +1,63 @@
+"""Stiffness: an affine (uniform) strain must give the continuum strain energy density.
+
+For bond-based PD with nu = 1/4, uniaxial strain eps along any direction n gives
+W = 1/2 C11 eps^2 with C11 = 6E/5, i.e. an effective E = W / (0.6 eps^2).
+"""
+import numpy as np
+import pytest
+
+from conftest import STEEL, make_block
+
+EPS = 1e-4
+E = STEEL.youngs_modulus
+
+
+def strain_along(n):
+    n = np.asarray(n, float) / np.linalg.norm(n)
+    return EPS * np.outer(n, n)
+
+
+def effective_E(block, F):
+    block.u[:] = block.points.x @ F.T
+    return block.elastic_density() / (0.6 * EPS**2)
+
+
+@pytest.fixture(scope="module", params=[True, False], ids=["surface-corrected", "uncorrected"])
+def block(request):
+    return request.param, make_block(14, 14, 14, surface_correction=request.param)
+
+
+def regions(b):
+    g = b.points.grid
+    core = np.all((g >= 4) & (g <= 9), axis=1)
+    top_face = (g[:, 2] == 0) & np.all((g[:, :2] >= 4) & (g[:, :2] <= 9), axis=1)
+    return core, top_face
+
+
+def test_interior_recovers_E_along_lattice_axes(block):
+    corrected, b = block
+    core, _ = regions(b)
+    for n in ([1, 0, 0], [0, 1, 0], [0, 0, 1]):
+        e = effective_E(b, strain_along(n))[core]
+        # calibrated along the axes: 1 % covers the residual variation of the corrected weights
+        assert e.mean() == pytest.approx(E, rel=0.01)
+
+
+def test_interior_off_axis_within_lattice_anisotropy(block):
+    _, b = block
+    core, _ = regions(b)
+    e = effective_E(b, strain_along([1, 1, 0]))[core].mean()
+    # the m = 3.015 cubic stencil is anisotropic: measured +5.2 % at 45 degrees; 7 % bound
+    assert e == pytest.approx(E, rel=0.07)
+    assert e > E  # and the sign of the anisotropy is that of the cubic stencil, not noise
+
+
+def test_surface_correction_restores_in_plane_stiffness_of_a_face(block):
+    corrected, b = block
+    _, face = regions(b)
+    for n in ([1, 0, 0], [1, 1, 0]):
+        e = effective_E(b, strain_along(n))[face].mean()
+        if corrected:
+            assert e == pytest.approx(E, rel=0.03)  # measured 0.98 and 1.01
+        else:
+            assert e < 0.8 * E  # a face point misses ~30 % of its family (measured 0.71)
