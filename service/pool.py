@@ -1,0 +1,192 @@
+"""The worker pool, supervised from the service process by one background thread.
+
+start(): take the data folder's lock (one pool per queue), warm the Numba cache in a subprocess
+(so workers load compiled kernels instead of all compiling at once), spawn `workers` processes,
+then every `reap_s` seconds: put back jobs whose worker died or whose lease ran out (a worker
+that holds a job past its lease is hung: it is killed first, so no job runs twice at once), and
+respawn dead workers. stop(): SIGTERM asks workers to stop between chunks (their jobs go back to the
+queue without counting an attempt); stragglers are killed and what they held is released.
+"""
+from __future__ import annotations
+
+import fcntl
+import logging
+import multiprocessing as mp
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Optional
+
+from .config import Settings
+from .store import Store
+
+log = logging.getLogger("pdimpact.pool")
+_ROOT = Path(__file__).resolve().parents[1]  # the checkout: lets subprocesses import engine/service
+
+
+def pid_alive(pid: Optional[int]) -> Optional[bool]:
+    """True/False where the OS can tell (same machine), None when pid is unknown."""
+    if not pid:
+        return None
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def warm_cache(settings: Settings) -> tuple[bool, str]:
+    """Run one tiny simulation in a fresh interpreter so Numba compiles and caches every kernel."""
+    env = {**os.environ, "NUMBA_NUM_THREADS": str(settings.threads),
+           "PYTHONPATH": os.pathsep.join([str(_ROOT)] + [p for p in [os.environ.get("PYTHONPATH")] if p])}
+    t0 = time.time()
+    try:
+        out = subprocess.run([sys.executable, "-m", "service.warm"], env=env, capture_output=True, text=True,
+                             timeout=settings.warm_timeout_s)
+    except subprocess.TimeoutExpired:
+        return False, f"timed out after {settings.warm_timeout_s:.0f} s"
+    if out.returncode != 0:
+        tail = (out.stderr or out.stdout).strip().splitlines()[-3:]
+        return False, f"exit code {out.returncode}: {' | '.join(tail)}"
+    return True, f"{time.time() - t0:.1f} s"
+
+
+class WorkerPool:
+    def __init__(self, settings: Settings, store: Store):
+        self.settings, self.store = settings, store
+        self.instance = secrets.token_hex(4)
+        self._ctx = mp.get_context("spawn")
+        self._procs: list = [None] * settings.workers
+        self._started_at: list = [0.0] * settings.workers
+        self._stopping = threading.Event()
+        self._thread: Optional[threading.Thread] = None
+        self._lock_file = None
+        self.state = "idle" if settings.workers else "disabled"
+        self.warm_result: Optional[str] = None
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def start(self) -> None:
+        if not self.settings.workers:
+            return
+        self._take_lock()
+        self.state = "warming" if self.settings.warm else "starting"
+        self._thread = threading.Thread(target=self._supervise, name="pdimpact-pool", daemon=True)
+        self._thread.start()
+
+    def _take_lock(self) -> None:
+        self.settings.data.mkdir(parents=True, exist_ok=True)
+        f = open(self.settings.data / "service.lock", "a+")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.close()
+            raise RuntimeError(f"another pdimpact service runs workers on {self.settings.data}; "
+                               f"use another --data folder or stop it") from None
+        self._lock_file = f
+
+    def stop(self, timeout: float = 10.0) -> None:
+        if self._thread is None:
+            return
+        self._stopping.set()
+        self._thread.join(timeout=self.settings.warm_timeout_s + 5 if self.state == "warming" else 5)
+        deadline = time.time() + timeout
+        for p in self._procs:
+            if p is not None and p.is_alive():
+                p.terminate()  # SIGTERM: the worker stops between chunks and releases its job
+        for p in self._procs:
+            if p is not None:
+                p.join(max(0.1, deadline - time.time()))
+        for p in self._procs:
+            if p is not None and p.is_alive():
+                log.warning("worker pid %s did not stop in time: killing it", p.pid)
+                p.kill()
+                p.join(5)
+        for job in self.store.running():  # whatever our workers still held goes back, not counted
+            if (job["worker"] or "").startswith(self.instance + ":"):
+                self.store.release(job["id"], job["worker"])
+        self.state = "stopped"
+        if self._lock_file is not None:
+            self._lock_file.close()
+            self._lock_file = None
+
+    # -- supervision -----------------------------------------------------------------------
+    def _supervise(self) -> None:
+        try:
+            self._reap()  # jobs left running by a previous instance go back before anything runs
+            if self.settings.warm:
+                ok, msg = warm_cache(self.settings)
+                self.warm_result = ("ok " if ok else "failed: ") + msg
+                (log.info if ok else log.warning)("numba cache warm-up %s", self.warm_result)
+            if self._stopping.is_set():
+                return
+            for i in range(self.settings.workers):
+                self._spawn(i)
+            self.state = "running"
+            while not self._stopping.wait(self.settings.reap_s):
+                self._check_workers()
+                self._reap()
+        except Exception:
+            log.exception("worker pool supervisor crashed")
+            self.state = "crashed"
+
+    def _spawn(self, index: int) -> None:
+        from .worker import worker_main
+
+        p = self._ctx.Process(target=worker_main, name=f"pdimpact-worker-{index}", daemon=True,
+                              args=(self.settings, index, self.instance, os.getpid()))
+        p.start()
+        self._procs[index], self._started_at[index] = p, time.time()
+        log.info("worker %d started (pid %d)", index, p.pid)
+
+    def _check_workers(self) -> None:
+        now = time.time()
+        for i, p in enumerate(self._procs):
+            if p is not None and not p.is_alive() and not self._stopping.is_set():
+                log.warning("worker %d (pid %s) exited with code %s", i, p.pid, p.exitcode)
+                self._reap()  # put its job back before a new worker could claim anything
+                if now - self._started_at[i] < 5.0:
+                    time.sleep(2.0)  # a worker that dies at start-up: do not spin
+                self._spawn(i)
+        # a live worker whose job's lease expired is stuck (no heartbeat): kill it, reap next round
+        for job in self.store.running():
+            index = self._own_index(job)
+            if index is not None and (job["lease_until"] or 0) < now:
+                p = self._procs[index]
+                if p is not None and p.is_alive() and p.pid == job["worker_pid"]:
+                    log.warning("worker %d holds job %s past its lease: killing it", index, job["id"])
+                    os.kill(p.pid, signal.SIGKILL)
+
+    def _own_index(self, job: dict) -> Optional[int]:
+        parts = (job.get("worker") or "").split(":")
+        if len(parts) == 3 and parts[0] == self.instance and parts[1].isdigit():
+            i = int(parts[1])
+            return i if i < len(self._procs) else None
+        return None
+
+    def _owner_alive(self, job: dict) -> Optional[bool]:
+        index = self._own_index(job)
+        if index is not None:
+            p = self._procs[index]
+            return bool(p is not None and p.pid == job["worker_pid"] and p.is_alive())
+        # another instance's worker (this one started after a crash): dead if its pid is gone;
+        # an orphan still alive stops within a heartbeat, or its lease runs out
+        return False if pid_alive(job.get("worker_pid")) is False else None
+
+    def _reap(self) -> None:
+        for job_id, status in self.store.reap(self._owner_alive, self.settings.max_attempts):
+            log.warning("job %s: worker lost, now %s", job_id, status)
+
+    def status(self) -> dict:
+        procs = []
+        for i, p in enumerate(self._procs):
+            if p is not None:
+                procs.append({"index": i, "pid": p.pid, "alive": p.is_alive()})
+        return {"state": self.state, "instance": self.instance, "configured": self.settings.workers,
+                "threads_per_worker": self.settings.threads, "warm_up": self.warm_result, "processes": procs}

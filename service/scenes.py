@@ -1,0 +1,120 @@
+"""POST /jobs bodies -> validated engine Scenes, with the service's size limits.
+
+Validation is the engine's own (pydantic models in engine.scene), so the HTTP API and the CLI
+accept and refuse exactly the same scenes; the service adds its configurable limits on the
+model's points and the simulated time. Nothing here runs or discretises a simulation.
+"""
+from __future__ import annotations
+
+import re
+from typing import Any, Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from engine import PRESET_NAMES
+from engine.presets import preset as make_preset
+from engine.scene import (Material, Nose, Numerics, Plate, Projectile, Scene, describe_error, estimated_points,
+                          resolve_symmetry)
+
+DEFAULT_PRESET = "standard"  # same default as `pdimpact simulate`: one request, one answer
+
+PresetName = Literal[PRESET_NAMES]  # type: ignore[valid-type]
+
+
+class JobRequest(BaseModel):
+    """Body of POST /jobs. Sections are partial: the fields given override the preset's."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    nose: Optional[Nose] = Field(None, description="projectile nose (overrides projectile.nose)")
+    impact_velocity: Optional[float] = Field(None, description="impact speed, m/s")
+    preset: PresetName = Field(DEFAULT_PRESET, description="canonical scene to start from")
+    plate: dict[str, Any] = Field(default_factory=dict, description="overrides of plate fields")
+    material: dict[str, Any] = Field(default_factory=dict, description="overrides of material fields")
+    projectile: dict[str, Any] = Field(default_factory=dict, description="overrides of projectile fields")
+    numerics: dict[str, Any] = Field(default_factory=dict, description="overrides of numerics fields")
+
+
+class SceneRejected(ValueError):
+    """The body does not describe a runnable scene. `errors` lists {field, message} items."""
+
+    def __init__(self, detail: str, errors: list, title: str = "Invalid scene", limit: Optional[dict] = None):
+        super().__init__(detail)
+        self.detail, self.errors, self.title, self.limit = detail, errors, title, limit
+
+
+_FIELD_IN_MESSAGE = re.compile(r"^((?:plate|material|projectile|numerics)\.[a-z_]+)\b")
+
+
+def _field_errors(err: ValidationError, prefix: tuple = ()) -> list:
+    out = []
+    for e in err.errors():
+        loc = ".".join(str(x) for x in prefix + tuple(e.get("loc", ())))
+        if not loc:  # scene-level checks name the field at the start of their message
+            m = _FIELD_IN_MESSAGE.match(e.get("msg", "").removeprefix("Value error, "))
+            loc = m.group(1) if m else ""
+        ctx = {k: v for k, v in (e.get("ctx") or {}).items() if k in ("gt", "ge", "lt", "le", "expected")}
+        item = {"field": loc or None, "message": e.get("msg", "").removeprefix("Value error, ")}
+        if ctx:
+            item["allowed"] = {k: (v if isinstance(v, (int, float, str)) else str(v)) for k, v in ctx.items()}
+        out.append(item)
+    return out
+
+
+def request_schema() -> dict:
+    """JSON schema of the body for /openapi.json: the engine's section models, every field optional."""
+    schema = JobRequest.model_json_schema()
+    props = schema["properties"]
+    for name, model in (("plate", Plate), ("material", Material), ("projectile", Projectile),
+                        ("numerics", Numerics)):
+        sub = model.model_json_schema()
+        sub.pop("required", None)
+        sub["description"] = f"{name} fields overriding the preset (all optional)"
+        props[name] = sub
+    schema["example"] = {"nose": "conical", "impact_velocity": 150, "preset": "tiny"}
+    return schema
+
+
+def build_scene(body: Any) -> Scene:
+    """Validate a decoded JSON body and resolve it to a full Scene; raises SceneRejected."""
+    if not isinstance(body, dict):
+        raise SceneRejected("the body must be a JSON object with nose, impact_velocity, preset, ...",
+                            [{"field": None, "message": "expected a JSON object"}])
+    try:
+        req = JobRequest.model_validate(body)
+    except ValidationError as e:
+        raise SceneRejected(describe_error(e), _field_errors(e)) from None
+    proj = dict(req.projectile)
+    for key in ("nose", "impact_velocity"):
+        top = getattr(req, key)
+        if top is not None and key in proj and proj[key] != top:
+            msg = f"{key} is given twice with different values ({top!r} and projectile.{key} = {proj[key]!r})"
+            raise SceneRejected(msg, [{"field": key, "message": msg}])
+    try:
+        return make_preset(req.preset, nose=req.nose, impact_velocity=req.impact_velocity, plate=req.plate,
+                           material=req.material, projectile=proj, numerics=req.numerics)
+    except ValidationError as e:
+        raise SceneRejected(describe_error(e), _field_errors(e)) from None
+    except ValueError as e:  # the engine's own one-line messages (unknown section, ...)
+        raise SceneRejected(str(e), [{"field": None, "message": str(e)}]) from None
+
+
+def model_points(scene: Scene) -> int:
+    """Points of the model that will run: a quarter of the plate under quarter symmetry."""
+    n = estimated_points(scene)
+    return n // 4 if resolve_symmetry(scene) == "quarter" else n
+
+
+def check_limits(scene: Scene, max_points: int, max_end_time: float) -> None:
+    """Refuse scenes over the service's configured size; the message names the limit."""
+    n = model_points(scene)
+    if n > max_points:
+        msg = (f"numerics.dx ({scene.numerics.dx} m) gives a model of about {n:,} points, over this "
+               f"service's limit of {max_points:,}: use a larger numerics.dx or a smaller plate.span_diameter")
+        raise SceneRejected(msg, [{"field": "numerics.dx", "message": msg, "allowed": {"max_points": max_points}}],
+                            title="Scene too large", limit={"max_points": max_points, "points": n})
+    t = scene.numerics.end_time
+    if t > max_end_time:
+        msg = f"numerics.end_time ({t} s) is over this service's limit of {max_end_time} s"
+        raise SceneRejected(msg, [{"field": "numerics.end_time", "message": msg, "allowed": {"le": max_end_time}}],
+                            title="Scene too large", limit={"max_end_time": max_end_time})

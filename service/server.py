@@ -1,0 +1,48 @@
+"""`pdimpact serve`: settings, the app with its worker pool, and uvicorn, in one blocking call.
+
+Order at start-up: uvicorn opens the port and the app's lifespan starts the pool, whose thread
+puts back jobs a previous instance left running, warms the Numba cache in a subprocess and then
+spawns the workers. So the API answers (and queues jobs) within a second or two even on a fresh
+machine where the first compile takes ~10-30 s. On SIGINT/SIGTERM uvicorn stops accepting
+requests, the lifespan stops the pool (running jobs go back to the queue) and serve returns.
+"""
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+from typing import Optional
+
+import uvicorn
+
+from .config import Settings
+
+
+def serve(host: Optional[str] = None, port: Optional[int] = None, data: Optional[str | Path] = None,
+          workers: Optional[int] = None, **overrides) -> int:
+    """Run the service until interrupted; returns a process exit code (2 for a bad setting)."""
+    try:
+        settings = Settings.from_env(host=host, port=port, data=data, workers=workers, **overrides)
+    except ValueError as e:
+        sys.stderr.write(f"pdimpact serve: {e}\n")
+        return 2
+    logging.basicConfig(level=settings.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    settings.data.mkdir(parents=True, exist_ok=True)
+    from .app import create_app  # imported here so a bad setting fails before the heavy imports
+
+    app = create_app(settings)
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=settings.log_level,
+                            access_log=False, timeout_graceful_shutdown=10, lifespan="on")
+    server = uvicorn.Server(config)
+    app.state.server = server  # lets long SSE streams end when shutdown begins
+    cores = settings.workers * settings.threads
+    logging.getLogger("pdimpact.service").info(
+        "data %s, %d worker(s) x %d Numba thread(s) (%d cores asked for), http://%s:%d/",
+        settings.data.resolve(), settings.workers, settings.threads, cores, settings.host, settings.port)
+    try:
+        server.run()
+    except RuntimeError as e:  # e.g. another service holds the data folder's lock
+        sys.stderr.write(f"pdimpact serve: {e}\n")
+        return 1
+    return 0 if server.started else 1

@@ -1,0 +1,331 @@
+"""Job records and the work queue in one SQLite file (sqlite-utils, WAL, busy timeout).
+
+The `jobs` table is the queue. A worker claims the oldest queued job in one `BEGIN IMMEDIATE`
+transaction (SQLite's write lock makes the claim atomic across processes), takes a lease
+(`lease_until`, epoch seconds) and renews it with a heartbeat. Every write a worker makes after
+the claim is conditional on `worker = <its id> AND status = 'running'`, so a worker that lost its
+lease can never overwrite the job's new owner. The supervisor puts back jobs whose worker died
+or whose lease ran out, and fails them after `max_attempts` claims. `events` keeps an audit trail
+(claimed, released, requeued, succeeded, ...) that tests use to prove no job ran twice at once.
+"""
+from __future__ import annotations
+
+import json
+import secrets
+import sqlite3
+import threading
+import time
+from pathlib import Path
+from typing import Callable, Iterable, Optional
+
+import sqlite_utils
+
+STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
+TERMINAL = ("succeeded", "failed", "cancelled")
+
+_JOB_COLUMNS = {
+    "id": str, "status": str, "progress": float, "simulated_time": float, "end_time": float,
+    "scene": str, "scene_hash": str, "engine_version": str, "preset": str, "request": str,
+    "idempotency_key": str, "cached": int, "cached_from": str, "attempts": int,
+    "worker": str, "worker_pid": int, "lease_until": float, "cancel_requested": int,
+    "result": str, "error": str, "result_path": str,
+    "created_at": float, "started_at": float, "finished_at": float, "updated_at": float,
+}
+_JSON_COLUMNS = ("result", "error", "request", "scene")
+
+
+def new_job_id() -> str:
+    """16 hex digits: unguessable enough for a lab, and safe in paths (checked by is_job_id)."""
+    return secrets.token_hex(8)
+
+
+def is_job_id(text: str) -> bool:
+    return len(text) == 16 and all(c in "0123456789abcdef" for c in text)
+
+
+class Store:
+    """Thread-safe access to the job database: one sqlite3 connection per thread."""
+
+    def __init__(self, path: str | Path, busy_timeout_s: float = 15.0):
+        self.path = Path(path)
+        self.busy_timeout_s = busy_timeout_s
+        self._local = threading.local()
+
+    # -- connection and schema -------------------------------------------------------------
+    @property
+    def db(self) -> sqlite_utils.Database:
+        db = getattr(self._local, "db", None)
+        if db is None:
+            # isolation_level=None: autocommit, transactions only where we BEGIN them explicitly
+            conn = sqlite3.connect(str(self.path), timeout=self.busy_timeout_s, isolation_level=None)
+            conn.execute(f"PRAGMA busy_timeout = {int(self.busy_timeout_s * 1000)}")
+            conn.execute("PRAGMA synchronous = NORMAL")  # WAL + NORMAL: durable at checkpoints, fast
+            db = sqlite_utils.Database(conn, execute_plugins=False)
+            self._local.db = db
+        return db
+
+    def close(self) -> None:
+        db = getattr(self._local, "db", None)
+        if db is not None:
+            db.close()
+            self._local.db = None
+
+    def init(self) -> "Store":
+        """Create the file, enable WAL and create tables and indexes (idempotent)."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        db = self.db
+        db.enable_wal()
+        with self._write():
+            if "jobs" not in db.table_names():
+                db["jobs"].create(_JOB_COLUMNS, pk="id", defaults={
+                    "progress": 0.0, "simulated_time": 0.0, "cached": 0, "attempts": 0,
+                    "cancel_requested": 0}, not_null={"status", "scene", "scene_hash", "created_at"})
+                db["jobs"].create_index(["status", "created_at"])
+                db["jobs"].create_index(["scene_hash", "engine_version", "status"])
+                db["jobs"].create_index(["idempotency_key"], unique=True)
+            if "events" not in db.table_names():
+                db["events"].create({"id": int, "job_id": str, "at": float, "kind": str,
+                                     "worker": str, "detail": str}, pk="id")
+                db["events"].create_index(["job_id"])
+        return self
+
+    class _Tx:
+        def __init__(self, db: sqlite_utils.Database):
+            self.db = db
+
+        def __enter__(self):
+            # IMMEDIATE takes the write lock now, so read-then-write is atomic across processes
+            self.db.execute("BEGIN IMMEDIATE")
+            return self.db
+
+        def __exit__(self, exc_type, exc, tb):
+            self.db.execute("ROLLBACK" if exc_type else "COMMIT")
+            return False
+
+    def _write(self) -> "Store._Tx":
+        return Store._Tx(self.db)
+
+    def _log(self, db, job_id: str, kind: str, worker: Optional[str] = None, detail: str = "") -> None:
+        db.execute("INSERT INTO events (job_id, at, kind, worker, detail) VALUES (?, ?, ?, ?, ?)",
+                   [job_id, time.time(), kind, worker, detail])
+
+    @staticmethod
+    def _decode(row: Optional[dict]) -> Optional[dict]:
+        if row is None:
+            return None
+        out = dict(row)
+        for k in _JSON_COLUMNS:
+            if out.get(k) is not None:
+                out[k] = json.loads(out[k])
+        out["cached"] = bool(out.get("cached"))
+        out["cancel_requested"] = bool(out.get("cancel_requested"))
+        return out
+
+    def _one(self, sql: str, params: Iterable = ()) -> Optional[dict]:
+        rows = list(self.db.query(sql, list(params)))
+        return rows[0] if rows else None
+
+    # -- reads -----------------------------------------------------------------------------
+    def get(self, job_id: str) -> Optional[dict]:
+        return self._decode(self._one("SELECT * FROM jobs WHERE id = ?", [job_id]))
+
+    def by_idempotency_key(self, key: str) -> Optional[dict]:
+        return self._decode(self._one("SELECT * FROM jobs WHERE idempotency_key = ?", [key]))
+
+    def find_succeeded(self, scene_hash: str, engine_version: str) -> Optional[dict]:
+        """The oldest succeeded, non-cached job for this scene and engine version (a cache hit)."""
+        return self._decode(self._one(
+            "SELECT * FROM jobs WHERE scene_hash = ? AND engine_version = ? AND status = 'succeeded' "
+            "AND result_path IS NOT NULL ORDER BY cached, created_at LIMIT 1", [scene_hash, engine_version]))
+
+    def list(self, status: Optional[str] = None, limit: int = 50, offset: int = 0) -> tuple[list, int]:
+        """(jobs newest first, total matching)."""
+        where, params = ("WHERE status = ?", [status]) if status else ("", [])
+        total = self._one(f"SELECT count(*) AS n FROM jobs {where}", params)["n"]
+        rows = self.db.query(f"SELECT * FROM jobs {where} ORDER BY created_at DESC, rowid DESC "
+                             f"LIMIT ? OFFSET ?", params + [limit, offset])
+        return [self._decode(r) for r in rows], total
+
+    def counts(self) -> dict:
+        out = {s: 0 for s in STATUSES}
+        for r in self.db.query("SELECT status, count(*) AS n FROM jobs GROUP BY status"):
+            out[r["status"]] = r["n"]
+        return out
+
+    def events(self, job_id: Optional[str] = None) -> list:
+        if job_id is None:
+            return list(self.db.query("SELECT * FROM events ORDER BY id"))
+        return list(self.db.query("SELECT * FROM events WHERE job_id = ? ORDER BY id", [job_id]))
+
+    # -- submission ------------------------------------------------------------------------
+    def insert(self, record: dict) -> tuple[dict, bool]:
+        """Insert a new job; returns (job, created). With an idempotency key already used, returns
+        the existing job and created=False (the unique index settles concurrent retries)."""
+        now = time.time()
+        row = {k: record.get(k) for k in _JOB_COLUMNS if k in record}
+        for k in _JSON_COLUMNS:
+            if k in row and row[k] is not None and not isinstance(row[k], str):
+                row[k] = json.dumps(row[k])
+        row.setdefault("created_at", now)
+        row["updated_at"] = now
+        row.setdefault("status", "queued")
+        try:
+            with self._write() as db:
+                db["jobs"].insert(row)
+                self._log(db, row["id"], "cached" if row.get("cached") else "submitted")
+        except sqlite3.IntegrityError:
+            key = row.get("idempotency_key")
+            existing = self.by_idempotency_key(key) if key else None
+            if existing is None:
+                raise
+            return existing, False
+        return self.get(row["id"]), True
+
+    # -- worker side -----------------------------------------------------------------------
+    def claim(self, worker: str, pid: int, lease_s: float) -> Optional[dict]:
+        """Atomically take the oldest queued job, skipping scenes another worker is running now
+        (the duplicate then finds that run's result in the cache instead of running again)."""
+        now = time.time()
+        with self._write() as db:
+            rows = list(db.query(
+                "SELECT id FROM jobs j WHERE status = 'queued' AND NOT EXISTS ("
+                " SELECT 1 FROM jobs r WHERE r.status = 'running' AND r.scene_hash = j.scene_hash"
+                " AND r.engine_version = j.engine_version) ORDER BY created_at, rowid LIMIT 1"))
+            if not rows:
+                return None
+            job_id = rows[0]["id"]
+            db.execute(
+                "UPDATE jobs SET status = 'running', worker = ?, worker_pid = ?, lease_until = ?, "
+                "attempts = attempts + 1, progress = 0, simulated_time = 0, "
+                "started_at = ?, updated_at = ? WHERE id = ? AND status = 'queued'",
+                [worker, pid, now + lease_s, now, now, job_id])
+            self._log(db, job_id, "claimed", worker)
+        return self.get(job_id)
+
+    def heartbeat(self, job_id: str, worker: str, lease_s: float,
+                  progress: Optional[float] = None, simulated_time: Optional[float] = None) -> tuple[bool, bool]:
+        """Renew the lease (and record progress); returns (still owned, cancel requested)."""
+        now = time.time()
+        sets, params = ["lease_until = ?", "updated_at = ?"], [now + lease_s, now]
+        if progress is not None:
+            sets += ["progress = ?", "simulated_time = ?"]
+            params += [float(min(max(progress, 0.0), 1.0)), float(simulated_time or 0.0)]
+        cur = self.db.execute(f"UPDATE jobs SET {', '.join(sets)} WHERE id = ? AND worker = ? "
+                              f"AND status = 'running'", params + [job_id, worker])
+        if cur.rowcount == 0:
+            return False, False
+        row = self._one("SELECT cancel_requested FROM jobs WHERE id = ?", [job_id])
+        return True, bool(row and row["cancel_requested"])
+
+    def _finish(self, job_id: str, worker: str, status: str, event: str, **fields) -> bool:
+        now = time.time()
+        fields.update(status=status, finished_at=now, updated_at=now, lease_until=None)
+        for k in ("result", "error"):
+            if k in fields and fields[k] is not None:
+                fields[k] = json.dumps(fields[k])
+        sets = ", ".join(f"{k} = ?" for k in fields)
+        with self._write() as db:
+            cur = db.execute(f"UPDATE jobs SET {sets} WHERE id = ? AND worker = ? AND status = 'running'",
+                             list(fields.values()) + [job_id, worker])
+            if cur.rowcount:
+                self._log(db, job_id, event, worker)
+        return cur.rowcount == 1
+
+    def succeed(self, job_id: str, worker: str, result: dict, result_path: str,
+                cached_from: Optional[str] = None) -> bool:
+        return self._finish(job_id, worker, "succeeded", "succeeded", result=result, result_path=result_path,
+                            progress=1.0, simulated_time=result.get("simulated_time", 0.0),
+                            cached=int(cached_from is not None), cached_from=cached_from)
+
+    def fail(self, job_id: str, worker: str, problem: dict) -> bool:
+        return self._finish(job_id, worker, "failed", "failed", error=problem)
+
+    def cancelled(self, job_id: str, worker: str) -> bool:
+        return self._finish(job_id, worker, "cancelled", "cancelled")
+
+    def release(self, job_id: str, worker: str) -> bool:
+        """Give a running job back to the queue (service shutdown); the claim does not count."""
+        now = time.time()
+        with self._write() as db:
+            cur = db.execute(
+                "UPDATE jobs SET status = 'queued', worker = NULL, worker_pid = NULL, lease_until = NULL, "
+                "attempts = max(attempts - 1, 0), progress = 0, simulated_time = 0, updated_at = ? "
+                "WHERE id = ? AND worker = ? AND status = 'running'", [now, job_id, worker])
+            if cur.rowcount:
+                self._log(db, job_id, "released", worker)
+        return cur.rowcount == 1
+
+    # -- client side -----------------------------------------------------------------------
+    def request_cancel(self, job_id: str) -> Optional[dict]:
+        """Queued: cancelled now. Running: flag it; the worker stops between chunks of steps."""
+        now = time.time()
+        with self._write() as db:
+            cur = db.execute("UPDATE jobs SET status = 'cancelled', cancel_requested = 1, finished_at = ?, "
+                             "updated_at = ? WHERE id = ? AND status = 'queued'", [now, now, job_id])
+            if cur.rowcount:
+                self._log(db, job_id, "cancelled", None, "while queued")
+            else:
+                cur = db.execute("UPDATE jobs SET cancel_requested = 1, updated_at = ? "
+                                 "WHERE id = ? AND status = 'running'", [now, job_id])
+                if cur.rowcount:
+                    self._log(db, job_id, "cancel-requested")
+        return self.get(job_id)
+
+    def delete(self, job_id: str) -> Optional[dict]:
+        """Remove a finished job's record; returns the removed row, None if absent or not finished."""
+        with self._write() as db:
+            row = self._one("SELECT * FROM jobs WHERE id = ?", [job_id])
+            if row is None or row["status"] not in TERMINAL:
+                return None
+            db.execute("DELETE FROM jobs WHERE id = ?", [job_id])
+            self._log(db, job_id, "deleted")
+        return self._decode(row)
+
+    # -- supervisor side -------------------------------------------------------------------
+    def running(self) -> list:
+        return [self._decode(r) for r in self.db.query("SELECT * FROM jobs WHERE status = 'running'")]
+
+    def requeue(self, job_id: str, worker: Optional[str], reason: str, max_attempts: int) -> Optional[str]:
+        """Put back a running job whose worker is gone, or fail it after max_attempts claims.
+        Returns the new status, or None if the job had moved on meanwhile."""
+        now = time.time()
+        with self._write() as db:
+            row = self._one("SELECT attempts, cancel_requested FROM jobs WHERE id = ? AND status = 'running' "
+                            "AND worker IS ?", [job_id, worker])
+            if row is None:
+                return None
+            if row["cancel_requested"]:
+                status, error = "cancelled", None
+            elif row["attempts"] >= max_attempts:
+                status = "failed"
+                error = json.dumps({
+                    "type": "tag:pdimpact,2025:worker-lost", "title": "Worker lost", "status": 500,
+                    "detail": f"the worker running this job was lost {row['attempts']} times "
+                              f"(last: {reason}); giving up after {max_attempts} attempts",
+                    "attempts": row["attempts"]})
+            else:
+                status, error = "queued", None
+            db.execute(
+                "UPDATE jobs SET status = ?, error = ?, worker = NULL, worker_pid = NULL, lease_until = NULL, "
+                "progress = CASE WHEN ? = 'queued' THEN 0 ELSE progress END, "
+                "finished_at = CASE WHEN ? = 'queued' THEN NULL ELSE ? END, updated_at = ? WHERE id = ?",
+                [status, error, status, status, now, now, job_id])
+            self._log(db, job_id, "requeued" if status == "queued" else status, worker, reason)
+        return status
+
+    def reap(self, owner_alive: Callable[[dict], Optional[bool]], max_attempts: int) -> list:
+        """Requeue running jobs whose worker is gone. owner_alive(job) says True (alive), False
+        (dead) or None (unknown: then only an expired lease counts). Returns [(id, new status)]."""
+        now, out = time.time(), []
+        for job in self.running():
+            alive = owner_alive(job)
+            if alive is False:
+                reason = "worker process died"
+            elif (job["lease_until"] or 0) < now and alive is not True:
+                reason = "lease expired"
+            else:
+                continue
+            status = self.requeue(job["id"], job["worker"], reason, max_attempts)
+            if status:
+                out.append((job["id"], status))
+        return out

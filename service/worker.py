@@ -1,0 +1,161 @@
+"""A worker process: claim a job from the store, simulate it, write the HDF5 file, record the outcome.
+
+Runs in a `spawn`ed process (never in the web process). The engine is imported only after
+NUMBA_NUM_THREADS is set, so each worker uses its share of the cores. While a job runs, a
+heartbeat thread renews the lease, writes progress and reads the cancel flag from the store;
+the simulation polls `should_stop()` between chunks of steps, so cancellation is cooperative.
+The thread also notices when the service (parent process) is gone and stops the run, leaving
+the job to be recovered by the next service instance. SIGTERM (the pool's stop) sets a flag: the
+run stops at the next chunk and the job goes back to the queue.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+import traceback
+from typing import Optional
+
+from .config import Settings
+from .problems import problem_dict
+from .store import Store
+
+log = logging.getLogger("pdimpact.worker")
+
+
+class StopFlag:
+    """Set from a signal handler (a plain attribute: no locks that a handler could deadlock on)."""
+
+    def __init__(self) -> None:
+        self.value = False
+
+    def set(self, *_args) -> None:
+        self.value = True
+
+    def is_set(self) -> bool:
+        return self.value
+
+
+class JobControl:
+    """Shared state between the simulation (main thread) and the heartbeat thread of one job."""
+
+    def __init__(self, store: Store, job: dict, worker_id: str, settings: Settings, stop_event, parent_pid: int):
+        self.store, self.job, self.worker_id, self.settings = store, job, worker_id, settings
+        self.stop_event, self.parent_pid = stop_event, parent_pid
+        self.reason: Optional[str] = None  # why the run must stop: cancel, shutdown, lost, orphan
+        self._progress: tuple = (0.0, 0.0)  # (fraction, simulated time s), written by the callback
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._beat, name=f"heartbeat-{job['id']}", daemon=True)
+
+    def __enter__(self) -> "JobControl":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._done.set()
+        self._thread.join(timeout=5)
+
+    def progress(self, fraction: float, simulated_time: float) -> None:
+        self._progress = (fraction, simulated_time)
+
+    def should_stop(self) -> bool:
+        if self.reason is None and self.stop_event.is_set():
+            self.reason = "shutdown"
+        return self.reason is not None
+
+    def _beat(self) -> None:
+        s = self.settings
+        while not self._done.wait(s.heartbeat_s):
+            if os.getppid() != self.parent_pid:
+                self.reason = "orphan"
+                return
+            try:
+                owned, cancel = self.store.heartbeat(self.job["id"], self.worker_id, s.lease_s, *self._progress)
+            except Exception as e:  # a busy or locked database: try again at the next beat
+                log.warning("heartbeat for job %s failed: %s", self.job["id"], e)
+                continue
+            if not owned:
+                self.reason = "lost"
+            elif cancel:
+                self.reason = self.reason or "cancel"
+
+
+def run_job(store: Store, job: dict, worker_id: str, settings: Settings, stop_event, parent_pid: int) -> str:
+    """Run one claimed job to its end state; returns the status it recorded (or 'abandoned')."""
+    import engine
+    from engine import Cancelled, Scene, SceneError, SimulationError, simulate
+    from engine.io.hdf5 import write_result
+    from engine.model import build_model
+
+    from .files import attempt_path, link_cached, remove_other_attempts
+
+    job_id, results = job["id"], settings.results_dir
+    # the same scene may have finished while this one waited in the queue: reuse it
+    hit = store.find_succeeded(job["scene_hash"], engine.__version__)
+    if hit is not None and hit["id"] != job_id and os.path.exists(hit["result_path"]):
+        path = link_cached(hit["result_path"], results, job_id)
+        store.succeed(job_id, worker_id, hit["result"], str(path), cached_from=hit["id"])
+        return "succeeded"
+
+    ctl = JobControl(store, job, worker_id, settings, stop_event, parent_pid)
+    with ctl:
+        try:
+            scene = Scene.model_validate(job["scene"])
+            model = build_model(scene)
+            result = simulate(scene, progress=ctl.progress, should_stop=ctl.should_stop, model=model)
+            path = write_result(result, attempt_path(results, job_id, f"a{job['attempts']}"))
+        except Cancelled:
+            if ctl.reason == "cancel":
+                store.cancelled(job_id, worker_id)
+                return "cancelled"
+            if ctl.reason == "shutdown":
+                store.release(job_id, worker_id)
+                return "queued"
+            return "abandoned"  # lease lost or service gone: the job belongs to someone else now
+        except SceneError as e:
+            store.fail(job_id, worker_id, problem_dict(422, "invalid-scene", "Invalid scene", str(e)))
+            return "failed"
+        except SimulationError as e:
+            store.fail(job_id, worker_id, problem_dict(422, "simulation-stopped", "Simulation stopped", str(e)))
+            return "failed"
+        except Exception:  # the traceback goes to the service log, never to a client
+            log.error("job %s failed:\n%s", job_id, traceback.format_exc())
+            store.fail(job_id, worker_id, problem_dict(
+                500, "simulation-error", "Simulation failed",
+                "the simulation failed unexpectedly; the service log has the details"))
+            return "failed"
+    if store.succeed(job_id, worker_id, result.summary(), str(path)):
+        remove_other_attempts(results, job_id, path)
+        return "succeeded"
+    return "abandoned"
+
+
+def worker_main(settings: Settings, index: int, instance: str, parent_pid: int) -> None:
+    """Entry point of a worker process (multiprocessing target, spawn start method)."""
+    os.environ["NUMBA_NUM_THREADS"] = str(settings.threads)  # before numba is imported
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl+C reaches the whole group: the parent decides
+    stop_event = StopFlag()
+    signal.signal(signal.SIGTERM, stop_event.set)
+    logging.basicConfig(level=settings.log_level.upper(), stream=sys.stderr,
+                        format=f"%(asctime)s worker-{index} %(levelname)s %(message)s")
+    import engine  # noqa: F401  (loads the compiled kernels from the Numba cache)
+
+    store = Store(settings.db_path)
+    worker_id = f"{instance}:{index}:{os.getpid()}"
+    log.info("worker %s ready (%d Numba threads)", worker_id, settings.threads)
+    while not stop_event.is_set() and os.getppid() == parent_pid:
+        try:
+            job = store.claim(worker_id, os.getpid(), settings.lease_s)
+        except Exception as e:  # locked database under load: back off and retry
+            log.warning("claim failed: %s", e)
+            job = None
+        if job is None:
+            time.sleep(settings.poll_s)
+            continue
+        t0 = time.time()
+        status = run_job(store, job, worker_id, settings, stop_event, parent_pid)
+        log.info("job %s %s after %.1f s", job["id"], status, time.time() - t0)
+    store.close()
