@@ -48,6 +48,7 @@ def job_view(row: dict, with_scene: bool = True) -> dict:
     """The public JSON of a job record (DESIGN.md §3 keys first)."""
     jid = row["id"]
     base = f"/jobs/{jid}"
+    proj = (row["scene"] or {}).get("projectile", {})
     out = {
         "id": jid, "status": row["status"], "progress": row["progress"] or 0.0,
         "result": row["result"] if row["status"] == "succeeded" else None,
@@ -55,6 +56,7 @@ def job_view(row: dict, with_scene: bool = True) -> dict:
         "simulated_time": row["simulated_time"] or 0.0, "end_time": row["end_time"],
         "cached": row["cached"], "cached_from": row["cached_from"],
         "cancel_requested": row["cancel_requested"], "attempts": row["attempts"] or 0,
+        "nose": proj.get("nose"), "impact_velocity": proj.get("impact_velocity"),
         "preset": row["preset"], "scene_hash": row["scene_hash"], "engine_version": row["engine_version"],
         "created_at": _iso(row["created_at"]), "started_at": _iso(row["started_at"]),
         "finished_at": _iso(row["finished_at"]), "updated_at": _iso(row["updated_at"]),

@@ -50,9 +50,10 @@ def _field_errors(err: ValidationError, prefix: tuple = ()) -> list:
     out = []
     for e in err.errors():
         loc = ".".join(str(x) for x in prefix + tuple(e.get("loc", ())))
-        if not loc:  # scene-level checks name the field at the start of their message
-            m = _FIELD_IN_MESSAGE.match(e.get("msg", "").removeprefix("Value error, "))
-            loc = m.group(1) if m else ""
+        # model-level checks sit on the section (or the scene) and name the field in their message
+        m = _FIELD_IN_MESSAGE.match(e.get("msg", "").removeprefix("Value error, "))
+        if m and m.group(1).startswith(loc):
+            loc = m.group(1)
         ctx = {k: v for k, v in (e.get("ctx") or {}).items() if k in ("gt", "ge", "lt", "le", "expected")}
         item = {"field": loc or None, "message": e.get("msg", "").removeprefix("Value error, ")}
         if ctx:

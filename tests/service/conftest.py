@@ -1,0 +1,52 @@
+"""Fixtures for the service tests: a TestClient with a real worker, one without, live servers."""
+from __future__ import annotations
+
+import signal
+import subprocess
+from pathlib import Path
+from typing import Optional
+
+import pytest
+from fastapi.testclient import TestClient
+
+from service.app import create_app
+from svc_helpers import LiveServer, make_settings, wait_workers
+
+
+@pytest.fixture(scope="module")
+def api(tmp_path_factory):
+    """TestClient over the app with one real worker process."""
+    data = tmp_path_factory.mktemp("api") / "data"
+    app = create_app(make_settings(data, workers=1))
+    with TestClient(app, raise_server_exceptions=False) as client:
+        wait_workers(client)
+        yield client
+
+
+@pytest.fixture(scope="module")
+def bare(tmp_path_factory):
+    """TestClient over the app without workers: validation and routing only (jobs stay queued)."""
+    data = tmp_path_factory.mktemp("bare") / "data"
+    with TestClient(create_app(make_settings(data, workers=0), start_pool=False),
+                    raise_server_exceptions=False) as client:
+        yield client
+
+
+@pytest.fixture
+def live(tmp_path):
+    """Factory of live servers, all stopped at the end of the test (SIGKILL if SIGTERM hangs)."""
+    servers = []
+
+    def make(workers: int = 1, data: Optional[Path] = None) -> LiveServer:
+        s = LiveServer(data or tmp_path / "data", workers, tmp_path / f"server-{len(servers)}.log")
+        servers.append(s)
+        return s.start()
+
+    yield make
+    for s in servers:
+        try:
+            s.stop(signal.SIGTERM, timeout=30)
+        except subprocess.TimeoutExpired:
+            s.proc.kill()
+            s.proc.wait(10)
+        s.client.close()

@@ -1,0 +1,208 @@
+"""FastAPI TestClient over tiny plates, with one real worker process: submit, poll, every result
+route, PNG sizes, HDF5 against JSON, caching, idempotency, listing, SSE, cancel and delete."""
+from __future__ import annotations
+
+import io
+import json
+import xml.etree.ElementTree as ET
+
+import h5py
+import numpy as np
+import pytest
+from matplotlib import image as mpimg
+
+from service.render import SNAPSHOT_SIZE, VELOCITY_SIZE
+from svc_helpers import SUMMARY_KEYS, assert_problem, long_job, tiny, wait_progress, wait_status
+
+
+def submit(client, body, **headers) -> dict:
+    r = client.post("/jobs", json=body, headers=headers)
+    assert r.status_code == 202, r.text
+    assert r.headers["location"] == f"/jobs/{r.json()['id']}"
+    return r.json()
+
+
+def png_size(data: bytes) -> tuple:
+    img = mpimg.imread(io.BytesIO(data), format="png")
+    return img.shape[1], img.shape[0]
+
+
+@pytest.fixture(scope="module")
+def done(api):
+    """One finished conical 150 m/s tiny job (the README's example)."""
+    job = submit(api, tiny("conical", 150.0))
+    assert job["status"] == "queued" and job["result"] is None and job["error"] is None
+    return wait_status(api, job["id"], ("succeeded", "failed"))
+
+
+def test_job_succeeds_with_the_contract_keys(done):
+    assert done["status"] == "succeeded", done["error"]
+    assert done["progress"] == 1.0 and done["error"] is None and done["cached"] is False
+    r = done["result"]
+    assert set(r) == SUMMARY_KEYS
+    assert r["perforated"] and r["outcome"] == "perforated" and 0 < r["residual_velocity"] < 150
+    assert r["preset"] == "tiny" and r["scene_hash"] == done["scene_hash"]
+    assert done["created_at"] <= done["started_at"] <= done["finished_at"]
+    assert done["simulated_time"] == pytest.approx(r["simulated_time"])
+
+
+def test_residual_velocity_json_and_text(api, done):
+    jid, rv = done["id"], done["result"]["residual_velocity"]
+    body = api.get(f"/jobs/{jid}/residual-velocity").json()
+    assert body == {"residual_velocity": rv, "unit": "m/s", "perforated": True}
+    t = api.get(f"/jobs/{jid}/residual-velocity", headers={"Accept": "text/plain"})
+    assert t.headers["content-type"].startswith("text/plain")
+    assert t.text.endswith("\n") and float(t.text) == rv
+    # */* and an explicit JSON preference stay JSON
+    for accept in ("*/*", "application/json, text/plain;q=0.5"):
+        assert api.get(f"/jobs/{jid}/residual-velocity", headers={"Accept": accept}).json()["unit"] == "m/s"
+
+
+def test_velocity_series_matches_the_hdf5_file(api, done, tmp_path):
+    jid = done["id"]
+    v = api.get(f"/jobs/{jid}/velocity").json()
+    n = len(v["time"])
+    assert n > 10 and all(len(v[k]) == n for k in ("velocity", "contact_force", "tip_z"))
+    assert set(v["energies"]) >= {"ke_projectile", "ke_plate", "elastic", "plastic", "broken", "contact_loss"}
+    assert v["velocity"][0] == 150.0 and v["velocity"][-1] == pytest.approx(done["result"]["residual_velocity"])
+    h5 = api.get(f"/jobs/{jid}/result.h5")
+    assert h5.status_code == 200 and h5.headers["content-type"] == "application/x-hdf5"
+    path = tmp_path / f"{jid}.h5"
+    path.write_bytes(h5.content)
+    with h5py.File(path, "r") as f:
+        assert json.loads(f.attrs["summary"]) == done["result"]
+        np.testing.assert_array_equal(f["history/time"][()], v["time"])
+        np.testing.assert_array_equal(f["history/velocity"][()], v["velocity"])
+        np.testing.assert_array_equal(f["history/contact_force"][()], v["contact_force"])
+        np.testing.assert_array_equal(f["history/plastic"][()], v["energies"]["plastic"])
+        times = [float(f[f"snapshots/{k}"].attrs["time"]) for k in sorted(f["snapshots"], key=int)]
+        n_points = f["points/reference"].shape[0]
+    snaps = api.get(f"/jobs/{jid}/snapshots").json()["snapshots"]
+    assert [s["time"] for s in snaps] == times and [s["index"] for s in snaps] == list(range(len(times)))
+    x = api.get(f"/jobs/{jid}/result.xdmf")
+    assert x.status_code == 200
+    grids = ET.fromstring(x.content).iter("Grid")
+    items = [d.text for d in ET.fromstring(x.content).iter("DataItem")]
+    assert all(t.startswith(f"{jid}.h5:/snapshots/") for t in items)
+    assert f'NumberOfElements="{n_points}"' in x.text and len(list(grids)) == len(times) + 1
+
+
+def test_pngs_decode_with_the_advertised_size_and_are_cached(api, done):
+    jid = done["id"]
+    v = api.get(f"/jobs/{jid}/velocity.png")
+    assert v.status_code == 200 and v.headers["content-type"] == "image/png"
+    assert png_size(v.content) == VELOCITY_SIZE
+    snaps = api.get(f"/jobs/{jid}/snapshots").json()["snapshots"]
+    for s in snaps:
+        r = api.get(s["png"])
+        assert r.status_code == 200 and png_size(r.content) == SNAPSHOT_SIZE
+        img = mpimg.imread(io.BytesIO(r.content), format="png")
+        assert img[..., :3].std() > 0.05  # not a blank canvas
+    again = api.get(snaps[-1]["png"])
+    assert again.content == r.content  # served from the file rendered the first time
+    assert_problem(api.get(f"/jobs/{jid}/snapshots/{len(snaps)}.png"), 404)
+    assert_problem(api.get(f"/jobs/{jid}/snapshots/-1.png"), 404)
+    assert_problem(api.get(f"/jobs/{jid}/snapshots/x.png"), 404)
+
+
+def test_identical_scene_is_served_from_the_cache(api, done):
+    again = submit(api, tiny("conical", 150.0))
+    assert again["id"] != done["id"]
+    assert again["status"] == "succeeded" and again["cached"] is True and again["cached_from"] == done["id"]
+    assert again["result"] == done["result"]
+    h5_a = api.get(f"/jobs/{done['id']}/result.h5").content
+    assert api.get(f"/jobs/{again['id']}/result.h5").content == h5_a
+    # never simulated: no worker claimed it
+    store = api.app.state.store
+    assert [e["kind"] for e in store.events(again["id"])] == ["cached"]
+    # deleting the cached copy leaves the original intact (hard link, not shared file)
+    assert api.delete(f"/jobs/{again['id']}").status_code == 204
+    assert api.get(f"/jobs/{done['id']}/result.h5").content == h5_a
+
+
+def test_idempotency_key_makes_retries_safe(api):
+    body = tiny("hemispherical", 140.0)
+    first = submit(api, body, **{"Idempotency-Key": "retry-1"})
+    r = api.post("/jobs", json=body, headers={"Idempotency-Key": "retry-1"})
+    assert r.status_code == 202 and r.json()["id"] == first["id"]
+    assert r.headers["idempotent-replayed"] == "true"
+    p = assert_problem(api.post("/jobs", json=tiny("blunt", 140.0), headers={"Idempotency-Key": "retry-1"}), 422)
+    assert p["type"].endswith("idempotency-key-reused")
+    job = wait_status(api, first["id"], ("succeeded", "failed"))
+    assert job["status"] == "succeeded"
+    assert [e["kind"] for e in api.app.state.store.events(first["id"])].count("claimed") == 1
+
+
+def test_list_with_status_filter_and_pagination(api, done):
+    all_jobs = api.get("/jobs?limit=500").json()
+    assert all_jobs["total"] == len(all_jobs["jobs"]) >= 1
+    page = api.get("/jobs?status=succeeded&limit=1").json()
+    assert page["limit"] == 1 and len(page["jobs"]) == 1 and page["jobs"][0]["status"] == "succeeded"
+    if page["total"] > 1:
+        nxt = api.get(page["next"]).json()
+        assert nxt["offset"] == 1 and nxt["jobs"][0]["id"] != page["jobs"][0]["id"]
+    assert api.get("/jobs?status=failed").json()["jobs"] == [] or all(
+        j["status"] == "failed" for j in api.get("/jobs?status=failed").json()["jobs"])
+    assert "scene" not in page["jobs"][0] and page["jobs"][0]["nose"]
+
+
+def test_progress_as_server_sent_events(api):
+    job = submit(api, tiny("blunt", 160.0))
+    events = []
+    with api.stream("GET", f"/jobs/{job['id']}/events") as r:
+        assert r.headers["content-type"].startswith("text/event-stream")
+        kind = None
+        for line in r.iter_lines():
+            if line.startswith("event: "):
+                kind = line[7:]
+            elif line.startswith("data: "):
+                events.append((kind, json.loads(line[6:])))
+                if kind == "end" or len(events) > 500:
+                    break
+    kinds = [k for k, _ in events]
+    assert kinds[-1] == "end" and set(kinds[:-1]) <= {"progress"}
+    progress = [d["progress"] for _, d in events]
+    assert progress == sorted(progress) and progress[-1] == 1.0
+    assert events[-1][1]["status"] == "succeeded"
+
+
+def test_cancel_running_and_queued_jobs_then_delete(api, tmp_path):
+    running = submit(api, long_job(151.0))
+    queued = submit(api, tiny("conical", 152.0))
+    wait_progress(api, running["id"], 0.01)
+    r = api.post(f"/jobs/{queued['id']}/cancel")  # queued behind the long job: cancelled at once
+    assert r.status_code == 200 and r.json()["status"] == "cancelled"
+    r = api.post(f"/jobs/{running['id']}/cancel")
+    assert r.status_code == 202 and r.json()["cancel_requested"] is True
+    assert_problem(api.delete(f"/jobs/{running['id']}"), 409)
+    job = wait_status(api, running["id"], ("cancelled", "succeeded", "failed"), timeout=60)
+    assert job["status"] == "cancelled" and job["result"] is None and job["progress"] < 0.5
+    assert api.post(f"/jobs/{running['id']}/cancel").status_code == 200  # cancelling again is harmless
+    files = api.app.state.settings.results_dir / running["id"]
+    assert api.delete(f"/jobs/{running['id']}").status_code == 204
+    assert not files.exists()
+    assert_problem(api.get(f"/jobs/{running['id']}"), 404)
+
+
+def test_cancel_or_delete_a_finished_job(api, done):
+    p = assert_problem(api.post(f"/jobs/{done['id']}/cancel"), 409)
+    assert p["job_status"] == "succeeded"
+
+
+def test_scene_refused_by_the_engine_fails_with_a_problem(api):
+    job = submit(api, tiny(numerics={"dt": 1e-6}))  # above the stable time step: found by the worker
+    job = wait_status(api, job["id"], ("succeeded", "failed"))
+    assert job["status"] == "failed" and job["result"] is None
+    e = job["error"]
+    assert e["status"] == 422 and e["type"].endswith("invalid-scene") and "numerics.dt" in e["detail"]
+    assert_problem(api.get(f"/jobs/{job['id']}/velocity"), 409)
+
+
+def test_a_corrupt_result_file_is_a_500_problem_without_traceback(api):
+    job = wait_status(api, submit(api, tiny("hemispherical", 170.0))["id"], ("succeeded",))
+    path = api.app.state.store.get(job["id"])["result_path"]
+    with open(path, "r+b") as f:  # the real file, overwritten: h5py cannot open it
+        f.write(b"\0" * 4096)
+    p = assert_problem(api.get(f"/jobs/{job['id']}/velocity"), 500)
+    assert p["type"].endswith("internal-error")
+    assert api.get("/health").status_code == 200

@@ -1,0 +1,150 @@
+"""Bad inputs get the right 4xx problem+json (RFC 9457), and the service keeps serving.
+
+No worker runs here: accepted jobs simply stay queued.
+"""
+from __future__ import annotations
+
+import pytest
+
+from svc_helpers import assert_problem, tiny
+
+JSON = {"content-type": "application/json"}
+
+
+def post(client, body, headers=JSON, **kw):
+    import json
+    data = body if isinstance(body, (bytes, str)) else json.dumps(body)
+    return client.post("/jobs", content=data, headers=headers, **kw)
+
+
+@pytest.mark.parametrize("body, field, words", [
+    (tiny(v="fast"), "impact_velocity", "valid number"),
+    (tiny(nose="flat"), "nose", "hemispherical"),
+    (tiny(v=-5), "projectile.impact_velocity", "gt 0"),
+    (tiny(v=1e6), "projectile.impact_velocity", "le 1500"),
+    (tiny(plate={"thickness": 5}), "plate.thickness", "le 0.02"),
+    (tiny(plate={"thickness": "thick"}), "plate.thickness", "valid number"),
+    (tiny(material={"poisson_ratio": 0.3}), "material.poisson_ratio", "0.25"),
+    (tiny(numerics={"snapshots": 1.5}), "numerics.snapshots", "integer"),
+    (tiny(numerics={"dx": 0.0003}), "numerics.dx", "whole layers"),
+    (tiny(plate={"colour": "red"}), "plate.colour", "Extra inputs"),
+    (tiny(lasers=True), "lasers", "Extra inputs"),
+    (tiny(plate=3), "plate", "valid dictionary"),
+    (tiny(projectile={"nose": "blunt"}), "nose", "given twice"),
+    ({"preset": "huge"}, "preset", "tiny"),
+])
+def test_invalid_scenes_name_the_field_and_range(bare, body, field, words):
+    p = assert_problem(post(bare, body), 422)
+    assert p["type"].endswith("invalid-scene")
+    assert field in p["detail"] and words in p["detail"], p
+    assert any(e["field"] == field for e in p["errors"]), p["errors"]
+
+
+def test_body_must_be_an_object(bare):
+    p = assert_problem(post(bare, [1, 2]), 422)
+    assert "JSON object" in p["detail"]
+
+
+@pytest.mark.parametrize("raw", [b"{bad", b"", b'{"nose": "conical",}', b'{"impact_velocity": NaN}',
+                                 b"[" * 20000 + b"]" * 20000, b"\xff\xfe\x00junk"])
+def test_malformed_json_is_400(bare, raw):
+    p = assert_problem(post(bare, raw), 400)
+    assert "JSON" in p["detail"]
+
+
+@pytest.mark.parametrize("headers", [{"content-type": "text/plain"},
+                                     {"content-type": "application/x-www-form-urlencoded"}, {}])
+def test_non_json_content_type_is_415(bare, headers):
+    p = assert_problem(post(bare, tiny(), headers=headers), 415)
+    assert "application/json" in p["detail"]
+
+
+def test_huge_bodies_are_413_by_length_and_by_stream(bare):
+    big = b'{"nose": "conical", "pad": "' + b"x" * 200_000 + b'"}'
+    assert_problem(post(bare, big), 413)
+
+    def chunks():  # no Content-Length: the limit applies while the body streams in
+        for _ in range(100):
+            yield b" " * 4096
+    assert_problem(bare.post("/jobs", content=chunks(), headers=JSON), 413)
+
+
+def test_service_limits_are_422_with_the_limit(bare):
+    # the tiny 20 mm plate at dx = 0.1 mm: 10 layers, ~83 k points in the quarter model > the 50 k test limit
+    p = assert_problem(post(bare, tiny(numerics={"dx": 1e-4})), 422)
+    assert p["type"].endswith("scene-too-large") and p["limit"]["max_points"] == 50_000
+    assert "50,000" in p["detail"] and p["errors"][0]["field"] == "numerics.dx"
+    p = assert_problem(post(bare, tiny(numerics={"end_time": 0.003})), 422)
+    assert p["limit"] == {"max_end_time": 0.002} and "numerics.end_time" in p["detail"]
+    # the engine's own hard limit (2 M points) is reported as an invalid scene with the field
+    p = assert_problem(post(bare, {"preset": "standard", "numerics": {"dx": 5e-5}}), 422)
+    assert p["errors"][0]["field"] == "numerics.dx" and "2,000,000" in p["detail"]
+
+
+@pytest.mark.parametrize("path", [
+    "/jobs/0123456789abcdef", "/jobs/nope", "/jobs/..%2F..%2Fetc%2Fpasswd", "/jobs/%2e%2e",
+    "/jobs/" + "a" * 3000, "/jobs/0123456789abcdef/residual-velocity", "/jobs/..%2Fjobs.sqlite/result.h5",
+    "/jobs/0123456789abcdef/snapshots/0.png", "/jobs/0123456789ABCDEF", "/jobs/%00",
+])
+def test_unknown_and_path_like_ids_are_404(bare, path):
+    p = assert_problem(bare.get(path), 404)
+    assert "jobs.sqlite" not in p.get("detail", "") or "no " in p["detail"]
+
+
+def test_unknown_job_for_cancel_and_delete(bare):
+    assert_problem(bare.post("/jobs/0123456789abcdef/cancel"), 404)
+    assert_problem(bare.delete("/jobs/0123456789abcdef"), 404)
+
+
+def test_unknown_route_and_wrong_method(bare):
+    assert_problem(bare.get("/no/such/route"), 404)
+    p = assert_problem(bare.put("/jobs", content=b"{}", headers=JSON), 405)
+    assert "PUT" in p["detail"]
+    r = bare.delete("/health")
+    assert_problem(r, 405)
+    assert "GET" in r.headers["allow"]
+
+
+def test_bad_query_and_header_values(bare):
+    assert_problem(bare.get("/jobs?status=exploded"), 422)
+    assert_problem(bare.get("/jobs?limit=0"), 422)
+    assert_problem(bare.get("/jobs?offset=-1"), 422)
+    assert_problem(post(bare, tiny(v=101), headers={**JSON, "Idempotency-Key": "k" * 300}), 422)
+
+
+def test_results_of_a_queued_job_are_409(bare):
+    r = post(bare, tiny(v=111))
+    assert r.status_code == 202
+    jid = r.json()["id"]
+    for sub in ("residual-velocity", "velocity", "velocity.png", "snapshots", "snapshots/0.png", "result.h5",
+                "result.xdmf"):
+        p = assert_problem(bare.get(f"/jobs/{jid}/{sub}"), 409)
+        assert p["job_status"] == "queued"
+    assert_problem(bare.delete(f"/jobs/{jid}"), 409)  # cancel first
+    r = bare.post(f"/jobs/{jid}/cancel")
+    assert r.status_code == 200 and r.json()["status"] == "cancelled"
+    assert bare.delete(f"/jobs/{jid}").status_code == 204
+    assert_problem(bare.get(f"/jobs/{jid}"), 404)
+
+
+def test_service_keeps_serving_after_bad_inputs(bare):
+    for raw in (b"{", b"[" * 30000, b"\x00" * 70000):
+        bare.post("/jobs", content=raw, headers=JSON)
+    h = bare.get("/health")
+    assert h.status_code == 200 and h.json()["status"] == "ok"
+    r = post(bare, tiny(v=123))
+    assert r.status_code == 202 and r.headers["location"] == f"/jobs/{r.json()['id']}"
+
+
+def test_openapi_docs_and_lab_page(bare):
+    spec = bare.get("/openapi.json").json()
+    for route in ("/jobs", "/jobs/{job_id}", "/jobs/{job_id}/residual-velocity", "/jobs/{job_id}/snapshots/{k}.png",
+                  "/jobs/{job_id}/events", "/jobs/{job_id}/cancel", "/health"):
+        assert route in spec["paths"], route
+    body = spec["paths"]["/jobs"]["post"]["requestBody"]["content"]["application/json"]["schema"]
+    assert {"nose", "impact_velocity", "preset", "plate", "numerics"} <= set(body["properties"])
+    assert bare.get("/docs").status_code == 200
+    page = bare.get("/")
+    assert page.status_code == 200 and "text/html" in page.headers["content-type"]
+    assert "/static/lab.js" in page.text
+    assert "EventSource" in bare.get("/static/lab.js").text
