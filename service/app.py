@@ -55,7 +55,7 @@ def job_view(row: dict, with_scene: bool = True) -> dict:
         "error": row["error"],
         "simulated_time": row["simulated_time"] or 0.0, "end_time": row["end_time"],
         "cached": row["cached"], "cached_from": row["cached_from"],
-        "cancel_requested": row["cancel_requested"], "attempts": row["attempts"] or 0,
+        "cancel_requested": row["cancel_requested"], "attempts": row["attempts"] or 0, "worker": row["worker"],
         "nose": proj.get("nose"), "impact_velocity": proj.get("impact_velocity"),
         "preset": row["preset"], "scene_hash": row["scene_hash"], "engine_version": row["engine_version"],
         "created_at": _iso(row["created_at"]), "started_at": _iso(row["started_at"]),
