@@ -6,9 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .discretization.lattice import Bonds, Points, build_bonds, make_offsets, plate_points
+from .discretization.lattice import FREE, Bonds, Points, build_bonds, make_offsets, plate_points
 from .errors import SceneError
-from .physics.constants import BondConstants, bond_constants
+from .physics.bond_law import NEVER_YIELDS
+from .physics.constants import DUCTILE, BondConstants, bond_constants
 from .physics.nose import NOSE_CODES
 from .scene import Scene, resolve_symmetry
 from .solver.kernels import stable_dt_per_point
@@ -32,6 +33,11 @@ class Model:
         return self.scene.projectile.mass * self.share
 
     @property
+    def kernel_yield_stretch(self) -> float:
+        """Yield stretch handed to the kernel: a brittle bond is a ductile one that never yields."""
+        return self.constants.yield_stretch if self.constants.law == DUCTILE else NEVER_YIELDS
+
+    @property
     def nose_code(self) -> int:
         return NOSE_CODES[self.scene.projectile.nose]
 
@@ -41,10 +47,9 @@ class Model:
 
 
 def stable_dt(points: Points, bonds: Bonds, density: float) -> float:
-    out = np.empty(len(points.x))
+    out = np.empty(len(points.kind))
     stable_dt_per_point(bonds.start, bonds.koff, bonds.offsets.length, bonds.weight, density, out)
-    free = points.fixed == 0
-    return float(out[free].min())
+    return float(out[points.kind == FREE].min())
 
 
 def build_model(scene: Scene, symmetry: str | None = None) -> Model:

@@ -10,6 +10,7 @@ import numpy as np
 
 from . import __version__
 from .errors import Cancelled, SimulationError
+from .discretization.lattice import CLAMP, FREE
 from .model import Model, build_model
 from .physics.nose import nose_length
 from .result import HISTORY_FIELDS, History, Result, Snapshot
@@ -25,33 +26,37 @@ class _State:
     """The arrays one run mutates, allocated once before the loop."""
 
     def __init__(self, model: Model):
-        n, nb = len(model.points.x), model.bonds.count
-        self.u = np.zeros((n, 3))
-        self.v = np.zeros((n, 3))
-        self.a = np.zeros((n, 3))
-        self.w = model.bonds.weight.copy()
-        self.sp = np.zeros(nb)
-        self.e_plastic = np.zeros(n)
-        self.e_broken = np.zeros(n)
-        self.e_scratch = np.zeros(n)
+        n = len(model.points.kind)
+        self.u = np.zeros((3, n))
+        self.v = np.zeros((3, n))
+        self.a = np.zeros((3, n))
+        self.w = model.bonds.stencil_weight.copy()
+        self.sp = np.zeros_like(self.w)
+        rows = len(model.bonds.row_node)
+        self.e_plastic = np.zeros(rows)  # per row of the stencil
+        self.e_broken = np.zeros(rows)
+        self.e_scratch = np.zeros(rows)
         self.intact = np.zeros(n, np.int32)
         self.c_index = np.zeros(n, np.int64)  # contact scratch: points moved this step, their impulse
-        self.c_impulse = np.zeros((n, 3))
+        self.c_impulse = np.zeros((3, n))
         # tip height (starts at the top face), axial velocity (-z is the flight direction),
         # accumulated axial impulse on the projectile, contact dissipation
         self.proj = np.array([model.scene.plate.thickness, -model.scene.projectile.impact_velocity, 0.0, 0.0])
 
 
-def _kernel_args(model: Model, st: _State):
-    b, p = model.bonds, model.points
-    return (b.start, b.nbr, b.koff, b.mirror, b.offsets.xi, b.offsets.length, p.fixed, st.w, st.sp, st.u)
+def _stencil_args(model: Model) -> tuple:
+    b = model.bonds
+    return (b.row_node, b.row_slot, b.row_len, b.row_layer, b.layer_k, b.layer_start, b.lin_off,
+            b.offsets.xi, b.offsets.length)
 
 
 def ledger(model: Model, st: _State) -> dict:
     """Energies of the whole plate, J (a quarter model's figures times 4)."""
     scale = 1.0 / model.share
-    K.elastic_energy(*_kernel_args(model, st), model.points.volume, st.e_scratch)
-    m_pt = model.scene.material.density * model.points.volume
+    p = model.points
+    K.fill_ghosts(st.u, p.ghost_dst, p.ghost_src, p.ghost_flip)
+    K.elastic_energy(*_stencil_args(model), st.w, st.sp, st.u, p.volume, st.e_scratch)
+    m_pt = model.scene.material.density * p.volume
     e = {
         "ke_projectile": 0.5 * model.scene.projectile.mass * st.proj[1] ** 2,
         "ke_plate": scale * 0.5 * m_pt * float(np.sum(st.v * st.v)),
@@ -68,52 +73,61 @@ def ledger(model: Model, st: _State) -> dict:
 
 
 def damage(model: Model, st: _State) -> np.ndarray:
-    K.intact_bonds(model.bonds.start, st.w, st.intact)
+    """(n,) 1 - intact / initial bonds per node (0 off material)."""
+    K.intact_bonds(model.bonds.slot_node, st.w, st.intact)
     n0 = model.bonds.n_initial
     return np.where(n0 > 0, 1.0 - st.intact / np.maximum(n0, 1), 0.0)
 
 
+def _positions(model: Model, st: _State) -> np.ndarray:
+    return model.points.x + st.u
+
+
 def _candidates(model: Model, st: _State, horizon_time: float) -> np.ndarray:
-    """Free points the projectile can reach within horizon_time (contact work only near it)."""
+    """Movable points the projectile can reach within horizon_time (contact work only near it)."""
     p = model.points
-    y = p.x + st.u
-    vmax = float(np.sqrt(np.max(np.sum(st.v * st.v, axis=1)))) if len(y) else 0.0
+    y = _positions(model, st)
+    vmax = float(np.sqrt(np.max(np.sum(st.v * st.v, axis=0))))
     reach = 2.0 * p.dx + (vmax + abs(st.proj[1])) * horizon_time * 1.5
     radius = 0.5 * model.scene.projectile.diameter
-    near = (y[:, 0] ** 2 + y[:, 1] ** 2 < (radius + reach) ** 2) & (y[:, 2] > st.proj[0] - reach)
-    return np.flatnonzero(near & (p.fixed == 0)).astype(np.int64)
+    near = (y[0] ** 2 + y[1] ** 2 < (radius + reach) ** 2) & (y[2] > st.proj[0] - reach)
+    return np.flatnonzero(near & (p.kind == FREE)).astype(np.int64)
 
 
 def _cleared(model: Model, st: _State) -> bool:
     """Nothing still attached to the clamp lies ahead of the tip inside the projectile's radius
     (a plug or fragments flying ahead do not count)."""
     p = model.points
-    y = p.x + st.u
+    y = _positions(model, st)
     radius = 0.5 * model.scene.projectile.diameter
-    ahead = np.flatnonzero((y[:, 0] ** 2 + y[:, 1] ** 2 < radius**2) & (y[:, 2] < st.proj[0]))
+    ahead = np.flatnonzero((y[0] ** 2 + y[1] ** 2 < radius**2) & (y[2] < st.proj[0]) & (p.kind == FREE))
     if len(ahead) == 0:
         return True
     return not np.any(_attached_to_clamp(model, st)[ahead])
 
 
 def _attached_to_clamp(model: Model, st: _State) -> np.ndarray:
-    """(n,) bool: points joined to a fixed point through intact bonds."""
-    from scipy.sparse import csr_matrix
+    """(n,) bool: nodes joined to a clamped node through intact bonds."""
+    from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    b, n = model.bonds, len(model.points.x)
-    intact = st.w != 0.0
-    rows = np.repeat(np.arange(n), np.diff(b.start))[intact]
-    g = csr_matrix((np.ones(len(rows), np.int8), (rows, b.nbr[intact])), shape=(n, n))
+    b, p = model.bonds, model.points
+    n = len(p.kind)
+    real = np.arange(n)
+    real[p.ghost_dst] = p.ghost_src  # a bond to a ghost joins the ghost's partner
+    k, c = np.nonzero(st.w)
+    i = b.slot_node[c]
+    j = real[i + b.lin_off[k]]
+    g = coo_matrix((np.ones(len(i), np.int8), (i, j)), shape=(n, n)).tocsr()
     _, label = connected_components(g, directed=False)
-    return np.isin(label, np.unique(label[model.points.fixed == 1]))
+    return np.isin(label, np.unique(label[p.kind == CLAMP]))
 
 
 def _guard(model: Model, st: _State, step: int, t: float, energy: dict) -> None:
     where = f"at step {step} (t = {t * 1e6:.2f} us)"
     if not (np.isfinite(st.proj).all() and np.isfinite(st.u).all() and np.isfinite(st.v).all()):
         raise SimulationError(f"non-finite state {where}: lower numerics.dt_safety or use a finer numerics.dx")
-    vmax = float(np.sqrt(np.max(np.sum(st.v * st.v, axis=1))))
+    vmax = float(np.sqrt(np.max(np.sum(st.v * st.v, axis=0))))
     vlim = 0.25 * model.points.dx / model.dt
     if vmax > vlim:
         raise SimulationError(
@@ -127,7 +141,9 @@ def _guard(model: Model, st: _State, step: int, t: float, energy: dict) -> None:
 
 
 def _snapshot(model: Model, st: _State, t: float) -> Snapshot:
-    return Snapshot(time=t, position=model.points.x + st.u, displacement=st.u.copy(), damage=damage(model, st))
+    mat = model.points.material
+    return Snapshot(time=t, position=np.ascontiguousarray(_positions(model, st)[:, mat].T),
+                    displacement=np.ascontiguousarray(st.u[:, mat].T), damage=damage(model, st)[mat])
 
 
 def simulate(scene: Scene, progress: Optional[ProgressFn] = None,
@@ -147,7 +163,6 @@ def simulate(scene: Scene, progress: Optional[ProgressFn] = None,
     radius = 0.5 * proj.diameter
     rows = {k: [] for k in HISTORY_FIELDS}
     snapshots: list[Snapshot] = []
-    args = _kernel_args(model, st)
     b = model.bonds
     setup_s = time.perf_counter() - t_setup
 
@@ -171,10 +186,11 @@ def simulate(scene: Scene, progress: Optional[ProgressFn] = None,
         n = min(chunk, n_total - step)
         cand = _candidates(model, st, n * dt)
         impulse_before = st.proj[2]
-        n_contact = K.run_steps(n, dt, model.points.x, st.u, st.v, st.a, model.points.fixed, cand,
-                                b.start, b.nbr, b.koff, b.mirror, b.offsets.xi, b.offsets.length, st.w, st.sp,
-                                c.law, c.yield_stretch, c.break_stretch, scene.material.density,
-                                model.points.volume, st.e_plastic, st.e_broken, st.proj, model.model_mass,
+        p = model.points
+        n_contact = K.run_steps(n, dt, p.x, st.u, st.v, st.a, p.movable, cand, p.ghost_dst, p.ghost_src,
+                                p.ghost_flip, *_stencil_args(model), st.w, st.sp,
+                                model.kernel_yield_stretch, c.break_stretch, scene.material.density, p.volume,
+                                st.e_plastic, st.e_broken, st.proj, model.model_mass,
                                 model.nose_code, radius, model.tan_half_angle, proj.edge_radius,
                                 st.c_index, st.c_impulse)
         step += n
@@ -209,12 +225,15 @@ def simulate(scene: Scene, progress: Optional[ProgressFn] = None,
             outcome = "rebounded" if speed < -0.01 * proj.impact_velocity else "embedded"
     if not snapshots or snapshots[-1].time < t_end:
         snapshots.append(_snapshot(model, st, t_end))
+    mat = model.points.material
     hist = History({k: np.asarray(v, dtype=np.float64) for k, v in rows.items()})
     return Result(
         scene=scene, symmetry=model.symmetry, outcome=outcome, decided=decided,
         residual_velocity=float(speed) if outcome == "perforated" else 0.0,
-        history=hist, snapshots=snapshots, fixed=model.points.fixed.copy(), reference=model.points.x.copy(),
-        n_points=len(model.points.x), n_bonds=b.count, n_steps=step, dt=dt, dt_stable=model.dt_stable,
+        history=hist, snapshots=snapshots, fixed=(model.points.kind[mat] == CLAMP).astype(np.uint8),
+        reference=np.ascontiguousarray(model.points.x[:, mat].T),
+        n_points=len(mat), n_bonds=int(np.count_nonzero(b.stencil_weight)), n_steps=step, dt=dt,
+        dt_stable=model.dt_stable,
         simulated_time=t_end, wall_time_s=wall, setup_time_s=setup_s,
         energy_balance_error=float(energy["balance_error"]),
         mechanical_balance_error=float(energy["mechanical_error"]),

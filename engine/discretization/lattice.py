@@ -1,9 +1,13 @@
-"""Regular cubic lattice of material points and their bond families (CSR, full list).
+"""Regular cubic lattice of material points and their bond families.
 
-Every directed bond i -> j stores the neighbour j, the lattice offset k (so the reference bond
-vector xi is a table lookup, never stored per bond) and a mirror code: in a quarter model a
-neighbour across the x = 0 or y = 0 plane is the mirror image of a real point, and its displacement
-is that point's with the x (bit 0) or y (bit 1) component negated.
+The lattice is stored dense, x fastest, with a halo of ceil(m) nodes around the material in x
+and y, so that the neighbour of node i across lattice offset k is always node i + lin_off[k]:
+bonds are indexed by offset (a stencil), the kernel's inner loop runs along contiguous x rows and
+vectorises. Node kinds: material (free or clamped), void (no material: weight 0 bonds) and, in a
+quarter model, mirror ghosts across x = 0 / y = 0 whose displacement is copied from their partner
+before each force evaluation (so mirror symmetry needs no special case in the kernels).
+
+Bond weights are built once through a CSR list (also kept as the reference kernel's input).
 """
 from __future__ import annotations
 
@@ -13,38 +17,64 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-MIRROR_X, MIRROR_Y = 1, 2
+FREE, CLAMP, VOID, GHOST = 0, 1, 2, 3
 
 
 @dataclass(frozen=True)
 class Offsets:
     """Stencil of lattice offsets inside the horizon."""
-    ijk: np.ndarray   # (K, 3) int, lattice offsets
-    xi: np.ndarray    # (K, 3) float64, reference bond vectors, m
-    length: np.ndarray  # (K,) |xi|, m
+    ijk: np.ndarray           # (K, 3) int lattice offsets
+    xi: np.ndarray            # (3, K) reference bond vectors, m
+    length: np.ndarray        # (K,) |xi|, m
     volume_factor: np.ndarray  # (K,) partial-volume fraction of the neighbour, -
 
 
 @dataclass(frozen=True)
 class Points:
-    x: np.ndarray        # (n, 3) reference positions, m
-    fixed: np.ndarray    # (n,) uint8, 1 = held by the clamp
-    grid: np.ndarray     # (n, 3) int lattice indices
-    volume: float        # dx^3, m^3 (uniform lattice)
+    """Dense lattice nodes (material, void and ghost), x fastest: i = (iz * ny + iy) * nx + ix."""
+    x: np.ndarray        # (3, n) reference positions, m
+    kind: np.ndarray     # (n,) uint8 FREE, CLAMP, VOID, GHOST
+    shape: tuple         # (nz, ny, nx)
+    origin: tuple        # lattice index of node 0 (ix, iy, iz)
     dx: float
-    mirror_x: bool       # quarter model: x = 0 is a mirror plane
-    mirror_y: bool
+    volume: float        # dx^3, m^3
+    ghost_dst: np.ndarray   # (g,) ghost nodes
+    ghost_src: np.ndarray   # (g,) their material partners
+    ghost_flip: np.ndarray  # (g, 2) int8 sign applied to u_x, u_y of the partner
+
+    @property
+    def material(self) -> np.ndarray:
+        return np.flatnonzero(self.kind <= CLAMP)
+
+    @property
+    def movable(self) -> np.ndarray:
+        """(n,) uint8: 1 for nodes the integrator moves."""
+        return (self.kind == FREE).astype(np.uint8)
+
+    def lin(self, di: int, dj: int, dk: int) -> int:
+        nz, ny, nx = self.shape
+        return (dk * ny + dj) * nx + di
 
 
 @dataclass(frozen=True)
 class Bonds:
-    start: np.ndarray    # (n+1,) int64 CSR row pointers (fixed points have empty rows)
-    nbr: np.ndarray      # (nb,) int32 neighbour index
-    koff: np.ndarray     # (nb,) int16 offset index into Offsets
-    mirror: np.ndarray   # (nb,) uint8 mirror code of the neighbour
-    weight: np.ndarray   # (nb,) float64 c * V_j * volume factor * surface correction, N/m^4
-    n_initial: np.ndarray  # (n,) int32 bonds per point at the start (for damage)
+    """Bond families of the material nodes, as CSR (reference) and as a stencil (fast kernel)."""
+    start: np.ndarray      # (n+1,) CSR row pointers over all nodes (non-material rows empty)
+    nbr: np.ndarray        # (nb,) int64 neighbour node
+    koff: np.ndarray       # (nb,) int16 offset index
+    weight: np.ndarray     # (nb,) c * V_j * volume factor * surface correction, N/m^4
+    n_initial: np.ndarray  # (n,) int32 bonds per node at the start (for damage)
     offsets: Offsets
+    # stencil layout: rows of contiguous material nodes along x
+    row_node: np.ndarray   # (R,) first node of the row
+    row_slot: np.ndarray   # (R,) first column of the row in `stencil_weight`
+    row_len: np.ndarray    # (R,)
+    row_layer: np.ndarray  # (R,) iz of the row
+    layer_k: np.ndarray    # offsets valid in each layer, concatenated
+    layer_start: np.ndarray  # (nz+1,) pointers into layer_k
+    lin_off: np.ndarray    # (K,) int64 linear node offset of each lattice offset
+    stencil_weight: np.ndarray  # (K, n_slots) weight per (offset, material node); 0 = no bond
+    slot_node: np.ndarray  # (n_slots,) node of each slot
 
     @property
     def count(self) -> int:
@@ -53,11 +83,10 @@ class Bonds:
 
 def make_offsets(dx: float, m: float, volume_correction: bool) -> Offsets:
     r = int(math.ceil(m))
-    ijk = [(a, b, c) for a in range(-r, r + 1) for b in range(-r, r + 1) for c in range(-r, r + 1)
-           if 0 < a * a + b * b + c * c <= m * m + 1e-9]
-    ijk = np.array(ijk, dtype=np.int64)
-    xi = ijk.astype(np.float64) * dx
-    length = np.sqrt((xi**2).sum(axis=1))
+    ijk = np.array([(a, b, c) for c in range(-r, r + 1) for b in range(-r, r + 1) for a in range(-r, r + 1)
+                    if 0 < a * a + b * b + c * c <= m * m + 1e-9], dtype=np.int64)
+    xi = np.ascontiguousarray(ijk.T.astype(np.float64) * dx)
+    length = np.sqrt((xi**2).sum(axis=0))
     delta = m * dx
     if volume_correction:
         # linear partial volume: 1 inside delta - dx/2, (delta + dx/2 - |xi|)/dx beyond (Madenci & Oterkus 2014)
@@ -67,129 +96,128 @@ def make_offsets(dx: float, m: float, volume_correction: bool) -> Offsets:
     return Offsets(ijk, xi, length, vf)
 
 
+def _dense(material_xy: np.ndarray, free_xy: np.ndarray, lo_x: int, lo_y: int, nz: int, dx: float,
+           halo: int, quarter: bool) -> Points:
+    """Dense node set from in-plane material/free masks (indexed [ix - lo_x, iy - lo_y])."""
+    mx, my = material_xy.shape
+    nx, ny = mx + 2 * halo, my + 2 * halo
+    ox, oy = lo_x - halo, lo_y - halo  # lattice index of node column 0
+    kind_xy = np.full((ny, nx), VOID, np.uint8)
+    sub = np.where(material_xy.T, np.where(free_xy.T, FREE, CLAMP), VOID).astype(np.uint8)
+    kind_xy[halo:halo + my, halo:halo + mx] = sub
+    gd, gs, gf = [], [], []
+    if quarter:  # mirror ghosts across x = 0 and y = 0: lattice index -i-1 mirrors i
+        for jy in range(ny):
+            for jx in range(nx):
+                ix, iy = jx + ox, jy + oy
+                if ix >= 0 and iy >= 0:
+                    continue
+                px, py = (-ix - 1 if ix < 0 else ix), (-iy - 1 if iy < 0 else iy)
+                sx, sy = px - ox, py - oy
+                if 0 <= sx < nx and 0 <= sy < ny and kind_xy[sy, sx] <= CLAMP:
+                    kind_xy[jy, jx] = GHOST
+                    gd.append((jy, jx))
+                    gs.append((sy, sx))
+                    gf.append((-1 if ix < 0 else 1, -1 if iy < 0 else 1))
+    kind = np.repeat(kind_xy[None, :, :], nz, axis=0).ravel()
+    iz, iy, ix = np.meshgrid(np.arange(nz), np.arange(ny) + oy, np.arange(nx) + ox, indexing="ij")
+    x = np.stack([(ix.ravel() + 0.5) * dx, (iy.ravel() + 0.5) * dx, (iz.ravel() + 0.5) * dx])
+    plane = nx * ny
+    if gd:
+        gd2, gs2 = np.array(gd), np.array(gs)
+        d1 = gd2[:, 0] * nx + gd2[:, 1]
+        s1 = gs2[:, 0] * nx + gs2[:, 1]
+        ghost_dst = (np.arange(nz)[:, None] * plane + d1[None, :]).ravel()
+        ghost_src = (np.arange(nz)[:, None] * plane + s1[None, :]).ravel()
+        ghost_flip = np.tile(np.array(gf, np.int8), (nz, 1))
+    else:
+        ghost_dst = ghost_src = np.zeros(0, np.int64)
+        ghost_flip = np.zeros((0, 2), np.int8)
+    return Points(x=np.ascontiguousarray(x), kind=kind, shape=(nz, ny, nx), origin=(ox, oy, 0), dx=dx,
+                  volume=dx**3, ghost_dst=ghost_dst.astype(np.int64), ghost_src=ghost_src.astype(np.int64),
+                  ghost_flip=ghost_flip)
+
+
 def plate_points(span_shape: str, span: float, thickness: float, dx: float, delta: float,
                  quarter: bool) -> Points:
-    """Points at cell centres (i + 1/2) dx of the sheet z in [0, thickness]; the free span is centred
-    on the axis and a ring of width delta outside it is fixed (the clamp)."""
+    """The sheet z in [0, thickness] at cell centres (i + 1/2) dx; the free span is centred on the
+    axis and a ring of width delta outside it is clamped."""
     half = 0.5 * span
     n_half = int(math.ceil((half + delta) / dx))
     nz = max(1, round(thickness / dx))
     lo = 0 if quarter else -n_half
-    ii = np.arange(lo, n_half)
-    c = (ii + 0.5) * dx
-    gx, gy, gz = np.meshgrid(ii, ii, np.arange(nz), indexing="ij")  # z fastest in memory
+    c = (np.arange(lo, n_half) + 0.5) * dx
     X, Y = np.meshgrid(c, c, indexing="ij")
-    if span_shape == "disc":
-        rho = np.sqrt(X**2 + Y**2)
-        inside, free = rho <= half + delta + 1e-12, rho <= half + 1e-12
-    else:
-        rho = np.maximum(np.abs(X), np.abs(Y))
-        inside, free = rho <= half + delta + 1e-12, rho <= half + 1e-12
-    sel = np.repeat(inside[:, :, None], nz, axis=2)
-    grid = np.stack([gx[sel], gy[sel], gz[sel]], axis=1)
-    x = (grid + 0.5) * dx
-    fixed = (~np.repeat(free[:, :, None], nz, axis=2))[sel].astype(np.uint8)
-    return Points(x=x, fixed=fixed, grid=grid, volume=dx**3, dx=dx, mirror_x=quarter, mirror_y=quarter)
+    rho = np.sqrt(X**2 + Y**2) if span_shape == "disc" else np.maximum(np.abs(X), np.abs(Y))
+    material, free = rho <= half + delta + 1e-12, rho <= half + 1e-12
+    return _dense(material, free, lo, lo, nz, dx, int(math.ceil(delta / dx)), quarter)
 
 
-def block_points(nx: int, ny: int, nz: int, dx: float) -> Points:
-    """A free rectangular block of nx*ny*nz points (for verification tests)."""
-    gx, gy, gz = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
-    grid = np.stack([gx.ravel(), gy.ravel(), gz.ravel()], axis=1)
-    return Points(x=(grid + 0.5) * dx, fixed=np.zeros(len(grid), np.uint8), grid=grid,
-                  volume=dx**3, dx=dx, mirror_x=False, mirror_y=False)
+def block_points(nx: int, ny: int, nz: int, dx: float, halo: int = 4) -> Points:
+    """A free rectangular block of nx*ny*nz material points (for verification tests)."""
+    ones = np.ones((nx, ny), bool)
+    return _dense(ones, ones, 0, 0, nz, dx, halo, False)
 
 
 @njit(cache=True)
-def _lookup(index, lo, ix, iy, iz, mx, my):
-    """Index of the point at lattice (ix, iy, iz) and the mirror code, or (-1, 0)."""
-    code = 0
-    if mx and ix < 0:
-        ix = -ix - 1
-        code |= 1
-    if my and iy < 0:
-        iy = -iy - 1
-        code |= 2
-    ix -= lo[0]
-    iy -= lo[1]
-    iz -= lo[2]
-    if ix < 0 or iy < 0 or iz < 0 or ix >= index.shape[0] or iy >= index.shape[1] or iz >= index.shape[2]:
-        return -1, 0
-    return index[ix, iy, iz], code
+def _count(kind, shape, ijk, counts):
+    nz, ny, nx = shape
+    for iz in range(nz):
+        for iy in range(ny):
+            for ix in range(nx):
+                i = (iz * ny + iy) * nx + ix
+                if kind[i] > 1:
+                    continue
+                c = 0
+                for k in range(ijk.shape[0]):
+                    jx, jy, jz = ix + ijk[k, 0], iy + ijk[k, 1], iz + ijk[k, 2]
+                    if 0 <= jx < nx and 0 <= jy < ny and 0 <= jz < nz:
+                        if kind[(jz * ny + jy) * nx + jx] != 2:
+                            c += 1
+                counts[i] = c
 
 
 @njit(cache=True)
-def _count(grid, rows, index, lo, ijk, mx, my, counts):
-    for r in range(rows.shape[0]):
-        i = rows[r]
-        c = 0
-        for k in range(ijk.shape[0]):
-            j, _ = _lookup(index, lo, grid[i, 0] + ijk[k, 0], grid[i, 1] + ijk[k, 1],
-                           grid[i, 2] + ijk[k, 2], mx, my)
-            if j >= 0:
-                c += 1
-        counts[i] = c
-
-
-@njit(cache=True)
-def _fill(grid, rows, index, lo, ijk, mx, my, start, nbr, koff, mirror):
-    for r in range(rows.shape[0]):
-        i = rows[r]
-        b = start[i]
-        for k in range(ijk.shape[0]):
-            j, code = _lookup(index, lo, grid[i, 0] + ijk[k, 0], grid[i, 1] + ijk[k, 1],
-                              grid[i, 2] + ijk[k, 2], mx, my)
-            if j >= 0:
-                nbr[b] = j
-                koff[b] = k
-                mirror[b] = code
-                b += 1
-
-
-def _csr(points: Points, offs: Offsets, rows: np.ndarray):
-    grid = points.grid.astype(np.int64)
-    lo = grid.min(axis=0) if len(grid) else np.zeros(3, np.int64)
-    if points.mirror_x:
-        lo[0] = 0
-    if points.mirror_y:
-        lo[1] = 0
-    shape = grid.max(axis=0) - lo + 1
-    index = -np.ones(tuple(int(s) for s in shape), dtype=np.int64)
-    index[grid[:, 0] - lo[0], grid[:, 1] - lo[1], grid[:, 2] - lo[2]] = np.arange(len(grid))
-    n = len(grid)
-    counts = np.zeros(n, np.int64)
-    _count(grid, rows, index, lo, offs.ijk, points.mirror_x, points.mirror_y, counts)
-    start = np.zeros(n + 1, np.int64)
-    np.cumsum(counts, out=start[1:])
-    nb = int(start[-1])
-    nbr = np.empty(nb, np.int32)
-    koff = np.empty(nb, np.int16)
-    mirror = np.empty(nb, np.uint8)
-    _fill(grid, rows, index, lo, offs.ijk, points.mirror_x, points.mirror_y, start, nbr, koff, mirror)
-    return start, nbr, koff, mirror, counts.astype(np.int32)
+def _fill(kind, shape, ijk, start, nbr, koff):
+    nz, ny, nx = shape
+    for iz in range(nz):
+        for iy in range(ny):
+            for ix in range(nx):
+                i = (iz * ny + iy) * nx + ix
+                if kind[i] > 1:
+                    continue
+                b = start[i]
+                for k in range(ijk.shape[0]):
+                    jx, jy, jz = ix + ijk[k, 0], iy + ijk[k, 1], iz + ijk[k, 2]
+                    if 0 <= jx < nx and 0 <= jy < ny and 0 <= jz < nz:
+                        j = (jz * ny + jy) * nx + jx
+                        if kind[j] != 2:
+                            nbr[b] = j
+                            koff[b] = k
+                            b += 1
 
 
 @njit(parallel=True, cache=True)
 def _directional_energy(start, koff, w0, xi, length, out):
-    """Strain energy density per point under unit uniaxial strain along x, y, z (small strain):
+    """Strain energy density per node under unit uniaxial strain along x, y, z (small strain):
     bond stretch s = n_d^2, W_i = sum_j 1/4 c s^2 |xi| V_j fac (Madenci & Oterkus 2014, §4.2)."""
     for i in prange(start.shape[0] - 1):
-        ex = 0.0
-        ey = 0.0
-        ez = 0.0
+        e0 = 0.0
+        e1 = 0.0
+        e2 = 0.0
         for b in range(start[i], start[i + 1]):
             k = koff[b]
             L = length[k]
-            nx2 = (xi[k, 0] / L) ** 2
-            ny2 = (xi[k, 1] / L) ** 2
-            nz2 = (xi[k, 2] / L) ** 2
+            n0 = (xi[0, k] / L) ** 2
+            n1 = (xi[1, k] / L) ** 2
+            n2 = (xi[2, k] / L) ** 2
             q = 0.25 * w0[b] * L
-            ex += q * nx2 * nx2
-            ey += q * ny2 * ny2
-            ez += q * nz2 * nz2
-        out[i, 0] = ex
-        out[i, 1] = ey
-        out[i, 2] = ez
+            e0 += q * n0 * n0
+            e1 += q * n1 * n1
+            e2 += q * n2 * n2
+        out[i, 0] = e0
+        out[i, 1] = e1
+        out[i, 2] = e2
 
 
 @njit(parallel=True, cache=True)
@@ -202,35 +230,80 @@ def _corrected_weights(start, nbr, koff, xi, length, w0, g, weight):
             s = 0.0
             for d in range(3):
                 gd = 0.5 * (g[i, d] + g[j, d])
-                s += (xi[k, d] / L / gd) ** 2
+                s += (xi[d, k] / L / gd) ** 2
             # directional surface correction G = [sum_d (n_d / G_d)^2]^(-1/2) (Madenci & Oterkus 2014)
             weight[b] = w0[b] / math.sqrt(s)
 
 
+def _stencil(points: Points, offs: Offsets, start, koff, weight):
+    nz, ny, nx = points.shape
+    mat = (points.kind <= CLAMP).reshape(nz, ny, nx)
+    rows = []
+    for iz in range(nz):
+        for iy in range(ny):
+            cols = np.flatnonzero(mat[iz, iy])
+            if len(cols) == 0:
+                continue
+            # split into contiguous runs (a disc row is one run, a general mask may be several)
+            breaks = np.flatnonzero(np.diff(cols) > 1)
+            for seg in np.split(cols, breaks + 1):
+                rows.append(((iz * ny + iy) * nx + seg[0], len(seg), iz))
+    row_node = np.array([r[0] for r in rows], np.int64)
+    row_len = np.array([r[1] for r in rows], np.int64)
+    row_layer = np.array([r[2] for r in rows], np.int64)
+    row_slot = np.zeros(len(rows), np.int64)
+    np.cumsum(row_len[:-1], out=row_slot[1:])
+    n_slots = int(row_len.sum())
+    slot_node = np.concatenate([np.arange(a, a + n) for a, n in zip(row_node, row_len)]) if rows else \
+        np.zeros(0, np.int64)
+    K = len(offs.length)
+    sw = np.zeros((K, n_slots))
+    node_slot = -np.ones(len(points.kind), np.int64)
+    node_slot[slot_node] = np.arange(n_slots)
+    counts = np.diff(start)
+    owner = np.repeat(np.arange(len(points.kind)), counts)
+    sw[koff.astype(np.int64), node_slot[owner]] = weight
+    dz = offs.ijk[:, 2]
+    layer_k, layer_start = [], [0]
+    for iz in range(nz):
+        valid = np.flatnonzero((iz + dz >= 0) & (iz + dz < nz))
+        layer_k.extend(valid.tolist())
+        layer_start.append(len(layer_k))
+    lin_off = np.array([points.lin(int(a), int(b), int(c)) for a, b, c in offs.ijk], np.int64)
+    return dict(row_node=row_node, row_slot=row_slot, row_len=row_len, row_layer=row_layer,
+                layer_k=np.array(layer_k, np.int64), layer_start=np.array(layer_start, np.int64),
+                lin_off=lin_off, stencil_weight=sw, slot_node=slot_node)
+
+
 def build_bonds(points: Points, offs: Offsets, micromodulus: float, youngs_modulus: float,
                 surface_correction: bool) -> Bonds:
-    """Bond families of all free points. Bond weights are calibrated so that every point (with the
-    surface correction) or a fully surrounded point (without) carries the continuum strain energy
-    of uniaxial strain, W = 1/2 C11 eps^2 with C11 = 6E/5 at nu = 1/4."""
-    n = len(points.x)
-    all_rows = np.arange(n, dtype=np.int64)
-    start, nbr, koff, mirror, counts = _csr(points, offs, all_rows)
+    """Bond families of all material nodes. Bond weights are calibrated so that every node (with
+    the surface correction) or a fully surrounded node (without) carries the continuum strain
+    energy of uniaxial strain, W = 1/2 C11 eps^2 with C11 = 6E/5 at nu = 1/4."""
+    n = len(points.kind)
+    ijk = offs.ijk
+    counts = np.zeros(n, np.int64)
+    _count(points.kind, points.shape, ijk, counts)
+    start = np.zeros(n + 1, np.int64)
+    np.cumsum(counts, out=start[1:])
+    nbr = np.empty(int(start[-1]), np.int64)
+    koff = np.empty(int(start[-1]), np.int16)
+    _fill(points.kind, points.shape, ijk, start, nbr, koff)
     w0 = micromodulus * points.volume * offs.volume_factor[koff]
     target = 0.6 * youngs_modulus  # 1/2 C11 per unit strain^2, C11 = 6E/5 (nu = 1/4)
     if surface_correction:
-        dens = np.empty((n, 3))
+        dens = np.zeros((n, 3))
         _directional_energy(start, koff, w0, offs.xi, offs.length, dens)
-        g = target / np.maximum(dens, 1e-300)
+        g = np.ones((n, 3))
+        mat = points.kind <= CLAMP
+        g[mat] = target / np.maximum(dens[mat], 1e-300)
+        g[points.ghost_dst] = g[points.ghost_src]  # a ghost is its partner's mirror image
     else:
-        n2 = (offs.xi / offs.length[:, None]) ** 2
-        bulk = 0.25 * micromodulus * points.volume * np.sum(offs.volume_factor * offs.length * n2[:, 0] ** 2)
+        n4 = (offs.xi[0] / offs.length) ** 4
+        bulk = 0.25 * micromodulus * points.volume * np.sum(offs.volume_factor * offs.length * n4)
         g = np.full((n, 3), target / bulk)
-    weight_all = np.empty_like(w0)
-    _corrected_weights(start, nbr, koff, offs.xi, offs.length, w0, g, weight_all)
-    # keep only the rows of free points: fixed points never move, so their own forces are unused
-    keep = np.repeat(points.fixed == 0, counts)
-    counts_free = np.where(points.fixed == 0, counts, 0)
-    start_free = np.zeros(n + 1, np.int64)
-    np.cumsum(counts_free, out=start_free[1:])
-    return Bonds(start=start_free, nbr=nbr[keep], koff=koff[keep], mirror=mirror[keep],
-                 weight=weight_all[keep], n_initial=counts_free.astype(np.int32), offsets=offs)
+    weight = np.empty_like(w0)
+    _corrected_weights(start, nbr, koff, offs.xi, offs.length, w0, g, weight)
+    st = _stencil(points, offs, start, koff, weight)
+    return Bonds(start=start, nbr=nbr, koff=koff, weight=weight, n_initial=counts.astype(np.int32),
+                 offsets=offs, **st)

@@ -1,31 +1,25 @@
 """Bond laws as scalar Numba functions, one per law (as LAMMPS keeps one pair style per law).
 
 Each returns (elastic stretch carrying force, new plastic stretch, broken flag) for a bond of total
-stretch s and plastic stretch sp. Force density on the bond is c * elastic stretch.
+stretch s and plastic stretch sp; the force density on the bond is c * elastic stretch. Written
+with selects, not branches, so that the stencil kernel's inner loop vectorises.
 """
 from __future__ import annotations
 
 from numba import njit
 
+NEVER_YIELDS = 1e300  # yield stretch that makes the ductile law purely elastic
+
 
 @njit(inline="always", cache=True)
 def ductile(s: float, sp: float, s_y: float, s_u: float):
-    """Elastic-perfectly-plastic bond (the paper's modified bond): elastic up to |s - sp| = s_y,
+    """Elastic-perfectly-plastic bond (the paper's modified bond): elastic while |s - sp| <= s_y,
     force held at c*s_y while the plastic stretch sp follows, broken once total stretch s >= s_u.
     Unloading is elastic from the permanent set sp. Yields in compression too (a known limit)."""
-    if s >= s_u:
-        se = s - sp
-        if se > s_y:
-            se = s_y
-        return se, sp, True
     se = s - sp
-    if se > s_y:
-        sp = s - s_y
-        se = s_y
-    elif se < -s_y:
-        sp = s + s_y
-        se = -s_y
-    return se, sp, False
+    sp_new = s - s_y if se > s_y else (s + s_y if se < -s_y else sp)
+    se = s - sp_new
+    return se, sp_new, s >= s_u
 
 
 @njit(inline="always", cache=True)

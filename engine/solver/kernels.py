@@ -1,12 +1,13 @@
 """Time-loop kernels: plain Numba functions over arrays, no allocation inside the loop.
 
-State layout (n points, nb directed bonds):
-  u, v, a : (n, 3) displacement m, velocity m/s, acceleration m/s^2
-  sp, w   : (nb,) plastic stretch, current bond weight (0 once broken), see lattice.Bonds
-  e_plastic, e_broken : (n,) energy dissipated in plastic flow / lost with broken bonds, J
+State layout (n dense lattice nodes, K stencil offsets, S material slots; see lattice.py):
+  u, v, a : (3, n) displacement m, velocity m/s, acceleration m/s^2 (structure of arrays)
+  w, sp   : (K, S) bond weight (0 = no bond or broken) and plastic stretch, per (offset, node)
+  e_plastic, e_broken : (rows,) energy dissipated in plastic flow / lost with broken bonds, J
   proj    : (4,) projectile tip height z m, axial velocity m/s, accumulated axial contact impulse
             on the projectile N s, contact dissipation J
-Energies are per model (a quarter model books a quarter of the plate).
+Every bond i -> j has its twin j -> i with the same stretch, so each books half of the pair's
+energy. Energies are per model (a quarter model books a quarter of the plate).
 """
 from __future__ import annotations
 
@@ -15,117 +16,162 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..physics.bond_law import brittle, ductile
-from ..physics.constants import DUCTILE
+from ..physics.bond_law import ductile
 from ..physics.nose import nearest_surface
 
 _OPTS = dict(cache=True, error_model="numpy")
+# Reassociation lets LLVM vectorise the energy sums of the stencil loop; results stay
+# deterministic for a given build and thread count (the summation order is fixed).
+_VEC = dict(_OPTS, fastmath={"reassoc", "nsz"})
 
 
 @njit(inline="always", **_OPTS)
-def _bond_vector(b, i, u, nbr, koff, mirror, xi):
-    j = nbr[b]
-    k = koff[b]
-    ujx = u[j, 0]
-    ujy = u[j, 1]
-    if mirror[b] & 1:
-        ujx = -ujx
-    if mirror[b] & 2:
-        ujy = -ujy
-    rx = xi[k, 0] + ujx - u[i, 0]
-    ry = xi[k, 1] + ujy - u[i, 1]
-    rz = xi[k, 2] + u[j, 2] - u[i, 2]
-    return j, k, rx, ry, rz
+def _stretch(xk, yk, zk, L, ex, ey, ez):
+    """Bond length and stretch without cancellation: |xi+eta|^2 - |xi|^2 = 2 xi.eta + eta.eta."""
+    num = 2.0 * (xk * ex + yk * ey + zk * ez) + (ex * ex + ey * ey + ez * ez)
+    d = math.sqrt(L * L + num)
+    return d, num / (L * (d + L))
 
 
-@njit(parallel=True, **_OPTS)
-def forces(start, nbr, koff, mirror, xi, length, fixed, w, sp, u, law, s_y, s_break, inv_rho, vol,
-           a, e_plastic, e_broken):
-    """Bond forces, bond-law update and breaking; a_i = sum_j w_ij s_e (y_j - y_i)/|y_j - y_i| / rho
-    (pairwise force f = c s e, Silling & Askari 2005). Each point books its share of the energy of
-    its bonds: half for a bond to a free point, all of it for a bond to a fixed point."""
-    for i in prange(start.shape[0] - 1):
-        ax = 0.0
-        ay = 0.0
-        az = 0.0
+@njit(**_OPTS)
+def fill_ghosts(u, dst, src, flip):
+    """Mirror ghosts take their partner's displacement with u_x / u_y negated across the plane."""
+    for g in range(dst.shape[0]):
+        u[0, dst[g]] = flip[g, 0] * u[0, src[g]]
+        u[1, dst[g]] = flip[g, 1] * u[1, src[g]]
+        u[2, dst[g]] = u[2, src[g]]
+
+
+@njit(parallel=True, **_VEC)
+def forces(row_node, row_slot, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
+           w, sp, u, s_y, s_break, inv_rho, vol, a, e_plastic, e_broken):
+    """Bond forces, bond-law update and breaking over the stencil, a row of nodes at a time:
+    a_i = sum_j w_ij s_e (y_j - y_i)/|y_j - y_i| / rho (pairwise force f = c s e, Silling & Askari
+    2005). e_plastic, e_broken: (rows,) float64 energy booked per row.
+
+    Generic in the bond precision T = w.dtype (float64, or float32 with u kept in float64 and
+    eta = u_j - u_i formed in float64 first); xi, length and a must be of type T. The inner loop
+    runs over zero-based slices of one row for one offset with no branch, so that Numba drops the
+    negative-index checks and LLVM vectorises it; it has one division and one square root."""
+    T = w.dtype.type
+    sy = T(s_y)
+    sb = T(s_break)
+    irho = T(inv_rho)
+    zero = T(0.0)
+    tiny = T(1e-30)
+    for r in prange(row_node.shape[0]):
+        i0 = row_node[r]
+        c0 = row_slot[r]
+        n = row_len[r]
+        lay = row_layer[r]
+        ax = a[0, i0:i0 + n]
+        ay = a[1, i0:i0 + n]
+        az = a[2, i0:i0 + n]
+        ax[:] = zero
+        ay[:] = zero
+        az[:] = zero
+        uxi = u[0, i0:i0 + n]
+        uyi = u[1, i0:i0 + n]
+        uzi = u[2, i0:i0 + n]
         ep = 0.0
         eb = 0.0
-        for b in range(start[i], start[i + 1]):
-            wb = w[b]
-            if wb == 0.0:
-                continue
-            j, k, rx, ry, rz = _bond_vector(b, i, u, nbr, koff, mirror, xi)
-            d = math.sqrt(rx * rx + ry * ry + rz * rz)
+        for q in range(layer_start[lay], layer_start[lay + 1]):
+            k = layer_k[q]
+            j0 = i0 + lin_off[k]
+            uxj = u[0, j0:j0 + n]
+            uyj = u[1, j0:j0 + n]
+            uzj = u[2, j0:j0 + n]
+            wk = w[k, c0:c0 + n]
+            spk = sp[k, c0:c0 + n]
+            xk = xi[0, k]
+            yk = xi[1, k]
+            zk = xi[2, k]
             L = length[k]
-            s = (d - L) / L
-            spb = sp[b]
-            if law == DUCTILE:
-                se, spn, broken = ductile(s, spb, s_y, s_break)
-            else:
-                se, spn, broken = brittle(s, spb, s_break, 0.0)
-            if broken:
-                share = 1.0 if fixed[j] else 0.5
-                eb += share * 0.5 * wb * se * se * L  # stored energy 1/2 c s_e^2 |xi| V_i V_j
-                w[b] = 0.0
-                continue
-            if spn != spb:
-                share = 1.0 if fixed[j] else 0.5
-                ep += share * wb * s_y * abs(spn - spb) * L  # plastic work c s_y |d sp| |xi| V_i V_j
-                sp[b] = spn
-            f = wb * se / d
-            ax += f * rx
-            ay += f * ry
-            az += f * rz
-        a[i, 0] = ax * inv_rho
-        a[i, 1] = ay * inv_rho
-        a[i, 2] = az * inv_rho
-        e_plastic[i] += ep * vol
-        e_broken[i] += eb * vol
+            L2 = L * L
+            iL = T(1.0) / L
+            epk = zero
+            ebk = zero
+            for t in range(n):
+                ex = T(uxj[t] - uxi[t])
+                ey = T(uyj[t] - uyi[t])
+                ez = T(uzj[t] - uzi[t])
+                rx = xk + ex
+                ry = yk + ey
+                rz = zk + ez
+                # |xi+eta|^2 - |xi|^2 = (2 xi + eta).eta: the stretch without cancellation
+                num = (xk + rx) * ex + (yk + ry) * ey + (zk + rz) * ez
+                d = math.sqrt(L2 + num)
+                dd = d if d > tiny else tiny
+                inv = T(1.0) / (dd * (dd + L))  # 1/d = inv (d + L), 1/(d + L) = inv d
+                s = num * inv * dd * iL
+                wb = wk[t]
+                spb = spk[t]
+                se, spn, broken = ductile(s, spb, sy, sb)
+                wn = zero if broken else wb  # a weight of 0 (no bond, broken) adds nothing
+                ebk += (wb - wn) * se * se
+                epk += wn * abs(spn - spb)
+                if broken:
+                    wk[t] = zero
+                if spn != spb:
+                    spk[t] = spn
+                f = wn * se * irho * inv * (dd + L)
+                ax[t] += f * rx
+                ay[t] += f * ry
+                az[t] += f * rz
+            ep += float(epk) * float(L)
+            eb += float(ebk) * float(L)
+        # half of the pair's plastic work c s_y |d sp| |xi| V_i V_j and stored energy 1/2 c s_e^2 |xi| V_i V_j
+        e_plastic[r] += 0.5 * s_y * ep * vol
+        e_broken[r] += 0.25 * eb * vol
 
 
-@njit(parallel=True, **_OPTS)
-def elastic_energy(start, nbr, koff, mirror, xi, length, fixed, w, sp, u, vol, out):
-    """Elastic energy held by each point's share of its intact bonds, J."""
-    for i in prange(start.shape[0] - 1):
+@njit(parallel=True, **_VEC)
+def elastic_energy(row_node, row_slot, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
+                   w, sp, u, vol, out):
+    """Elastic energy of each row's half of its intact bonds, J (out: (rows,))."""
+    for r in prange(row_node.shape[0]):
+        i0 = row_node[r]
+        c0 = row_slot[r]
+        n = row_len[r]
+        lay = row_layer[r]
         e = 0.0
-        for b in range(start[i], start[i + 1]):
-            wb = w[b]
-            if wb == 0.0:
-                continue
-            j, k, rx, ry, rz = _bond_vector(b, i, u, nbr, koff, mirror, xi)
+        for q in range(layer_start[lay], layer_start[lay + 1]):
+            k = layer_k[q]
+            j0 = i0 + lin_off[k]
             L = length[k]
-            se = (math.sqrt(rx * rx + ry * ry + rz * rz) - L) / L - sp[b]
-            e += (1.0 if fixed[j] else 0.5) * 0.5 * wb * se * se * L
-        out[i] = e * vol
+            for t in range(n):
+                _, s = _stretch(xi[0, k], xi[1, k], xi[2, k], L, u[0, j0 + t] - u[0, i0 + t],
+                                u[1, j0 + t] - u[1, i0 + t], u[2, j0 + t] - u[2, i0 + t])
+                se = s - sp[k, c0 + t]
+                e += w[k, c0 + t] * se * se * L
+        out[r] = 0.25 * e * vol
 
 
 @njit(parallel=True, **_OPTS)
-def intact_bonds(start, w, out):
-    for i in prange(start.shape[0] - 1):
-        c = 0
-        for b in range(start[i], start[i + 1]):
-            if w[b] != 0.0:
-                c += 1
-        out[i] = c
+def intact_bonds(slot_node, w, out):
+    for c in prange(slot_node.shape[0]):
+        m = 0
+        for k in range(w.shape[0]):
+            if w[k, c] != 0.0:
+                m += 1
+        out[slot_node[c]] = m
 
 
 @njit(parallel=True, **_OPTS)
-def kick_drift(fixed, u, v, a, dt):
-    for i in prange(u.shape[0]):
-        if fixed[i]:
-            continue
-        for d in range(3):
-            v[i, d] += 0.5 * dt * a[i, d]
-            u[i, d] += dt * v[i, d]
+def kick_drift(movable, u, v, a, dt):
+    for i in prange(u.shape[1]):
+        if movable[i]:
+            for d in range(3):
+                v[d, i] += 0.5 * dt * a[d, i]
+                u[d, i] += dt * v[d, i]
 
 
 @njit(parallel=True, **_OPTS)
-def kick(fixed, v, a, dt):
-    for i in prange(v.shape[0]):
-        if fixed[i]:
-            continue
-        for d in range(3):
-            v[i, d] += 0.5 * dt * a[i, d]
+def kick(movable, v, a, dt):
+    for i in prange(v.shape[1]):
+        if movable[i]:
+            for d in range(3):
+                v[d, i] += 0.5 * dt * a[d, i]
 
 
 @njit(**_OPTS)
@@ -150,12 +196,12 @@ def contact(x, u, v, a, candidates, mass_point, proj, model_mass, nose, radius, 
     r2max = radius * radius
     for c in range(candidates.shape[0]):
         i = candidates[c]
-        yz = x[i, 2] + u[i, 2]
+        yz = x[2, i] + u[2, i]
         h = yz - zt
         if h <= 0.0:
             continue
-        yx = x[i, 0] + u[i, 0]
-        yy = x[i, 1] + u[i, 1]
+        yx = x[0, i] + u[0, i]
+        yy = x[1, i] + u[1, i]
         if yx * yx + yy * yy >= r2max:
             continue
         inside, xs, ys, hs = nearest_surface(nose, radius, tan_half, edge, yx, yy, h)
@@ -165,17 +211,17 @@ def contact(x, u, v, a, candidates, mass_point, proj, model_mass, nose, radius, 
         dv1 = (ys - yy) / dt
         dv2 = (zt + hs - yz) / dt
         c_index[n_in] = i
-        c_impulse[n_in, 0] = mass_point * dv0
-        c_impulse[n_in, 1] = mass_point * dv1
-        c_impulse[n_in, 2] = mass_point * dv2
+        c_impulse[0, n_in] = mass_point * dv0
+        c_impulse[1, n_in] = mass_point * dv1
+        c_impulse[2, n_in] = mass_point * dv2
         n_in += 1
         p += mass_point * dv2
-        u[i, 0] = xs - x[i, 0]
-        u[i, 1] = ys - x[i, 1]
-        u[i, 2] = zt + hs - x[i, 2]
-        v[i, 0] += dv0
-        v[i, 1] += dv1
-        v[i, 2] += dv2
+        u[0, i] = xs - x[0, i]
+        u[1, i] = ys - x[1, i]
+        u[2, i] = zt + hs - x[2, i]
+        v[0, i] += dv0
+        v[1, i] += dv1
+        v[2, i] += dv2
     vp = proj[1]
     vp_new = vp - p / model_mass
     proj[1] = vp_new
@@ -184,17 +230,18 @@ def contact(x, u, v, a, candidates, mass_point, proj, model_mass, nose, radius, 
     for c in range(n_in):
         i = c_index[c]
         for k in range(3):
-            jk = c_impulse[c, k]
+            jk = c_impulse[k, c]
             # v^n = v_half - dt/2 a^n, with v_half the drift velocity before the impulse
-            vn = v[i, k] - jk / mass_point - 0.5 * dt * a[i, k]
+            vn = v[k, i] - jk / mass_point - 0.5 * dt * a[k, i]
             d -= jk * (vn + 0.5 * jk / mass_point)
     proj[3] += d
     return n_in
 
 
 @njit(**_OPTS)
-def run_steps(n_steps, dt, x, u, v, a, fixed, candidates, start, nbr, koff, mirror, xi, length, w, sp,
-              law, s_y, s_break, rho, vol, e_plastic, e_broken, proj, model_mass,
+def run_steps(n_steps, dt, x, u, v, a, movable, candidates, ghost_dst, ghost_src, ghost_flip,
+              row_node, row_slot, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, w, sp,
+              s_y, s_break, rho, vol, e_plastic, e_broken, proj, model_mass,
               nose, radius, tan_half, edge, c_index, c_impulse):
     """Velocity Verlet with relocation contact for n_steps; returns the points in contact at the
     last step."""
@@ -202,13 +249,14 @@ def run_steps(n_steps, dt, x, u, v, a, fixed, candidates, start, nbr, koff, mirr
     mass_point = rho * vol
     n_in = 0
     for _ in range(n_steps):
-        kick_drift(fixed, u, v, a, dt)
+        kick_drift(movable, u, v, a, dt)
         proj[0] += dt * proj[1]
         n_in = contact(x, u, v, a, candidates, mass_point, proj, model_mass,
                        nose, radius, tan_half, edge, dt, c_index, c_impulse)
-        forces(start, nbr, koff, mirror, xi, length, fixed, w, sp, u, law, s_y, s_break, inv_rho, vol,
-               a, e_plastic, e_broken)
-        kick(fixed, v, a, dt)
+        fill_ghosts(u, ghost_dst, ghost_src, ghost_flip)
+        forces(row_node, row_slot, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
+               w, sp, u, s_y, s_break, inv_rho, vol, a, e_plastic, e_broken)
+        kick(movable, v, a, dt)
     return n_in
 
 

@@ -9,8 +9,9 @@ from engine import preset, simulate
 def test_free_block_keeps_momentum_and_energy():
     b = make_block(12, 10, 4)
     rng = np.random.default_rng(1)
-    b.v[:] = rng.normal(scale=0.5, size=b.v.shape)
-    b.v[:, 0] += 3.0  # plus a drift
+    mat = b.points.material
+    b.v[:, mat] = rng.normal(scale=0.5, size=(3, len(mat)))
+    b.v[0, mat] += 3.0  # plus a drift
     p0 = b.momentum()
     m = b.rho * b.points.volume
 

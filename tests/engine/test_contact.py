@@ -73,17 +73,17 @@ def test_points_outside_are_untouched():
 def test_contact_momentum_lost_by_projectile_is_gained_by_plate(nose):
     rng = np.random.default_rng(3)
     n, dt, m_pt, M = 200, 1e-8, 1e-7, 0.03
-    x = np.c_[rng.uniform(-R, R, n), rng.uniform(-R, R, n), rng.uniform(-0.002, 0.004, n)]
-    u = np.zeros((n, 3))
-    v = rng.normal(scale=5.0, size=(n, 3))
-    a = rng.normal(scale=1e6, size=(n, 3))
+    x = np.array([rng.uniform(-R, R, n), rng.uniform(-R, R, n), rng.uniform(-0.002, 0.004, n)])
+    u = np.zeros((3, n))
+    v = rng.normal(scale=5.0, size=(3, n))
+    a = rng.normal(scale=1e6, size=(3, n))
     proj = np.array([0.0, -150.0, 0.0, 0.0])
-    p_plate0 = m_pt * v.sum(axis=0)
+    p_plate0 = m_pt * v.sum(axis=1)
     p_proj0 = M * proj[1]
     n_in = contact(x, u, v, a, np.arange(n, dtype=np.int64), m_pt, proj, M, nose, R, TAN45, 0.0, dt,
-                   np.zeros(n, np.int64), np.zeros((n, 3)))
+                   np.zeros(n, np.int64), np.zeros((3, n)))
     assert n_in > 10
-    gain = m_pt * v.sum(axis=0)[2] - p_plate0[2]
+    gain = m_pt * v.sum(axis=1)[2] - p_plate0[2]
     loss = p_proj0 - M * proj[1]
     assert gain != 0.0
     assert gain == pytest.approx(loss, rel=1e-12)  # axial momentum exchange is exact

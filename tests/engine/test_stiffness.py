@@ -6,7 +6,7 @@ W = 1/2 C11 eps^2 with C11 = 6E/5, i.e. an effective E = W / (0.6 eps^2).
 import numpy as np
 import pytest
 
-from conftest import STEEL, make_block
+from conftest import STEEL, lattice_index, make_block
 
 EPS = 1e-4
 E = STEEL.youngs_modulus
@@ -18,7 +18,7 @@ def strain_along(n):
 
 
 def effective_E(block, F):
-    block.u[:] = block.points.x @ F.T
+    block.u[:] = F @ block.points.x
     return block.elastic_density() / (0.6 * EPS**2)
 
 
@@ -28,9 +28,10 @@ def block(request):
 
 
 def regions(b):
-    g = b.points.grid
-    core = np.all((g >= 4) & (g <= 9), axis=1)
-    top_face = (g[:, 2] == 0) & np.all((g[:, :2] >= 4) & (g[:, :2] <= 9), axis=1)
+    g = lattice_index(b)
+    mat = b.points.kind == 0
+    core = mat & np.all((g >= 4) & (g <= 9), axis=0)
+    top_face = mat & (g[2] == 0) & np.all((g[:2] >= 4) & (g[:2] <= 9), axis=0)
     return core, top_face
 
 

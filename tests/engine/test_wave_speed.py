@@ -2,19 +2,21 @@
 import numpy as np
 import pytest
 
-from conftest import STEEL, make_block
+from conftest import STEEL, lattice_index, make_block
 
 
 def test_longitudinal_pulse_speed():
     nx, ny, dx = 200, 10, 1e-3
     b = make_block(nx, ny, ny, dx=dx)
-    x = b.points.x[:, 0]
+    mat = b.points.material
+    x = b.points.x[0]
     x0, sigma = 0.5 * nx * dx, 8 * dx
-    b.u[:, 0] = 1e-7 * np.exp(-(x - x0) ** 2 / (2 * sigma**2))  # splits into two pulses at +-c
+    b.u[0, mat] = 1e-7 * np.exp(-(x[mat] - x0) ** 2 / (2 * sigma**2))  # splits into two pulses at +-c
+    ix = lattice_index(b)[0, mat]
     xs = (np.arange(nx) + 0.5) * dx
 
     def right_peak():
-        ux = np.bincount(b.points.grid[:, 0], weights=b.u[:, 0]) / (ny * ny)
+        ux = np.bincount(ix, weights=b.u[0, mat], minlength=nx) / (ny * ny)
         k = int(np.argmax(np.where(xs > x0 + 2 * dx, ux, -np.inf)))
         y0, y1, y2 = ux[k - 1], ux[k], ux[k + 1]
         return xs[k] + 0.5 * dx * (y0 - y2) / (y0 - 2 * y1 + y2)  # parabolic sub-cell peak
