@@ -130,8 +130,9 @@ def cmd_serve(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from bench_runner import run_bench  # noqa: F401  (replaced below)
-    return 0
+    from pdimpact.bench import main as bench_main
+
+    return bench_main(args)
 
 
 def _add_scene_args(p, with_projectile: bool = True):

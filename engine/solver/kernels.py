@@ -158,11 +158,13 @@ def intact_bonds(slot_node, w, out):
 
 
 @njit(parallel=True, **_OPTS)
-def kick_drift(movable, u, v, a, dt):
+def kick_drift(movable, u, v, a, dt, kick_fraction):
+    """v += kick_fraction dt a, then u += dt v: kick_fraction 1/2 for the first step of a chunk,
+    1 where the closing half kick of the previous step is fused with this one (leapfrog)."""
     for i in prange(u.shape[1]):
         if movable[i]:
             for d in range(3):
-                v[d, i] += 0.5 * dt * a[d, i]
+                v[d, i] += kick_fraction * dt * a[d, i]
                 u[d, i] += dt * v[d, i]
 
 
@@ -243,20 +245,20 @@ def run_steps(n_steps, dt, x, u, v, a, movable, candidates, ghost_dst, ghost_src
               row_node, row_slot, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, w, sp,
               s_y, s_break, rho, vol, e_plastic, e_broken, proj, model_mass,
               nose, radius, tan_half, edge, c_index, c_impulse):
-    """Velocity Verlet with relocation contact for n_steps; returns the points in contact at the
-    last step."""
+    """Velocity Verlet with relocation contact for n_steps (inner half kicks fused); returns the
+    points in contact at the last step."""
     inv_rho = 1.0 / rho
     mass_point = rho * vol
     n_in = 0
-    for _ in range(n_steps):
-        kick_drift(movable, u, v, a, dt)
+    for step in range(n_steps):
+        kick_drift(movable, u, v, a, dt, 0.5 if step == 0 else 1.0)
         proj[0] += dt * proj[1]
         n_in = contact(x, u, v, a, candidates, mass_point, proj, model_mass,
                        nose, radius, tan_half, edge, dt, c_index, c_impulse)
         fill_ghosts(u, ghost_dst, ghost_src, ghost_flip)
         forces(row_node, row_slot, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
                w, sp, u, s_y, s_break, inv_rho, vol, a, e_plastic, e_broken)
-        kick(movable, v, a, dt)
+    kick(movable, v, a, dt)  # closing half kick: full-step velocities for the ledger
     return n_in
 
 
