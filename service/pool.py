@@ -42,20 +42,12 @@ def pid_alive(pid: Optional[int]) -> Optional[bool]:
     return True
 
 
-def warm_cache(settings: Settings) -> tuple[bool, str]:
-    """Run one tiny simulation in a fresh interpreter so Numba compiles and caches every kernel."""
+def warm_command(settings: Settings) -> tuple[list, dict]:
+    """Command and environment of the warm-up: one tiny simulation in a fresh interpreter, so that
+    Numba compiles and caches every kernel once."""
     env = {**os.environ, "NUMBA_NUM_THREADS": str(settings.threads),
            "PYTHONPATH": os.pathsep.join([str(_ROOT)] + [p for p in [os.environ.get("PYTHONPATH")] if p])}
-    t0 = time.time()
-    try:
-        out = subprocess.run([sys.executable, "-m", "service.warm"], env=env, capture_output=True, text=True,
-                             timeout=settings.warm_timeout_s)
-    except subprocess.TimeoutExpired:
-        return False, f"timed out after {settings.warm_timeout_s:.0f} s"
-    if out.returncode != 0:
-        tail = (out.stderr or out.stdout).strip().splitlines()[-3:]
-        return False, f"exit code {out.returncode}: {' | '.join(tail)}"
-    return True, f"{time.time() - t0:.1f} s"
+    return [sys.executable, "-m", "service.warm"], env
 
 
 class WorkerPool:
@@ -68,6 +60,7 @@ class WorkerPool:
         self._stopping = threading.Event()
         self._thread: Optional[threading.Thread] = None
         self._lock_file = None
+        self._warm_proc: Optional[subprocess.Popen] = None
         self.state = "idle" if settings.workers else "disabled"
         self.warm_result: Optional[str] = None
 
@@ -75,12 +68,15 @@ class WorkerPool:
     def start(self) -> None:
         if not self.settings.workers:
             return
-        self._take_lock()
+        self.acquire_lock()
         self.state = "warming" if self.settings.warm else "starting"
         self._thread = threading.Thread(target=self._supervise, name="pdimpact-pool", daemon=True)
         self._thread.start()
 
-    def _take_lock(self) -> None:
+    def acquire_lock(self) -> None:
+        """Hold data/service.lock (flock) for the pool's lifetime; RuntimeError if another holds it."""
+        if self._lock_file is not None or not self.settings.workers:
+            return
         self.settings.data.mkdir(parents=True, exist_ok=True)
         f = open(self.settings.data / "service.lock", "a+")
         try:
@@ -95,7 +91,10 @@ class WorkerPool:
         if self._thread is None:
             return
         self._stopping.set()
-        self._thread.join(timeout=self.settings.warm_timeout_s + 5 if self.state == "warming" else 5)
+        warm = self._warm_proc
+        if warm is not None and warm.poll() is None:
+            warm.kill()  # stopping during the warm-up: no need to finish compiling
+        self._thread.join(timeout=10)
         deadline = time.time() + timeout
         for p in self._procs:
             if p is not None and p.is_alive():
@@ -121,7 +120,7 @@ class WorkerPool:
         try:
             self._reap()  # jobs left running by a previous instance go back before anything runs
             if self.settings.warm:
-                ok, msg = warm_cache(self.settings)
+                ok, msg = self._warm()
                 self.warm_result = ("ok " if ok else "failed: ") + msg
                 (log.info if ok else log.warning)("numba cache warm-up %s", self.warm_result)
             if self._stopping.is_set():
@@ -135,6 +134,21 @@ class WorkerPool:
         except Exception:
             log.exception("worker pool supervisor crashed")
             self.state = "crashed"
+
+    def _warm(self) -> tuple[bool, str]:
+        cmd, env = warm_command(self.settings)
+        t0 = time.time()
+        self._warm_proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            out, err = self._warm_proc.communicate(timeout=self.settings.warm_timeout_s)
+        except subprocess.TimeoutExpired:
+            self._warm_proc.kill()
+            self._warm_proc.communicate()
+            return False, f"timed out after {self.settings.warm_timeout_s:.0f} s"
+        if self._warm_proc.returncode != 0:
+            tail = (err or out).strip().splitlines()[-3:]
+            return False, f"exit code {self._warm_proc.returncode}: {' | '.join(tail)}"
+        return True, f"{time.time() - t0:.1f} s"
 
     def _spawn(self, index: int) -> None:
         from .worker import worker_main

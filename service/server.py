@@ -32,6 +32,11 @@ def serve(host: Optional[str] = None, port: Optional[int] = None, data: Optional
     from .app import create_app  # imported here so a bad setting fails before the heavy imports
 
     app = create_app(settings)
+    try:
+        app.state.pool.acquire_lock()  # fail with one line, before uvicorn opens the port
+    except RuntimeError as e:
+        sys.stderr.write(f"pdimpact serve: {e}\n")
+        return 1
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=settings.log_level,
                             access_log=False, timeout_graceful_shutdown=10, lifespan="on")
     server = uvicorn.Server(config)
@@ -42,7 +47,6 @@ def serve(host: Optional[str] = None, port: Optional[int] = None, data: Optional
         settings.data.resolve(), settings.workers, settings.threads, cores, settings.host, settings.port)
     try:
         server.run()
-    except RuntimeError as e:  # e.g. another service holds the data folder's lock
-        sys.stderr.write(f"pdimpact serve: {e}\n")
-        return 1
+    except KeyboardInterrupt:  # uvicorn re-raises Ctrl+C after its clean shutdown: a normal exit
+        return 0
     return 0 if server.started else 1
