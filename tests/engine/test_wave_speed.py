@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from conftest import STEEL, lattice_index, make_block
+from blocks import STEEL, lattice_index, make_block
 
 
 def test_longitudinal_pulse_speed():

@@ -1,0 +1,81 @@
+"""Free blocks of material driven by the real kernels, for verification tests."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from engine.discretization.lattice import Bonds, Points, block_points, build_bonds, make_offsets
+from engine.model import stable_dt
+from engine.physics.bond_law import NEVER_YIELDS
+from engine.physics.constants import micromodulus
+from engine.scene import Material
+from engine.solver import kernels as K
+
+STEEL = Material()
+
+
+@dataclass
+class Block:
+    points: Points
+    bonds: Bonds
+    dt: float
+    rho: float
+    u: np.ndarray  # (3, n)
+    v: np.ndarray
+    a: np.ndarray
+    w: np.ndarray
+    sp: np.ndarray
+
+    @property
+    def material(self) -> np.ndarray:
+        return self.points.material
+
+    def stencil(self) -> tuple:
+        b = self.bonds
+        return (b.row_node, b.row_slot, b.row_len, b.row_layer, b.layer_k, b.layer_start, b.lin_off,
+                b.offsets.xi, b.offsets.length)
+
+    def elastic_density(self) -> np.ndarray:
+        """(rows, nodes) elastic energy density of each material node, J/m^3, by evaluating each
+        node's bonds on its own (one-node rows of the real kernel)."""
+        b = self.bonds
+        slots = np.arange(len(b.slot_node))
+        nodes = b.slot_node
+        layer = nodes // (self.points.shape[1] * self.points.shape[2])
+        out = np.empty(len(nodes))
+        K.elastic_energy(nodes, slots, np.ones(len(nodes), np.int64), layer, b.layer_k, b.layer_start,
+                         b.lin_off, b.offsets.xi, b.offsets.length, self.w, self.sp, self.u, self.points.volume,
+                         out)
+        dens = np.zeros(len(self.points.kind))
+        dens[nodes] = out / self.points.volume
+        return dens
+
+    def step(self, n: int, s_y: float = NEVER_YIELDS, s_break: float = 2.0) -> None:
+        """n free velocity-Verlet steps (no projectile), elastic bonds unless s_y/s_break are given."""
+        p = self.points
+        proj = np.array([1e3, 0.0, 0.0, 0.0])  # a projectile far above: no contact
+        rows = len(self.bonds.row_node)
+        n_pts = len(p.kind)
+        K.run_steps(n, self.dt, p.x, self.u, self.v, self.a, p.movable, np.zeros(0, np.int64),
+                    p.ghost_dst, p.ghost_src, p.ghost_flip, *self.stencil(), self.w, self.sp,
+                    s_y, s_break, self.rho, p.volume, np.zeros(rows), np.zeros(rows), proj, 1.0,
+                    0, 0.0065, 1.0, 0.0, np.zeros(n_pts, np.int64), np.zeros((3, n_pts)))
+
+    def momentum(self) -> np.ndarray:
+        return self.rho * self.points.volume * self.v.sum(axis=1)
+
+
+def make_block(nx: int, ny: int, nz: int, dx: float = 1e-3, m: float = 3.015,
+               surface_correction: bool = True, volume_correction: bool = True) -> Block:
+    pts = block_points(nx, ny, nz, dx)
+    offs = make_offsets(dx, m, volume_correction)
+    bonds = build_bonds(pts, offs, micromodulus(STEEL, m * dx), STEEL.youngs_modulus, surface_correction)
+    n = len(pts.kind)
+    dt = 0.8 * stable_dt(pts, bonds, STEEL.density)
+    return Block(pts, bonds, dt, STEEL.density, np.zeros((3, n)), np.zeros((3, n)), np.zeros((3, n)),
+                 bonds.stencil_weight.copy(), np.zeros_like(bonds.stencil_weight))
+
+
+def lattice_index(block: Block) -> np.ndarray:
+    """(3, n) integer lattice index (ix, iy, iz) of every node."""
+    return np.rint(block.points.x / block.points.dx - 0.5).astype(int)
