@@ -296,7 +296,9 @@ def build_bonds(points: Points, offs: Offsets, micromodulus: float, youngs_modul
         _directional_energy(start, koff, w0, offs.xi, offs.length, dens)
         g = np.ones((n, 3))
         mat = points.kind <= CLAMP
-        g[mat] = target / np.maximum(dens[mat], 1e-300)
+        d = dens[mat]
+        # a direction with no bond component (e.g. z in a one-layer sheet) needs no correction
+        g[mat] = np.divide(target, d, out=np.ones_like(d), where=d > 0)
         g[points.ghost_dst] = g[points.ghost_src]  # a ghost is its partner's mirror image
     else:
         n4 = (offs.xi[0] / offs.length) ** 4
