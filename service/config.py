@@ -100,7 +100,9 @@ class Settings:
         given = {k: v for k, v in overrides.items() if v is not None}
         if "data" in given:
             given["data"] = Path(given["data"])
-        return replace(s, **given).checked()
+        s = replace(s, **given)
+        # absolute, so result paths stored in the database survive a restart from another folder
+        return replace(s, data=s.data.expanduser().resolve()).checked()
 
     def checked(self) -> "Settings":
         """Raise ValueError naming the setting when a value cannot work."""

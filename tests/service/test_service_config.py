@@ -1,0 +1,40 @@
+"""Settings: defaults that work on a fresh machine, env vars, flags over env vars, bad values."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from service.config import Settings
+from service.server import serve
+
+
+def test_defaults_are_loopback_port_8000_and_a_local_data_folder():
+    s = Settings.from_env({})
+    assert (s.host, s.port, s.workers) == ("127.0.0.1", 8000, 1)
+    assert s.data == (Path.cwd() / "data").resolve() and s.db_path.name == "jobs.sqlite"
+    assert s.threads >= 1
+
+
+def test_env_vars_and_flags_over_them(tmp_path):
+    env = {"PDIMPACT_DATA": str(tmp_path / "d"), "PDIMPACT_WORKERS": "2", "PDIMPACT_THREADS": "3",
+           "PDIMPACT_MAX_POINTS": "1000", "PDIMPACT_WARM": "false", "PDIMPACT_PORT": "9001"}
+    s = Settings.from_env(env)
+    assert (s.data, s.workers, s.threads, s.max_points, s.warm, s.port) == (tmp_path / "d", 2, 3, 1000, False, 9001)
+    s = Settings.from_env(env, workers=1, port=None, data=str(tmp_path / "e"))
+    assert (s.workers, s.port, s.data) == (1, 9001, tmp_path / "e")
+
+
+@pytest.mark.parametrize("env, words", [({"PDIMPACT_PORT": "http"}, "PDIMPACT_PORT"),
+                                        ({"PDIMPACT_WARM": "maybe"}, "PDIMPACT_WARM"),
+                                        ({"PDIMPACT_WORKERS": "-1"}, "workers"),
+                                        ({"PDIMPACT_LEASE_S": "0.5"}, "lease_s")])
+def test_bad_values_name_the_setting(env, words):
+    with pytest.raises(ValueError, match=words):
+        Settings.from_env(env)
+
+
+def test_serve_refuses_a_bad_setting_with_exit_code_2(monkeypatch, capsys):
+    monkeypatch.setenv("PDIMPACT_PORT", "not-a-port")
+    assert serve() == 2
+    assert "PDIMPACT_PORT" in capsys.readouterr().err
