@@ -160,25 +160,9 @@ def block_points(nx: int, ny: int, nz: int, dx: float, halo: int = 4) -> Points:
 
 
 @njit(cache=True)
-def _count(kind, shape, ijk, counts):
-    nz, ny, nx = shape
-    for iz in range(nz):
-        for iy in range(ny):
-            for ix in range(nx):
-                i = (iz * ny + iy) * nx + ix
-                if kind[i] > 1:
-                    continue
-                c = 0
-                for k in range(ijk.shape[0]):
-                    jx, jy, jz = ix + ijk[k, 0], iy + ijk[k, 1], iz + ijk[k, 2]
-                    if 0 <= jx < nx and 0 <= jy < ny and 0 <= jz < nz:
-                        if kind[(jz * ny + jy) * nx + jx] != 2:
-                            c += 1
-                counts[i] = c
-
-
-@njit(cache=True)
-def _fill(kind, shape, ijk, start, nbr, koff):
+def _neighbours(kind, shape, ijk, counts, start, nbr, koff, fill):
+    """Bond families of the material nodes: neighbours inside the grid that are not void.
+    First pass (fill=False) counts them; second pass writes them from the CSR pointers."""
     nz, ny, nx = shape
     for iz in range(nz):
         for iy in range(ny):
@@ -192,9 +176,11 @@ def _fill(kind, shape, ijk, start, nbr, koff):
                     if 0 <= jx < nx and 0 <= jy < ny and 0 <= jz < nz:
                         j = (jz * ny + jy) * nx + jx
                         if kind[j] != 2:
-                            nbr[b] = j
-                            koff[b] = k
+                            if fill:
+                                nbr[b] = j
+                                koff[b] = k
                             b += 1
+                counts[i] = b - start[i]
 
 
 @njit(parallel=True, cache=True)
@@ -283,12 +269,12 @@ def build_bonds(points: Points, offs: Offsets, micromodulus: float, youngs_modul
     n = len(points.kind)
     ijk = offs.ijk
     counts = np.zeros(n, np.int64)
-    _count(points.kind, points.shape, ijk, counts)
     start = np.zeros(n + 1, np.int64)
+    _neighbours(points.kind, points.shape, ijk, counts, start, np.zeros(0, np.int64), np.zeros(0, np.int16), False)
     np.cumsum(counts, out=start[1:])
     nbr = np.empty(int(start[-1]), np.int64)
     koff = np.empty(int(start[-1]), np.int16)
-    _fill(points.kind, points.shape, ijk, start, nbr, koff)
+    _neighbours(points.kind, points.shape, ijk, counts, start, nbr, koff, True)
     w0 = micromodulus * points.volume * offs.volume_factor[koff]
     target = 0.6 * youngs_modulus  # 1/2 C11 per unit strain^2, C11 = 6E/5 (nu = 1/4)
     if surface_correction:
