@@ -7,7 +7,7 @@ import numpy as np
 
 from engine import preset
 from engine.model import build_model
-from engine.simulate import _candidates, _State
+from engine.simulation import _candidates, _State
 from engine.solver import kernels as K
 
 

@@ -46,7 +46,7 @@ def time_steps(scene, steps: int) -> dict:
     """Time `steps` steps of the real time loop (contact, forces, bond law, integration) from the
     start of the impact, after one warm-up chunk."""
     from engine.model import build_model
-    from engine.simulate import _State, _candidates, _stencil_args
+    from engine.simulation import _State, _candidates, _stencil_args
     from engine.solver import kernels as K
     import numba
 

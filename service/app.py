@@ -21,7 +21,7 @@ from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, Res
 from fastapi.staticfiles import StaticFiles
 
 import engine
-from engine.io.hdf5 import read_result, xdmf_path
+from engine.io.hdf5 import read_history, snapshot_times, xdmf_path
 
 from . import render
 from .config import Settings
@@ -348,7 +348,7 @@ def create_app(settings: Settings, start_pool: bool = True) -> FastAPI:
     @app.get("/jobs/{job_id}/velocity", summary="Time series: velocity, contact force, energies")
     def velocity(job_id: str) -> dict:
         job = finished(job_id)
-        h = read_result(job["result_path"], snapshots=False).history
+        _, h = read_history(job["result_path"])
         energies = ("ke_projectile", "ke_plate", "elastic", "plastic", "broken", "contact_loss")
         return {
             "job_id": job_id,
@@ -381,7 +381,7 @@ def create_app(settings: Settings, start_pool: bool = True) -> FastAPI:
     @app.get("/jobs/{job_id}/snapshots", summary="Damage snapshot times")
     def snapshots(job_id: str) -> dict:
         job = finished(job_id)
-        times = read_result(job["result_path"], snapshots=False).snapshot_times
+        times = snapshot_times(job["result_path"])
         return {"job_id": job_id, "unit": "s", "snapshots": [
             {"index": k, "time": t, "png": f"/jobs/{job_id}/snapshots/{k}.png"} for k, t in enumerate(times)]}
 
@@ -389,7 +389,7 @@ def create_app(settings: Settings, start_pool: bool = True) -> FastAPI:
              response_class=Response, responses={200: {"content": {"image/png": {}}}})
     def snapshot_png(job_id: str, k: str):
         job = finished(job_id)
-        n = len(read_result(job["result_path"], snapshots=False).snapshots)
+        n = len(snapshot_times(job["result_path"]))
         if not k.isdigit() or int(k) >= n:
             raise ProblemError(404, "snapshot-not-found", "Snapshot not found",
                                f"snapshot {k[:20]!r} does not exist; this job has snapshots 0..{n - 1}")

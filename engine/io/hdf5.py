@@ -121,6 +121,18 @@ def read_result(path: str | os.PathLike, snapshots: bool = True) -> StoredResult
             reference=f["points/reference"][()], fixed=f["points/fixed"][()], snapshots=snaps)
 
 
+def read_history(path: str | os.PathLike) -> tuple[dict, dict]:
+    """(summary, history columns) without touching the point fields."""
+    with h5py.File(path, "r") as f:
+        return json.loads(f.attrs["summary"]), {k: f["history"][k][()] for k in f["history"]}
+
+
+def snapshot_times(path: str | os.PathLike) -> list:
+    """Times of the stored snapshots, s, in order."""
+    with h5py.File(path, "r") as f:
+        return [float(f["snapshots"][k].attrs["time"]) for k in sorted(f["snapshots"], key=int)]
+
+
 def read_snapshot(path: str | os.PathLike, k: int) -> StoredSnapshot:
     """One snapshot without loading the others."""
     with h5py.File(path, "r") as f:

@@ -240,7 +240,7 @@ def contact(x, u, v, a, candidates, mass_point, proj, model_mass, nose, radius, 
     return n_in
 
 
-@njit(**_OPTS)
+@njit(nogil=True, **_OPTS)  # releases the GIL: a worker's heartbeat thread runs during a chunk
 def run_steps(n_steps, dt, x, u, v, a, movable, candidates, ghost_dst, ghost_src, ghost_flip,
               row_node, row_slot, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, w, sp,
               s_y, s_break, rho, vol, e_plastic, e_broken, proj, model_mass,

@@ -4,7 +4,7 @@ import pytest
 
 from engine import SimulationError, preset, simulate
 from engine.model import build_model
-from engine.simulate import _guard, _State, ledger
+from engine.simulation import _guard, _State, ledger
 
 
 def test_energy_error_over_bound_stops_the_run():
