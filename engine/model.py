@@ -33,6 +33,11 @@ class Model:
         return self.scene.projectile.mass * self.share
 
     @property
+    def dtype(self) -> type:
+        """Precision of the bond state and arithmetic."""
+        return np.float32 if self.scene.numerics.precision == "float32" else np.float64
+
+    @property
     def kernel_yield_stretch(self) -> float:
         """Yield stretch handed to the kernel: a brittle bond is a ductile one that never yields."""
         return self.constants.yield_stretch if self.constants.law == DUCTILE else NEVER_YIELDS

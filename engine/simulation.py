@@ -10,7 +10,7 @@ import numpy as np
 
 from . import __version__
 from .errors import Cancelled, SimulationError
-from .discretization.lattice import CLAMP, FREE
+from .discretization.lattice import CLAMP, FREE, slot_bonds
 from .model import Model, build_model
 from .physics.nose import nose_length
 from .result import HISTORY_FIELDS, History, Result, Snapshot
@@ -27,15 +27,19 @@ class _State:
 
     def __init__(self, model: Model):
         n = len(model.points.kind)
+        T = model.dtype
         self.u = np.zeros((3, n))
+        self.uc = self.u if T is np.float64 else np.zeros((3, n), T)  # displacement in the bond precision
         self.v = np.zeros((3, n))
-        self.a = np.zeros((3, n))
-        self.w = model.bonds.stencil_weight.copy()
+        self.a = np.zeros((3, n), T)
+        self.w = model.bonds.stencil_weight.astype(T)
         self.sp = np.zeros_like(self.w)
+        self.xi = model.bonds.offsets.xi.astype(T)
+        self.length = model.bonds.offsets.length.astype(T)
         rows = len(model.bonds.row_node)
         self.e_plastic = np.zeros(rows)  # per row of the stencil
         self.e_broken = np.zeros(rows)
-        self.e_scratch = np.zeros(rows)
+        self.e_scratch = np.zeros(n)
         self.intact = np.zeros(n, np.int32)
         self.c_index = np.zeros(n, np.int64)  # contact scratch: points moved this step, their impulse
         self.c_impulse = np.zeros((3, n))
@@ -43,19 +47,19 @@ class _State:
         # accumulated axial impulse on the projectile, contact dissipation
         self.proj = np.array([model.scene.plate.thickness, -model.scene.projectile.impact_velocity, 0.0, 0.0])
 
-
-def _stencil_args(model: Model) -> tuple:
-    b = model.bonds
-    return (b.row_node, b.row_slot, b.row_len, b.row_layer, b.layer_k, b.layer_start, b.lin_off,
-            b.offsets.xi, b.offsets.length)
+    def stencil(self, model: Model) -> tuple:
+        """Stencil arguments of the kernels, geometry in the bond precision."""
+        b = model.bonds
+        return (b.row_node, b.row_base, b.row_len, b.row_layer, b.layer_k, b.layer_start, b.lin_off,
+                self.xi, self.length)
 
 
 def ledger(model: Model, st: _State) -> dict:
     """Energies of the whole plate, J (a quarter model's figures times 4)."""
     scale = 1.0 / model.share
     p = model.points
-    K.fill_ghosts(st.u, p.ghost_dst, p.ghost_src, p.ghost_flip)
-    K.elastic_energy(*_stencil_args(model), st.w, st.sp, st.u, p.volume, st.e_scratch)
+    K.fill_ghosts(st.uc, p.ghost_dst, p.ghost_src, p.ghost_flip)
+    K.elastic_energy(*st.stencil(model), st.w, st.sp, st.uc, p.volume, st.e_scratch)
     m_pt = model.scene.material.density * p.volume
     e = {
         "ke_projectile": 0.5 * model.scene.projectile.mass * st.proj[1] ** 2,
@@ -74,7 +78,8 @@ def ledger(model: Model, st: _State) -> dict:
 
 def damage(model: Model, st: _State) -> np.ndarray:
     """(n,) 1 - intact / initial bonds per node (0 off material)."""
-    K.intact_bonds(model.bonds.slot_node, st.w, st.intact)
+    b = model.bonds
+    K.intact_bonds(b.row_node, b.row_base, b.row_len, b.row_layer, b.layer_start, st.w, st.intact)
     n0 = model.bonds.n_initial
     return np.where(n0 > 0, 1.0 - st.intact / np.maximum(n0, 1), 0.0)
 
@@ -115,9 +120,10 @@ def _attached_to_clamp(model: Model, st: _State) -> np.ndarray:
     n = len(p.kind)
     real = np.arange(n)
     real[p.ghost_dst] = p.ghost_src  # a bond to a ghost joins the ghost's partner
-    k, c = np.nonzero(st.w)
-    i = b.slot_node[c]
-    j = real[i + b.lin_off[k]]
+    node, k = slot_bonds(b)
+    intact = st.w != 0
+    i = node[intact]
+    j = real[i + b.lin_off[k[intact]]]
     g = coo_matrix((np.ones(len(i), np.int8), (i, j)), shape=(n, n)).tocsr()
     _, label = connected_components(g, directed=False)
     return np.isin(label, np.unique(label[p.kind == CLAMP]))
@@ -187,8 +193,8 @@ def simulate(scene: Scene, progress: Optional[ProgressFn] = None,
         cand = _candidates(model, st, n * dt)
         impulse_before = st.proj[2]
         p = model.points
-        n_contact = K.run_steps(n, dt, p.x, st.u, st.v, st.a, p.movable, cand, p.ghost_dst, p.ghost_src,
-                                p.ghost_flip, *_stencil_args(model), st.w, st.sp,
+        n_contact = K.run_steps(n, dt, p.x, st.u, st.uc, st.v, st.a, p.movable, cand, p.ghost_dst, p.ghost_src,
+                                p.ghost_flip, *st.stencil(model), st.w, st.sp,
                                 model.kernel_yield_stretch, c.break_stretch, scene.material.density, p.volume,
                                 st.e_plastic, st.e_broken, st.proj, model.model_mass,
                                 model.nose_code, radius, model.tan_half_angle, proj.edge_radius,

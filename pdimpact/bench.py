@@ -46,7 +46,7 @@ def time_steps(scene, steps: int) -> dict:
     """Time `steps` steps of the real time loop (contact, forces, bond law, integration) from the
     start of the impact, after one warm-up chunk."""
     from engine.model import build_model
-    from engine.simulation import _State, _candidates, _stencil_args
+    from engine.simulation import _State, _candidates
     from engine.solver import kernels as K
     import numba
 
@@ -56,8 +56,8 @@ def time_steps(scene, steps: int) -> dict:
 
     def run(n):
         cand = _candidates(model, st, n * model.dt)
-        K.run_steps(n, model.dt, p.x, st.u, st.v, st.a, p.movable, cand, p.ghost_dst, p.ghost_src,
-                    p.ghost_flip, *_stencil_args(model), st.w, st.sp, model.kernel_yield_stretch,
+        K.run_steps(n, model.dt, p.x, st.u, st.uc, st.v, st.a, p.movable, cand, p.ghost_dst, p.ghost_src,
+                    p.ghost_flip, *st.stencil(model), st.w, st.sp, model.kernel_yield_stretch,
                     c.break_stretch, scene.material.density, p.volume, st.e_plastic, st.e_broken, st.proj,
                     model.model_mass, model.nose_code, 0.5 * proj.diameter, model.tan_half_angle,
                     proj.edge_radius, st.c_index, st.c_impulse)
@@ -70,7 +70,8 @@ def time_steps(scene, steps: int) -> dict:
     n_points = len(p.material)
     per_s = n_bonds * steps / wall
     return {
-        "preset": scene.preset, "symmetry": model.symmetry, "dx": scene.effective_dx,
+        "preset": scene.preset, "symmetry": model.symmetry, "precision": scene.numerics.precision,
+        "dx": scene.effective_dx,
         "n_points": n_points, "n_bonds": n_bonds, "steps": steps, "threads": numba.get_num_threads(),
         "wall_s": wall, "ms_per_step": 1e3 * wall / steps,
         "bond_updates_per_s": per_s, "points_steps_per_s": n_points * steps / wall,
@@ -110,7 +111,8 @@ def run_speed(args) -> dict:
         import numba
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     scene = preset(args.preset, nose="hemispherical", impact_velocity=100.0,
-                   numerics={"symmetry": args.symmetry, **({"threads": threads} if threads else {})})
+                   numerics={"symmetry": args.symmetry, "precision": args.precision,
+                             **({"threads": threads} if threads else {})})
     compile_s, cached_s = startup_times()
     out = time_steps(scene, args.steps)
     out.update(compile_s=compile_s, cached_start_s=cached_s)

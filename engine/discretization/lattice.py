@@ -65,16 +65,16 @@ class Bonds:
     weight: np.ndarray     # (nb,) c * V_j * volume factor * surface correction, N/m^4
     n_initial: np.ndarray  # (n,) int32 bonds per node at the start (for damage)
     offsets: Offsets
-    # stencil layout: rows of contiguous material nodes along x
+    # stencil layout: rows of contiguous material nodes along x; a row's bonds are one contiguous
+    # block, offset-major: slot = row_base + q * row_len + t for the q-th offset valid in its layer
     row_node: np.ndarray   # (R,) first node of the row
-    row_slot: np.ndarray   # (R,) first column of the row in `stencil_weight`
+    row_base: np.ndarray   # (R,) first slot of the row's block in `stencil_weight`
     row_len: np.ndarray    # (R,)
     row_layer: np.ndarray  # (R,) iz of the row
     layer_k: np.ndarray    # offsets valid in each layer, concatenated
     layer_start: np.ndarray  # (nz+1,) pointers into layer_k
     lin_off: np.ndarray    # (K,) int64 linear node offset of each lattice offset
-    stencil_weight: np.ndarray  # (K, n_slots) weight per (offset, material node); 0 = no bond
-    slot_node: np.ndarray  # (n_slots,) node of each slot
+    stencil_weight: np.ndarray  # (slots,) weight of each (offset, node) slot; 0 = no bond
 
     @property
     def count(self) -> int:
@@ -224,6 +224,16 @@ def _corrected_weights(start, nbr, koff, xi, length, w0, g, weight):
 def _stencil(points: Points, offs: Offsets, start, koff, weight):
     nz, ny, nx = points.shape
     mat = (points.kind <= CLAMP).reshape(nz, ny, nx)
+    dz = offs.ijk[:, 2]
+    layer_k, layer_start = [], [0]
+    for iz in range(nz):
+        layer_k.extend(np.flatnonzero((iz + dz >= 0) & (iz + dz < nz)).tolist())
+        layer_start.append(len(layer_k))
+    layer_k, layer_start = np.array(layer_k, np.int64), np.array(layer_start, np.int64)
+    kpos = np.full((nz, len(offs.length)), -1, np.int64)  # position q of offset k in its layer's list
+    for iz in range(nz):
+        ks = layer_k[layer_start[iz]:layer_start[iz + 1]]
+        kpos[iz, ks] = np.arange(len(ks))
     rows = []
     for iz in range(nz):
         for iy in range(ny):
@@ -231,34 +241,39 @@ def _stencil(points: Points, offs: Offsets, start, koff, weight):
             if len(cols) == 0:
                 continue
             # split into contiguous runs (a disc row is one run, a general mask may be several)
-            breaks = np.flatnonzero(np.diff(cols) > 1)
-            for seg in np.split(cols, breaks + 1):
+            for seg in np.split(cols, np.flatnonzero(np.diff(cols) > 1) + 1):
                 rows.append(((iz * ny + iy) * nx + seg[0], len(seg), iz))
     row_node = np.array([r[0] for r in rows], np.int64)
     row_len = np.array([r[1] for r in rows], np.int64)
     row_layer = np.array([r[2] for r in rows], np.int64)
-    row_slot = np.zeros(len(rows), np.int64)
-    np.cumsum(row_len[:-1], out=row_slot[1:])
-    n_slots = int(row_len.sum())
-    slot_node = np.concatenate([np.arange(a, a + n) for a, n in zip(row_node, row_len)]) if rows else \
-        np.zeros(0, np.int64)
-    K = len(offs.length)
-    sw = np.zeros((K, n_slots))
-    node_slot = -np.ones(len(points.kind), np.int64)
-    node_slot[slot_node] = np.arange(n_slots)
-    counts = np.diff(start)
-    owner = np.repeat(np.arange(len(points.kind)), counts)
-    sw[koff.astype(np.int64), node_slot[owner]] = weight
-    dz = offs.ijk[:, 2]
-    layer_k, layer_start = [], [0]
-    for iz in range(nz):
-        valid = np.flatnonzero((iz + dz >= 0) & (iz + dz < nz))
-        layer_k.extend(valid.tolist())
-        layer_start.append(len(layer_k))
+    row_size = row_len * np.diff(layer_start)[row_layer]
+    row_base = np.zeros(len(rows), np.int64)
+    np.cumsum(row_size[:-1], out=row_base[1:])
+    sw = np.zeros(int(row_size.sum()))
+    # place every CSR bond (owner node, offset k) at its slot
+    row_of = -np.ones(len(points.kind), np.int64)
+    pos_in_row = np.zeros(len(points.kind), np.int64)
+    for r, (a, n) in enumerate(zip(row_node, row_len)):
+        row_of[a:a + n] = r
+        pos_in_row[a:a + n] = np.arange(n)
+    owner = np.repeat(np.arange(len(points.kind)), np.diff(start))
+    r = row_of[owner]
+    slot = row_base[r] + kpos[row_layer[r], koff.astype(np.int64)] * row_len[r] + pos_in_row[owner]
+    sw[slot] = weight
     lin_off = np.array([points.lin(int(a), int(b), int(c)) for a, b, c in offs.ijk], np.int64)
-    return dict(row_node=row_node, row_slot=row_slot, row_len=row_len, row_layer=row_layer,
-                layer_k=np.array(layer_k, np.int64), layer_start=np.array(layer_start, np.int64),
-                lin_off=lin_off, stencil_weight=sw, slot_node=slot_node)
+    return dict(row_node=row_node, row_base=row_base, row_len=row_len, row_layer=row_layer,
+                layer_k=layer_k, layer_start=layer_start, lin_off=lin_off, stencil_weight=sw)
+
+
+def slot_bonds(bonds: Bonds) -> tuple[np.ndarray, np.ndarray]:
+    """(node, offset k) of every stencil slot, for analyses outside the time loop."""
+    node, k = [], []
+    for r in range(len(bonds.row_node)):
+        n, lay = int(bonds.row_len[r]), int(bonds.row_layer[r])
+        ks = bonds.layer_k[bonds.layer_start[lay]:bonds.layer_start[lay + 1]]
+        node.append(np.tile(np.arange(bonds.row_node[r], bonds.row_node[r] + n), len(ks)))
+        k.append(np.repeat(ks, n))
+    return (np.concatenate(node), np.concatenate(k)) if node else (np.zeros(0, np.int64),) * 2
 
 
 def build_bonds(points: Points, offs: Offsets, micromodulus: float, youngs_modulus: float,

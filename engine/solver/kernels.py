@@ -1,9 +1,11 @@
 """Time-loop kernels: plain Numba functions over arrays, no allocation inside the loop.
 
-State layout (n dense lattice nodes, K stencil offsets, S material slots; see lattice.py):
-  u, v, a : (3, n) displacement m, velocity m/s, acceleration m/s^2 (structure of arrays)
-  w, sp   : (K, S) bond weight (0 = no bond or broken) and plastic stretch, per (offset, node)
-  e_plastic, e_broken : (rows,) energy dissipated in plastic flow / lost with broken bonds, J
+State layout (n dense lattice nodes; slots = stencil bonds, see lattice.Bonds):
+  u, v    : (3, n) float64 displacement m, velocity m/s (structure of arrays)
+  uc      : (3, n) the displacement in the bond precision T (u itself when T is float64)
+  a       : (3, n) acceleration m/s^2, in T
+  w, sp   : (slots,) bond weight (0 = no bond or broken) and plastic stretch, in T
+  e_plastic, e_broken : (rows,) float64 energy dissipated in plastic flow / lost with broken bonds, J
   proj    : (4,) projectile tip height z m, axial velocity m/s, accumulated axial contact impulse
             on the projectile N s, contact dissipation J
 Every bond i -> j has its twin j -> i with the same stretch, so each books half of the pair's
@@ -43,25 +45,24 @@ def fill_ghosts(u, dst, src, flip):
 
 
 @njit(parallel=True, **_VEC)
-def forces(row_node, row_slot, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
+def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
            w, sp, u, s_y, s_break, inv_rho, vol, a, e_plastic, e_broken):
     """Bond forces, bond-law update and breaking over the stencil, a row of nodes at a time:
     a_i = sum_j w_ij s_e (y_j - y_i)/|y_j - y_i| / rho (pairwise force f = c s e, Silling & Askari
-    2005). e_plastic, e_broken: (rows,) float64 energy booked per row.
+    2005). Generic in the bond precision T = w.dtype: u, xi, length and a are of type T too.
 
-    Generic in the bond precision T = w.dtype (float64, or float32 with u kept in float64 and
-    eta = u_j - u_i formed in float64 first); xi, length and a must be of type T. The inner loop
-    runs over zero-based slices of one row for one offset with no branch, so that Numba drops the
-    negative-index checks and LLVM vectorises it; it has one division and one square root."""
+    The inner loop runs over zero-based slices of one row for one offset with no branch, so that
+    Numba drops the negative-index checks and LLVM vectorises it; it has one division and one
+    square root, and reads the row's bond block front to back."""
     T = w.dtype.type
     sy = T(s_y)
     sb = T(s_break)
     irho = T(inv_rho)
     zero = T(0.0)
+    one = T(1.0)
     tiny = T(1e-30)
     for r in prange(row_node.shape[0]):
         i0 = row_node[r]
-        c0 = row_slot[r]
         n = row_len[r]
         lay = row_layer[r]
         ax = a[0, i0:i0 + n]
@@ -75,26 +76,28 @@ def forces(row_node, row_slot, row_len, row_layer, layer_k, layer_start, lin_off
         uzi = u[2, i0:i0 + n]
         ep = 0.0
         eb = 0.0
-        for q in range(layer_start[lay], layer_start[lay + 1]):
+        q0 = layer_start[lay]
+        for q in range(q0, layer_start[lay + 1]):
             k = layer_k[q]
             j0 = i0 + lin_off[k]
             uxj = u[0, j0:j0 + n]
             uyj = u[1, j0:j0 + n]
             uzj = u[2, j0:j0 + n]
-            wk = w[k, c0:c0 + n]
-            spk = sp[k, c0:c0 + n]
+            b0 = row_base[r] + (q - q0) * n
+            wk = w[b0:b0 + n]
+            spk = sp[b0:b0 + n]
             xk = xi[0, k]
             yk = xi[1, k]
             zk = xi[2, k]
             L = length[k]
             L2 = L * L
-            iL = T(1.0) / L
+            iL = one / L
             epk = zero
             ebk = zero
             for t in range(n):
-                ex = T(uxj[t] - uxi[t])
-                ey = T(uyj[t] - uyi[t])
-                ez = T(uzj[t] - uzi[t])
+                ex = uxj[t] - uxi[t]
+                ey = uyj[t] - uyi[t]
+                ez = uzj[t] - uzi[t]
                 rx = xk + ex
                 ry = yk + ey
                 rz = zk + ez
@@ -102,7 +105,7 @@ def forces(row_node, row_slot, row_len, row_layer, layer_k, layer_start, lin_off
                 num = (xk + rx) * ex + (yk + ry) * ey + (zk + rz) * ez
                 d = math.sqrt(L2 + num)
                 dd = d if d > tiny else tiny
-                inv = T(1.0) / (dd * (dd + L))  # 1/d = inv (d + L), 1/(d + L) = inv d
+                inv = one / (dd * (dd + L))  # 1/d = inv (d + L), 1/(d + L) = inv d
                 s = num * inv * dd * iL
                 wb = wk[t]
                 spb = spk[t]
@@ -126,46 +129,54 @@ def forces(row_node, row_slot, row_len, row_layer, layer_k, layer_start, lin_off
 
 
 @njit(parallel=True, **_VEC)
-def elastic_energy(row_node, row_slot, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
+def elastic_energy(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
                    w, sp, u, vol, out):
-    """Elastic energy of each row's half of its intact bonds, J (out: (rows,))."""
+    """Elastic energy of each node's half of its intact bonds, J (out: (n,), set on material rows)."""
     for r in prange(row_node.shape[0]):
         i0 = row_node[r]
-        c0 = row_slot[r]
         n = row_len[r]
         lay = row_layer[r]
-        e = 0.0
-        for q in range(layer_start[lay], layer_start[lay + 1]):
+        for t in range(n):
+            out[i0 + t] = 0.0
+        q0 = layer_start[lay]
+        for q in range(q0, layer_start[lay + 1]):
             k = layer_k[q]
             j0 = i0 + lin_off[k]
+            b0 = row_base[r] + (q - q0) * n
             L = length[k]
             for t in range(n):
                 _, s = _stretch(xi[0, k], xi[1, k], xi[2, k], L, u[0, j0 + t] - u[0, i0 + t],
                                 u[1, j0 + t] - u[1, i0 + t], u[2, j0 + t] - u[2, i0 + t])
-                se = s - sp[k, c0 + t]
-                e += w[k, c0 + t] * se * se * L
-        out[r] = 0.25 * e * vol
+                se = s - sp[b0 + t]
+                out[i0 + t] += 0.25 * float(w[b0 + t] * se * se * L) * vol
 
 
 @njit(parallel=True, **_OPTS)
-def intact_bonds(slot_node, w, out):
-    for c in prange(slot_node.shape[0]):
-        m = 0
-        for k in range(w.shape[0]):
-            if w[k, c] != 0.0:
-                m += 1
-        out[slot_node[c]] = m
+def intact_bonds(row_node, row_base, row_len, row_layer, layer_start, w, out):
+    """Intact bonds per node (out: (n,), set on material rows)."""
+    for r in prange(row_node.shape[0]):
+        i0 = row_node[r]
+        n = row_len[r]
+        nq = layer_start[row_layer[r] + 1] - layer_start[row_layer[r]]
+        for t in range(n):
+            m = 0
+            for q in range(nq):
+                if w[row_base[r] + q * n + t] != 0.0:
+                    m += 1
+            out[i0 + t] = m
 
 
 @njit(parallel=True, **_OPTS)
-def kick_drift(movable, u, v, a, dt, kick_fraction):
-    """v += kick_fraction dt a, then u += dt v: kick_fraction 1/2 for the first step of a chunk,
-    1 where the closing half kick of the previous step is fused with this one (leapfrog)."""
+def kick_drift(movable, u, uc, v, a, dt, kick_fraction):
+    """v += kick_fraction dt a, then u += dt v (and its copy uc in the bond precision):
+    kick_fraction 1/2 for the first step of a chunk, 1 where the closing half kick of the previous
+    step is fused with this one (leapfrog)."""
     for i in prange(u.shape[1]):
         if movable[i]:
             for d in range(3):
                 v[d, i] += kick_fraction * dt * a[d, i]
                 u[d, i] += dt * v[d, i]
+                uc[d, i] = u[d, i]
 
 
 @njit(parallel=True, **_OPTS)
@@ -177,7 +188,7 @@ def kick(movable, v, a, dt):
 
 
 @njit(**_OPTS)
-def contact(x, u, v, a, candidates, mass_point, proj, model_mass, nose, radius, tan_half, edge, dt,
+def contact(x, u, uc, v, a, candidates, mass_point, proj, model_mass, nose, radius, tan_half, edge, dt,
             c_index, c_impulse):
     """Relocation contact (the paper's eqs. 3-4, after Silling & Askari 2005): a point found inside
     the projectile moves to the nearest surface point, its velocity becomes (y_new - y_old)/dt, and
@@ -221,6 +232,8 @@ def contact(x, u, v, a, candidates, mass_point, proj, model_mass, nose, radius, 
         u[0, i] = xs - x[0, i]
         u[1, i] = ys - x[1, i]
         u[2, i] = zt + hs - x[2, i]
+        for k in range(3):
+            uc[k, i] = u[k, i]
         v[0, i] += dv0
         v[1, i] += dv1
         v[2, i] += dv2
@@ -241,8 +254,8 @@ def contact(x, u, v, a, candidates, mass_point, proj, model_mass, nose, radius, 
 
 
 @njit(nogil=True, **_OPTS)  # releases the GIL: a worker's heartbeat thread runs during a chunk
-def run_steps(n_steps, dt, x, u, v, a, movable, candidates, ghost_dst, ghost_src, ghost_flip,
-              row_node, row_slot, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, w, sp,
+def run_steps(n_steps, dt, x, u, uc, v, a, movable, candidates, ghost_dst, ghost_src, ghost_flip,
+              row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, w, sp,
               s_y, s_break, rho, vol, e_plastic, e_broken, proj, model_mass,
               nose, radius, tan_half, edge, c_index, c_impulse):
     """Velocity Verlet with relocation contact for n_steps (inner half kicks fused); returns the
@@ -251,13 +264,13 @@ def run_steps(n_steps, dt, x, u, v, a, movable, candidates, ghost_dst, ghost_src
     mass_point = rho * vol
     n_in = 0
     for step in range(n_steps):
-        kick_drift(movable, u, v, a, dt, 0.5 if step == 0 else 1.0)
+        kick_drift(movable, u, uc, v, a, dt, 0.5 if step == 0 else 1.0)
         proj[0] += dt * proj[1]
-        n_in = contact(x, u, v, a, candidates, mass_point, proj, model_mass,
+        n_in = contact(x, u, uc, v, a, candidates, mass_point, proj, model_mass,
                        nose, radius, tan_half, edge, dt, c_index, c_impulse)
-        fill_ghosts(u, ghost_dst, ghost_src, ghost_flip)
-        forces(row_node, row_slot, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
-               w, sp, u, s_y, s_break, inv_rho, vol, a, e_plastic, e_broken)
+        fill_ghosts(uc, ghost_dst, ghost_src, ghost_flip)
+        forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
+               w, sp, uc, s_y, s_break, inv_rho, vol, a, e_plastic, e_broken)
     kick(movable, v, a, dt)  # closing half kick: full-step velocities for the ledger
     return n_in
 

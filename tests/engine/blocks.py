@@ -32,23 +32,14 @@ class Block:
 
     def stencil(self) -> tuple:
         b = self.bonds
-        return (b.row_node, b.row_slot, b.row_len, b.row_layer, b.layer_k, b.layer_start, b.lin_off,
+        return (b.row_node, b.row_base, b.row_len, b.row_layer, b.layer_k, b.layer_start, b.lin_off,
                 b.offsets.xi, b.offsets.length)
 
     def elastic_density(self) -> np.ndarray:
-        """(rows, nodes) elastic energy density of each material node, J/m^3, by evaluating each
-        node's bonds on its own (one-node rows of the real kernel)."""
-        b = self.bonds
-        slots = np.arange(len(b.slot_node))
-        nodes = b.slot_node
-        layer = nodes // (self.points.shape[1] * self.points.shape[2])
-        out = np.empty(len(nodes))
-        K.elastic_energy(nodes, slots, np.ones(len(nodes), np.int64), layer, b.layer_k, b.layer_start,
-                         b.lin_off, b.offsets.xi, b.offsets.length, self.w, self.sp, self.u, self.points.volume,
-                         out)
-        dens = np.zeros(len(self.points.kind))
-        dens[nodes] = out / self.points.volume
-        return dens
+        """(n,) elastic energy density of each node, J/m^3 (0 off material)."""
+        out = np.zeros(len(self.points.kind))
+        K.elastic_energy(*self.stencil(), self.w, self.sp, self.u, self.points.volume, out)
+        return out / self.points.volume
 
     def step(self, n: int, s_y: float = NEVER_YIELDS, s_break: float = 2.0) -> None:
         """n free velocity-Verlet steps (no projectile), elastic bonds unless s_y/s_break are given."""
@@ -56,7 +47,7 @@ class Block:
         proj = np.array([1e3, 0.0, 0.0, 0.0])  # a projectile far above: no contact
         rows = len(self.bonds.row_node)
         n_pts = len(p.kind)
-        K.run_steps(n, self.dt, p.x, self.u, self.v, self.a, p.movable, np.zeros(0, np.int64),
+        K.run_steps(n, self.dt, p.x, self.u, self.u, self.v, self.a, p.movable, np.zeros(0, np.int64),
                     p.ghost_dst, p.ghost_src, p.ghost_flip, *self.stencil(), self.w, self.sp,
                     s_y, s_break, self.rho, p.volume, np.zeros(rows), np.zeros(rows), proj, 1.0,
                     0, 0.0065, 1.0, 0.0, np.zeros(n_pts, np.int64), np.zeros((3, n_pts)))

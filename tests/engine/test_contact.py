@@ -80,7 +80,7 @@ def test_contact_momentum_lost_by_projectile_is_gained_by_plate(nose):
     proj = np.array([0.0, -150.0, 0.0, 0.0])
     p_plate0 = m_pt * v.sum(axis=1)
     p_proj0 = M * proj[1]
-    n_in = contact(x, u, v, a, np.arange(n, dtype=np.int64), m_pt, proj, M, nose, R, TAN45, 0.0, dt,
+    n_in = contact(x, u, u, v, a, np.arange(n, dtype=np.int64), m_pt, proj, M, nose, R, TAN45, 0.0, dt,
                    np.zeros(n, np.int64), np.zeros((3, n)))
     assert n_in > 10
     gain = m_pt * v.sum(axis=1)[2] - p_plate0[2]

@@ -52,3 +52,13 @@ def test_snapshots_and_history_shapes(tiny_hemi_150):
         assert s.position.shape == (r.n_points, 3) and s.damage.shape == (r.n_points,)
         assert np.all((s.damage >= 0) & (s.damage <= 1))
     assert len(r.history) >= 10
+
+
+def test_float32_bonds_stay_within_the_error_budget(tiny_hemi_150):
+    scene = tiny_hemi_150.scene
+    r32 = simulate(scene.model_copy(update={"numerics": scene.numerics.model_copy(update={"precision": "float32"})}))
+    assert r32.outcome == tiny_hemi_150.outcome
+    # budget of the performance issue: residual velocity within 0.5 % of float64 (measured 0.008 %)
+    assert r32.residual_velocity == pytest.approx(tiny_hemi_150.residual_velocity, rel=5e-3)
+    assert r32.residual_velocity != tiny_hemi_150.residual_velocity  # really ran in the other precision
+    assert r32.energy_balance_error < 0.01
