@@ -62,3 +62,21 @@ def test_float32_bonds_stay_within_the_error_budget(tiny_hemi_150):
     assert r32.residual_velocity == pytest.approx(tiny_hemi_150.residual_velocity, rel=5e-3)
     assert r32.residual_velocity != tiny_hemi_150.residual_velocity  # really ran in the other precision
     assert r32.energy_balance_error < 0.01
+
+
+def test_square_span_quarter_matches_full():
+    scene = preset("tiny", nose="conical", impact_velocity=200.0, plate={"span_shape": "square"})
+    quarter = simulate(scene)
+    full = simulate(scene, model=build_model(scene, "full"))
+    assert quarter.symmetry == "quarter" and quarter.outcome == full.outcome == "perforated"
+    assert quarter.residual_velocity == pytest.approx(full.residual_velocity, rel=1e-9)
+    # a square of side D holds more material than the disc of diameter D: 4/pi more points
+    disc = build_model(preset("tiny", nose="conical", impact_velocity=200.0), "full")
+    assert full.n_points > disc.points.material.size * 1.2
+
+
+def test_brittle_bonds_break_without_plastic_work():
+    r = simulate(preset("tiny", nose="hemispherical", impact_velocity=150.0, material={"bond_law": "brittle"}))
+    assert r.outcome == "perforated" and 0 < r.residual_velocity < 150.0
+    assert r.history["plastic"][-1] == 0.0 and r.history["broken"][-1] > 0.0
+    assert np.max(r.history["balance_error"]) < 0.02
