@@ -120,8 +120,10 @@ def run_speed(args) -> dict:
         lam = time_lammps(out["threads"], args.steps, scene.effective_dx)
         if lam is not None:
             out["lammps"] = lam
-            if "ms_per_step" in lam and args.symmetry == "full":
-                out["speedup_vs_lammps"] = lam["ms_per_step"] / out["ms_per_step"]
+            if "ms_per_step" in lam:
+                # same lattice (full model); a quarter model solves the same plate with a quarter of it
+                key = "speedup_vs_lammps" if args.symmetry == "full" else "speedup_vs_lammps_same_plate_quarter_model"
+                out[key] = lam["ms_per_step"] / out["ms_per_step"]
     return out
 
 
