@@ -51,7 +51,7 @@ class _State:
         """Stencil arguments of the kernels, geometry in the bond precision."""
         b = model.bonds
         return (b.row_node, b.row_base, b.row_len, b.row_layer, b.layer_k, b.layer_start, b.lin_off,
-                self.xi, self.length)
+                self.xi, self.length, b.block_start, b.color_start, model.points.kind)
 
 
 def ledger(model: Model, st: _State) -> dict:
@@ -79,7 +79,8 @@ def ledger(model: Model, st: _State) -> dict:
 def damage(model: Model, st: _State) -> np.ndarray:
     """(n,) 1 - intact / initial bonds per node (0 off material)."""
     b = model.bonds
-    K.intact_bonds(b.row_node, b.row_base, b.row_len, b.row_layer, b.layer_start, st.w, st.intact)
+    K.intact_bonds(b.row_node, b.row_base, b.row_len, b.row_layer, b.layer_start, b.lin_off, b.layer_k, st.w,
+                   st.intact)
     n0 = model.bonds.n_initial
     return np.where(n0 > 0, 1.0 - st.intact / np.maximum(n0, 1), 0.0)
 
@@ -238,7 +239,7 @@ def simulate(scene: Scene, progress: Optional[ProgressFn] = None,
         residual_velocity=float(speed) if outcome == "perforated" else 0.0,
         history=hist, snapshots=snapshots, fixed=(model.points.kind[mat] == CLAMP).astype(np.uint8),
         reference=np.ascontiguousarray(model.points.x[:, mat].T),
-        n_points=len(mat), n_bonds=int(np.count_nonzero(b.stencil_weight)), n_steps=step, dt=dt,
+        n_points=len(mat), n_bonds=int(b.n_initial.sum()), n_steps=step, dt=dt,
         dt_stable=model.dt_stable,
         simulated_time=t_end, wall_time_s=wall, setup_time_s=setup_s,
         energy_balance_error=float(energy["balance_error"]),

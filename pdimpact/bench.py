@@ -66,7 +66,7 @@ def time_steps(scene, steps: int) -> dict:
     t0 = time.perf_counter()
     run(steps)
     wall = time.perf_counter() - t0
-    n_bonds = int(np.count_nonzero(model.bonds.stencil_weight))
+    n_bonds = int(model.bonds.n_initial.sum())  # directed bonds of the material nodes
     n_points = len(p.material)
     per_s = n_bonds * steps / wall
     return {

@@ -65,16 +65,23 @@ class Bonds:
     weight: np.ndarray     # (nb,) c * V_j * volume factor * surface correction, N/m^4
     n_initial: np.ndarray  # (n,) int32 bonds per node at the start (for damage)
     offsets: Offsets
-    # stencil layout: rows of contiguous material nodes along x; a row's bonds are one contiguous
-    # block, offset-major: slot = row_base + q * row_len + t for the q-th offset valid in its layer
+    # stencil layout: each pair once, from the node whose offset to the other is in the half
+    # stencil (dz > 0, or dz = 0 and dy > 0, or dz = dy = 0 and dx > 0). Rows of contiguous nodes
+    # (material, and mirror ghosts whose pairs with material nodes have no other owner) along x;
+    # a row's pairs are one contiguous block: slot = row_base + q * row_len + t for the q-th
+    # half-stencil offset valid in its layer.
     row_node: np.ndarray   # (R,) first node of the row
     row_base: np.ndarray   # (R,) first slot of the row's block in `stencil_weight`
     row_len: np.ndarray    # (R,)
     row_layer: np.ndarray  # (R,) iz of the row
-    layer_k: np.ndarray    # offsets valid in each layer, concatenated
+    layer_k: np.ndarray    # half-stencil offsets valid in each layer, concatenated
     layer_start: np.ndarray  # (nz+1,) pointers into layer_k
     lin_off: np.ndarray    # (K,) int64 linear node offset of each lattice offset
-    stencil_weight: np.ndarray  # (slots,) weight of each (offset, node) slot; 0 = no bond
+    stencil_weight: np.ndarray  # (slots,) weight of each pair slot; 0 = no bond
+    # rows in blocks of at least 2 ceil(m) lattice rows in y; blocks of one colour never touch
+    # the same node, so they run in parallel without races, in a fixed order
+    block_start: np.ndarray  # (B+1,) pointers into the row list (rows sorted by block)
+    color_start: np.ndarray  # (3,) pointers into the block list: colour 0 blocks, colour 1 blocks
 
     @property
     def count(self) -> int:
@@ -221,48 +228,77 @@ def _corrected_weights(start, nbr, koff, xi, length, w0, g, weight):
             weight[b] = w0[b] / math.sqrt(s)
 
 
-def _stencil(points: Points, offs: Offsets, start, koff, weight):
+def half_offsets(ijk: np.ndarray) -> np.ndarray:
+    """(K,) bool: the offsets of the half stencil (one of each +-pair)."""
+    dx, dy, dz = ijk[:, 0], ijk[:, 1], ijk[:, 2]
+    return (dz > 0) | ((dz == 0) & (dy > 0)) | ((dz == 0) & (dy == 0) & (dx > 0))
+
+
+def _stencil(points: Points, offs: Offsets, start, nbr, koff, weight):
     nz, ny, nx = points.shape
-    mat = (points.kind <= CLAMP).reshape(nz, ny, nx)
+    halo = int(math.ceil(float(np.abs(offs.ijk).max())))
+    owner_kind = (points.kind <= CLAMP) | (points.kind == GHOST)
+    own = owner_kind.reshape(nz, ny, nx)
     dz = offs.ijk[:, 2]
+    half = half_offsets(offs.ijk)
     layer_k, layer_start = [], [0]
     for iz in range(nz):
-        layer_k.extend(np.flatnonzero((iz + dz >= 0) & (iz + dz < nz)).tolist())
+        layer_k.extend(np.flatnonzero(half & (iz + dz >= 0) & (iz + dz < nz)).tolist())
         layer_start.append(len(layer_k))
     layer_k, layer_start = np.array(layer_k, np.int64), np.array(layer_start, np.int64)
     kpos = np.full((nz, len(offs.length)), -1, np.int64)  # position q of offset k in its layer's list
     for iz in range(nz):
         ks = layer_k[layer_start[iz]:layer_start[iz + 1]]
         kpos[iz, ks] = np.arange(len(ks))
-    rows = []
+    block_w = 2 * halo
+    rows = []  # (block, node, length, iz)
     for iz in range(nz):
         for iy in range(ny):
-            cols = np.flatnonzero(mat[iz, iy])
+            cols = np.flatnonzero(own[iz, iy])
             if len(cols) == 0:
                 continue
-            # split into contiguous runs (a disc row is one run, a general mask may be several)
-            for seg in np.split(cols, np.flatnonzero(np.diff(cols) > 1) + 1):
-                rows.append(((iz * ny + iy) * nx + seg[0], len(seg), iz))
-    row_node = np.array([r[0] for r in rows], np.int64)
-    row_len = np.array([r[1] for r in rows], np.int64)
-    row_layer = np.array([r[2] for r in rows], np.int64)
+            # contiguous runs of one class (material or ghost): a row's energy share is uniform
+            ghost = points.kind[(iz * ny + iy) * nx + cols] == GHOST
+            cut = np.flatnonzero((np.diff(cols) > 1) | (np.diff(ghost.astype(np.int8)) != 0)) + 1
+            for seg in np.split(cols, cut):
+                rows.append((iy // block_w, (iz * ny + iy) * nx + seg[0], len(seg), iz))
+    rows.sort(key=lambda r: (r[0] % 2, r[0], r[1]))  # colour, block, then lattice order
+    blocks = np.array([r[0] for r in rows], np.int64)
+    row_node = np.array([r[1] for r in rows], np.int64)
+    row_len = np.array([r[2] for r in rows], np.int64)
+    row_layer = np.array([r[3] for r in rows], np.int64)
+    change = np.flatnonzero(np.diff(blocks)) + 1
+    block_start = np.concatenate([[0], change, [len(rows)]]).astype(np.int64)
+    block_id = blocks[block_start[:-1]]
+    n_even = int(np.count_nonzero(block_id % 2 == 0))
+    color_start = np.array([0, n_even, len(block_id)], np.int64)
     row_size = row_len * np.diff(layer_start)[row_layer]
     row_base = np.zeros(len(rows), np.int64)
     np.cumsum(row_size[:-1], out=row_base[1:])
     sw = np.zeros(int(row_size.sum()))
-    # place every CSR bond (owner node, offset k) at its slot
     row_of = -np.ones(len(points.kind), np.int64)
     pos_in_row = np.zeros(len(points.kind), np.int64)
     for r, (a, n) in enumerate(zip(row_node, row_len)):
         row_of[a:a + n] = r
         pos_in_row[a:a + n] = np.arange(n)
-    owner = np.repeat(np.arange(len(points.kind)), np.diff(start))
-    r = row_of[owner]
-    slot = row_base[r] + kpos[row_layer[r], koff.astype(np.int64)] * row_len[r] + pos_in_row[owner]
-    sw[slot] = weight
+    # each CSR bond o -> j (offset k): a half-stencil offset makes o the pair's owner; otherwise the
+    # owner is j, which is either material (its own CSR bond sets the slot) or a ghost (set here)
+    o = np.repeat(np.arange(len(points.kind)), np.diff(start))
+    k = koff.astype(np.int64)
+    opposite = {tuple(v): i for i, v in enumerate(offs.ijk)}
+    neg = np.array([opposite[tuple(-v)] for v in offs.ijk], np.int64)
+    mine = half[k]
+    to_ghost = ~mine & (points.kind[nbr] == GHOST)
+    pair_owner = np.concatenate([o[mine], nbr[to_ghost]])
+    pair_k = np.concatenate([k[mine], neg[k[to_ghost]]])
+    pair_w = np.concatenate([weight[mine], weight[to_ghost]])
+    r = row_of[pair_owner]
+    slot = row_base[r] + kpos[row_layer[r], pair_k] * row_len[r] + pos_in_row[pair_owner]
+    sw[slot] = pair_w
     lin_off = np.array([points.lin(int(a), int(b), int(c)) for a, b, c in offs.ijk], np.int64)
     return dict(row_node=row_node, row_base=row_base, row_len=row_len, row_layer=row_layer,
-                layer_k=layer_k, layer_start=layer_start, lin_off=lin_off, stencil_weight=sw)
+                layer_k=layer_k, layer_start=layer_start, lin_off=lin_off, stencil_weight=sw,
+                block_start=block_start, color_start=color_start)
 
 
 def slot_bonds(bonds: Bonds) -> tuple[np.ndarray, np.ndarray]:
@@ -307,6 +343,6 @@ def build_bonds(points: Points, offs: Offsets, micromodulus: float, youngs_modul
         g = np.full((n, 3), target / bulk)
     weight = np.empty_like(w0)
     _corrected_weights(start, nbr, koff, offs.xi, offs.length, w0, g, weight)
-    st = _stencil(points, offs, start, koff, weight)
+    st = _stencil(points, offs, start, nbr, koff, weight)
     return Bonds(start=start, nbr=nbr, koff=koff, weight=weight, n_initial=counts.astype(np.int32),
                  offsets=offs, **st)

@@ -8,8 +8,8 @@ State layout (n dense lattice nodes; slots = stencil bonds, see lattice.Bonds):
   e_plastic, e_broken : (rows,) float64 energy dissipated in plastic flow / lost with broken bonds, J
   proj    : (4,) projectile tip height z m, axial velocity m/s, accumulated axial contact impulse
             on the projectile N s, contact dissipation J
-Every bond i -> j has its twin j -> i with the same stretch, so each books half of the pair's
-energy. Energies are per model (a quarter model books a quarter of the plate).
+Each pair is stored once (half stencil). Energies are per model (a quarter model books a
+quarter of the plate).
 """
 from __future__ import annotations
 
@@ -46,14 +46,15 @@ def fill_ghosts(u, dst, src, flip):
 
 @njit(parallel=True, **_VEC)
 def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
-           w, sp, u, s_y, s_break, inv_rho, vol, a, e_plastic, e_broken):
-    """Bond forces, bond-law update and breaking over the stencil, a row of nodes at a time:
-    a_i = sum_j w_ij s_e (y_j - y_i)/|y_j - y_i| / rho (pairwise force f = c s e, Silling & Askari
-    2005). Generic in the bond precision T = w.dtype: u, xi, length and a are of type T too.
+           block_start, color_start, kind, w, sp, u, s_y, s_break, inv_rho, vol, a, e_plastic, e_broken):
+    """Bond forces, bond-law update and breaking, each pair once (half stencil): the pair force
+    f = c s_e (y_j - y_i)/|y_j - y_i| (Silling & Askari 2005) goes to i and, opposite, to j.
+    Blocks of one colour run in parallel and never share a node. Generic in the bond precision
+    T = w.dtype: u, xi, length and a are of type T too. e_plastic, e_broken: (rows,) float64, J.
 
     The inner loop runs over zero-based slices of one row for one offset with no branch, so that
     Numba drops the negative-index checks and LLVM vectorises it; it has one division and one
-    square root, and reads the row's bond block front to back."""
+    square root, and reads the row's pair block front to back."""
     T = w.dtype.type
     sy = T(s_y)
     sb = T(s_break)
@@ -61,109 +62,134 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
     zero = T(0.0)
     one = T(1.0)
     tiny = T(1e-30)
-    for r in prange(row_node.shape[0]):
-        i0 = row_node[r]
-        n = row_len[r]
-        lay = row_layer[r]
-        ax = a[0, i0:i0 + n]
-        ay = a[1, i0:i0 + n]
-        az = a[2, i0:i0 + n]
-        ax[:] = zero
-        ay[:] = zero
-        az[:] = zero
-        uxi = u[0, i0:i0 + n]
-        uyi = u[1, i0:i0 + n]
-        uzi = u[2, i0:i0 + n]
-        ep = 0.0
-        eb = 0.0
-        q0 = layer_start[lay]
-        for q in range(q0, layer_start[lay + 1]):
-            k = layer_k[q]
-            j0 = i0 + lin_off[k]
-            uxj = u[0, j0:j0 + n]
-            uyj = u[1, j0:j0 + n]
-            uzj = u[2, j0:j0 + n]
-            b0 = row_base[r] + (q - q0) * n
-            wk = w[b0:b0 + n]
-            spk = sp[b0:b0 + n]
-            xk = xi[0, k]
-            yk = xi[1, k]
-            zk = xi[2, k]
-            L = length[k]
-            L2 = L * L
-            iL = one / L
-            epk = zero
-            ebk = zero
-            for t in range(n):
-                ex = uxj[t] - uxi[t]
-                ey = uyj[t] - uyi[t]
-                ez = uzj[t] - uzi[t]
-                rx = xk + ex
-                ry = yk + ey
-                rz = zk + ez
-                # |xi+eta|^2 - |xi|^2 = (2 xi + eta).eta: the stretch without cancellation
-                num = (xk + rx) * ex + (yk + ry) * ey + (zk + rz) * ez
-                d = math.sqrt(L2 + num)
-                dd = d if d > tiny else tiny
-                inv = one / (dd * (dd + L))  # 1/d = inv (d + L), 1/(d + L) = inv d
-                s = num * inv * dd * iL
-                wb = wk[t]
-                spb = spk[t]
-                se, spn, broken = ductile(s, spb, sy, sb)
-                wn = zero if broken else wb  # a weight of 0 (no bond, broken) adds nothing
-                ebk += (wb - wn) * se * se
-                epk += wn * abs(spn - spb)
-                if broken:
-                    wk[t] = zero
-                if spn != spb:
-                    spk[t] = spn
-                f = wn * se * irho * inv * (dd + L)
-                ax[t] += f * rx
-                ay[t] += f * ry
-                az[t] += f * rz
-            ep += float(epk) * float(L)
-            eb += float(ebk) * float(L)
-        # half of the pair's plastic work c s_y |d sp| |xi| V_i V_j and stored energy 1/2 c s_e^2 |xi| V_i V_j
-        e_plastic[r] += 0.5 * s_y * ep * vol
-        e_broken[r] += 0.25 * eb * vol
+    for i in prange(a.shape[1]):
+        a[0, i] = zero
+        a[1, i] = zero
+        a[2, i] = zero
+    for color in range(2):
+        for blk in prange(color_start[color], color_start[color + 1]):
+            for r in range(block_start[blk], block_start[blk + 1]):
+                i0 = row_node[r]
+                n = row_len[r]
+                lay = row_layer[r]
+                # a pair with a mirror ghost is shared with the mirrored quarter: book half of it
+                row_share = 0.5 if kind[i0] == 3 else 1.0
+                ax = a[0, i0:i0 + n]
+                ay = a[1, i0:i0 + n]
+                az = a[2, i0:i0 + n]
+                uxi = u[0, i0:i0 + n]
+                uyi = u[1, i0:i0 + n]
+                uzi = u[2, i0:i0 + n]
+                ep = 0.0
+                eb = 0.0
+                q0 = layer_start[lay]
+                for q in range(q0, layer_start[lay + 1]):
+                    k = layer_k[q]
+                    j0 = i0 + lin_off[k]
+                    uxj = u[0, j0:j0 + n]
+                    uyj = u[1, j0:j0 + n]
+                    uzj = u[2, j0:j0 + n]
+                    axj = a[0, j0:j0 + n]
+                    ayj = a[1, j0:j0 + n]
+                    azj = a[2, j0:j0 + n]
+                    kj = kind[j0:j0 + n]
+                    b0 = row_base[r] + (q - q0) * n
+                    wk = w[b0:b0 + n]
+                    spk = sp[b0:b0 + n]
+                    xk = xi[0, k]
+                    yk = xi[1, k]
+                    zk = xi[2, k]
+                    L = length[k]
+                    L2 = L * L
+                    iL = one / L
+                    epk = zero
+                    ebk = zero
+                    for t in range(n):
+                        ex = uxj[t] - uxi[t]
+                        ey = uyj[t] - uyi[t]
+                        ez = uzj[t] - uzi[t]
+                        rx = xk + ex
+                        ry = yk + ey
+                        rz = zk + ez
+                        # |xi+eta|^2 - |xi|^2 = (2 xi + eta).eta: the stretch without cancellation
+                        num = (xk + rx) * ex + (yk + ry) * ey + (zk + rz) * ez
+                        d = math.sqrt(L2 + num)
+                        dd = d if d > tiny else tiny
+                        inv = one / (dd * (dd + L))  # 1/d = inv (d + L), 1/(d + L) = inv d
+                        s = num * inv * dd * iL
+                        wb = wk[t]
+                        spb = spk[t]
+                        se, spn, broken = ductile(s, spb, sy, sb)
+                        wn = zero if broken else wb  # a weight of 0 (no bond, broken) adds nothing
+                        sh = T(0.5) if kj[t] == 3 else one
+                        ebk += sh * (wb - wn) * se * se
+                        epk += sh * wn * abs(spn - spb)
+                        if broken:
+                            wk[t] = zero
+                        if spn != spb:
+                            spk[t] = spn
+                        f = wn * se * irho * inv * (dd + L)
+                        fx = f * rx
+                        fy = f * ry
+                        fz = f * rz
+                        ax[t] += fx
+                        ay[t] += fy
+                        az[t] += fz
+                        axj[t] -= fx
+                        ayj[t] -= fy
+                        azj[t] -= fz
+                    ep += float(epk) * float(L)
+                    eb += float(ebk) * float(L)
+                # plastic work c s_y |d sp| |xi| V_i V_j and stored energy 1/2 c s_e^2 |xi| V_i V_j of the pairs
+                e_plastic[r] += row_share * s_y * ep * vol
+                e_broken[r] += row_share * 0.5 * eb * vol
 
 
 @njit(parallel=True, **_VEC)
 def elastic_energy(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
-                   w, sp, u, vol, out):
-    """Elastic energy of each node's half of its intact bonds, J (out: (n,), set on material rows)."""
-    for r in prange(row_node.shape[0]):
+                   block_start, color_start, kind, w, sp, u, vol, out):
+    """Elastic energy per node, J (out: (n,)): half of each intact pair's 1/2 c s_e^2 |xi| V_i V_j
+    to each end, a pair with a mirror ghost counted half (it is shared with the mirrored quarter)."""
+    for i in prange(out.shape[0]):
+        out[i] = 0.0
+    for color in range(2):
+        for blk in prange(color_start[color], color_start[color + 1]):
+            for r in range(block_start[blk], block_start[blk + 1]):
+                i0 = row_node[r]
+                n = row_len[r]
+                lay = row_layer[r]
+                row_share = 0.5 if kind[i0] == 3 else 1.0
+                q0 = layer_start[lay]
+                for q in range(q0, layer_start[lay + 1]):
+                    k = layer_k[q]
+                    j0 = i0 + lin_off[k]
+                    b0 = row_base[r] + (q - q0) * n
+                    L = length[k]
+                    for t in range(n):
+                        _, s = _stretch(xi[0, k], xi[1, k], xi[2, k], L, u[0, j0 + t] - u[0, i0 + t],
+                                        u[1, j0 + t] - u[1, i0 + t], u[2, j0 + t] - u[2, i0 + t])
+                        se = s - sp[b0 + t]
+                        sh = row_share * (0.5 if kind[j0 + t] == 3 else 1.0)
+                        e = 0.25 * sh * float(w[b0 + t] * se * se * L) * vol
+                        out[i0 + t] += e
+                        out[j0 + t] += e
+
+
+@njit(**_OPTS)
+def intact_bonds(row_node, row_base, row_len, row_layer, layer_start, lin_off, layer_k, w, out):
+    """Intact bonds per node, both ends of every pair counted (out: (n,))."""
+    out[:] = 0
+    for r in range(row_node.shape[0]):
         i0 = row_node[r]
         n = row_len[r]
-        lay = row_layer[r]
-        for t in range(n):
-            out[i0 + t] = 0.0
-        q0 = layer_start[lay]
-        for q in range(q0, layer_start[lay + 1]):
-            k = layer_k[q]
-            j0 = i0 + lin_off[k]
+        q0 = layer_start[row_layer[r]]
+        for q in range(q0, layer_start[row_layer[r] + 1]):
+            j0 = i0 + lin_off[layer_k[q]]
             b0 = row_base[r] + (q - q0) * n
-            L = length[k]
             for t in range(n):
-                _, s = _stretch(xi[0, k], xi[1, k], xi[2, k], L, u[0, j0 + t] - u[0, i0 + t],
-                                u[1, j0 + t] - u[1, i0 + t], u[2, j0 + t] - u[2, i0 + t])
-                se = s - sp[b0 + t]
-                out[i0 + t] += 0.25 * float(w[b0 + t] * se * se * L) * vol
-
-
-@njit(parallel=True, **_OPTS)
-def intact_bonds(row_node, row_base, row_len, row_layer, layer_start, w, out):
-    """Intact bonds per node (out: (n,), set on material rows)."""
-    for r in prange(row_node.shape[0]):
-        i0 = row_node[r]
-        n = row_len[r]
-        nq = layer_start[row_layer[r] + 1] - layer_start[row_layer[r]]
-        for t in range(n):
-            m = 0
-            for q in range(nq):
-                if w[row_base[r] + q * n + t] != 0.0:
-                    m += 1
-            out[i0 + t] = m
+                if w[b0 + t] != 0.0:
+                    out[i0 + t] += 1
+                    out[j0 + t] += 1
 
 
 @njit(parallel=True, **_OPTS)
@@ -255,7 +281,8 @@ def contact(x, u, uc, v, a, candidates, mass_point, proj, model_mass, nose, radi
 
 @njit(nogil=True, **_OPTS)  # releases the GIL: a worker's heartbeat thread runs during a chunk
 def run_steps(n_steps, dt, x, u, uc, v, a, movable, candidates, ghost_dst, ghost_src, ghost_flip,
-              row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, w, sp,
+              row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
+              block_start, color_start, kind, w, sp,
               s_y, s_break, rho, vol, e_plastic, e_broken, proj, model_mass,
               nose, radius, tan_half, edge, c_index, c_impulse):
     """Velocity Verlet with relocation contact for n_steps (inner half kicks fused); returns the
@@ -270,7 +297,7 @@ def run_steps(n_steps, dt, x, u, uc, v, a, movable, candidates, ghost_dst, ghost
                        nose, radius, tan_half, edge, dt, c_index, c_impulse)
         fill_ghosts(uc, ghost_dst, ghost_src, ghost_flip)
         forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
-               w, sp, uc, s_y, s_break, inv_rho, vol, a, e_plastic, e_broken)
+               block_start, color_start, kind, w, sp, uc, s_y, s_break, inv_rho, vol, a, e_plastic, e_broken)
     kick(movable, v, a, dt)  # closing half kick: full-step velocities for the ledger
     return n_in
 
