@@ -111,7 +111,7 @@ def run_speed(args) -> dict:
         import numba
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     scene = preset(args.preset, nose="hemispherical", impact_velocity=100.0,
-                   numerics={"symmetry": args.symmetry, "precision": args.precision,
+                   numerics={"symmetry": args.symmetry, **({"precision": args.precision} if args.precision else {}),
                              **({"threads": threads} if threads else {})})
     compile_s, cached_s = startup_times()
     out = time_steps(scene, args.steps)
