@@ -87,9 +87,10 @@ class Numerics(_Frozen):
     snapshots: int = Field(6, ge=0, le=200, description="number of damage snapshots")
     history_points: int = Field(400, ge=10, le=20000, description="rows in the history")
     threads: Optional[int] = Field(None, ge=1, le=256, description="Numba threads (None = all cores)")
-    # float32 bonds: residual velocity within 0.08 % of float64 on the standard runs, 1.3x faster
-    # (docs/performance.md); positions, velocities and the energy ledger stay float64
-    precision: Literal["float64", "float32"] = Field("float32", description="bond arithmetic and state")
+    # float32 bonds are 1.1-1.4x faster but not safe as a default: residual velocity within 0.08 %
+    # of float64 on the standard runs, yet 2.4 % low at dx = 0.2 mm (docs/performance.md)
+    precision: Literal["float64", "float32"] = Field(
+        "float64", description="bond arithmetic and state; positions, velocities and the ledger stay float64")
     volume_correction: bool = True
     surface_correction: bool = True
     max_energy_error: float = Field(0.25, gt=0.0, le=10.0,

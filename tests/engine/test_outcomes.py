@@ -33,14 +33,15 @@ def test_same_scene_same_result_twice(tiny_hemi_150):
     assert again.summary()["scene_hash"] == tiny_hemi_150.summary()["scene_hash"]
 
 
-def f64(scene):
-    return scene.model_copy(update={"numerics": scene.numerics.model_copy(update={"precision": "float64"})})
+def with_precision(scene, precision):
+    return scene.model_copy(update={"numerics": scene.numerics.model_copy(update={"precision": precision})})
 
 
 def test_quarter_model_matches_full_model(tiny_hemi_150):
     assert tiny_hemi_150.symmetry == "quarter"  # auto picks the quarter model for a normal impact
-    scene = f64(tiny_hemi_150.scene)
-    quarter = simulate(scene)
+    scene = tiny_hemi_150.scene
+    assert scene.numerics.precision == "float64"
+    quarter = tiny_hemi_150
     full = simulate(scene, model=build_model(scene, "full"))
     assert full.n_points == 4 * quarter.n_points
     # mirror ghosts reproduce the full lattice exactly; only summation order differs (float64)
@@ -59,18 +60,18 @@ def test_snapshots_and_history_shapes(tiny_hemi_150):
     assert len(r.history) >= 10
 
 
-def test_float32_bonds_stay_within_the_error_budget(tiny_hemi_150):
-    assert tiny_hemi_150.scene.numerics.precision == "float32"  # the default
-    r64 = simulate(f64(tiny_hemi_150.scene))
-    assert r64.outcome == tiny_hemi_150.outcome
-    # budget of the performance issue: residual velocity within 0.5 % of float64 (measured 0.008 %)
-    assert tiny_hemi_150.residual_velocity == pytest.approx(r64.residual_velocity, rel=5e-3)
-    assert r64.residual_velocity != tiny_hemi_150.residual_velocity  # really ran in the other precision
-    assert tiny_hemi_150.energy_balance_error < 0.01
+def test_float32_bonds_stay_within_the_error_budget_on_tiny(tiny_hemi_150):
+    r32 = simulate(with_precision(tiny_hemi_150.scene, "float32"))
+    assert r32.outcome == tiny_hemi_150.outcome
+    # the performance issue's budget, 0.5 % (measured 0.008 % here; it fails at dx = 0.2 mm on the
+    # standard plate, -2.4 %, which is why float64 stays the default)
+    assert r32.residual_velocity == pytest.approx(tiny_hemi_150.residual_velocity, rel=5e-3)
+    assert r32.residual_velocity != tiny_hemi_150.residual_velocity  # really ran in the other precision
+    assert r32.energy_balance_error < 0.01
 
 
 def test_square_span_quarter_matches_full():
-    scene = f64(preset("tiny", nose="conical", impact_velocity=200.0, plate={"span_shape": "square"}))
+    scene = preset("tiny", nose="conical", impact_velocity=200.0, plate={"span_shape": "square"})
     quarter = simulate(scene)
     full = simulate(scene, model=build_model(scene, "full"))
     assert quarter.symmetry == "quarter" and quarter.outcome == full.outcome == "perforated"
