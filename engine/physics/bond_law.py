@@ -1,8 +1,11 @@
-"""Bond laws as scalar Numba functions, one per law (as LAMMPS keeps one pair style per law).
+"""Bond law as a scalar Numba function: returns (elastic stretch carrying force, new plastic
+stretch, broken flag) for a bond of total stretch s and plastic stretch sp; the force density on
+the bond is c * elastic stretch. Written with selects, not branches, so that the stencil kernel's
+inner loop vectorises.
 
-Each returns (elastic stretch carrying force, new plastic stretch, broken flag) for a bond of total
-stretch s and plastic stretch sp; the force density on the bond is c * elastic stretch. Written
-with selects, not branches, so that the stencil kernel's inner loop vectorises.
+Both laws of the engine are this one function: `ductile` with the material's s_y and s_u, and the
+brittle PMB bond (Silling & Askari 2005: linear to s0, then broken) as `ductile` with
+s_y = NEVER_YIELDS and s_u = s0, so one kernel serves both without a branch.
 """
 from __future__ import annotations
 
@@ -20,9 +23,3 @@ def ductile(s: float, sp: float, s_y: float, s_u: float):
     sp_new = s - s_y if se > s_y else (s + s_y if se < -s_y else sp)
     se = s - sp_new
     return se, sp_new, s >= s_u
-
-
-@njit(inline="always", cache=True)
-def brittle(s: float, sp: float, s0: float, unused: float):
-    """Prototype microelastic brittle (PMB) bond: linear to s0, then broken (Silling & Askari 2005)."""
-    return s, sp, s >= s0

@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from engine.physics.bond_law import brittle, ductile
+from engine.physics.bond_law import NEVER_YIELDS, ductile
 from engine.physics.constants import (brittle_critical_stretch, bulk_modulus, ductile_fracture_energy,
                                       micromodulus)
 from engine.scene import Material
@@ -58,9 +58,13 @@ def test_breaks_at_ultimate_total_stretch_and_reports_stored_stretch():
 
 
 def test_brittle_pmb_breaks_at_s0_without_plasticity():
-    assert brittle(0.0019, 0.0, 0.002, 0.0) == (0.0019, 0.0, False)
-    assert brittle(0.002, 0.0, 0.002, 0.0)[2]
-    assert brittle(-0.5, 0.0, 0.002, 0.0) == (-0.5, 0.0, False)  # no failure in compression
+    def brittle(s):  # how the model runs a brittle bond: a ductile one that never yields
+        return ductile(s, 0.0, NEVER_YIELDS, 0.002)
+
+    assert brittle(0.0019) == (0.0019, 0.0, False)
+    assert brittle(0.002)[2]
+    assert brittle(0.5)[1] == 0.0  # no plastic stretch however far it is pulled
+    assert brittle(-0.5) == (-0.5, 0.0, False)  # no failure in compression
 
 
 def test_constants_closed_forms():
