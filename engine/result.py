@@ -1,7 +1,7 @@
 """Result of a simulation: History, Snapshots, the outcome and run figures (SI units)."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -66,7 +66,6 @@ class Result:
     mechanical_balance_error: float  # relative, without the contact term
     max_damage: float
     engine_version: str
-    extra: dict = field(default_factory=dict)
 
     @property
     def perforated(self) -> bool:

@@ -1,7 +1,6 @@
 """simulate(scene) -> Result: the time loop in chunks, with ledger, guards, outcome and outputs."""
 from __future__ import annotations
 
-import math
 import time
 from typing import Callable, Optional
 

@@ -5,7 +5,6 @@ Speed is measured here, never in unit tests. Figures are ratios measured in one 
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import shutil
