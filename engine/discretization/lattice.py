@@ -2,12 +2,13 @@
 
 The lattice is stored dense, x fastest, with a halo of ceil(m) nodes around the material in x
 and y, so that the neighbour of node i across lattice offset k is always node i + lin_off[k]:
-bonds are indexed by offset (a stencil), the kernel's inner loop runs along contiguous x rows and
-vectorises. Node kinds: material (free or clamped), void (no material: weight 0 bonds) and, in a
-quarter model, mirror ghosts across x = 0 / y = 0 whose displacement is copied from their partner
-before each force evaluation (so mirror symmetry needs no special case in the kernels).
+bonds are indexed by offset (a half stencil: each pair once), the kernel's inner loop runs along
+contiguous x rows and vectorises. Node kinds: material (free or clamped), void (no material:
+weight 0 bonds) and, in a quarter model, mirror ghosts across x = 0 / y = 0 whose displacement is
+copied from their partner before each force evaluation (so mirror symmetry needs no special case
+in the kernels beyond booking half the energy of a pair with a ghost).
 
-Bond weights are built once through a CSR list (also kept as the reference kernel's input).
+Bond weights and the stable time step are computed once through a CSR list of directed bonds.
 """
 from __future__ import annotations
 
@@ -58,7 +59,8 @@ class Points:
 
 @dataclass(frozen=True)
 class Bonds:
-    """Bond families of the material nodes, as CSR (reference) and as a stencil (fast kernel)."""
+    """Bond families of the material nodes: CSR of directed bonds (set-up, time step, counts) and
+    the half stencil the time loop runs on."""
     start: np.ndarray      # (n+1,) CSR row pointers over all nodes (non-material rows empty)
     nbr: np.ndarray        # (nb,) int64 neighbour node
     koff: np.ndarray       # (nb,) int16 offset index
