@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .discretization.lattice import FREE, Bonds, Points, build_bonds, make_offsets, plate_points
+from .discretization.lattice import FREE, Bonds, Points, block_points, build_bonds, make_offsets, plate_points
 from .errors import SceneError
 from .physics.bond_law import NEVER_YIELDS
 from .physics.constants import DUCTILE, BondConstants, bond_constants
@@ -57,6 +57,42 @@ def stable_dt(points: Points, bonds: Bonds, density: float) -> float:
     return float(out[points.kind == FREE].min())
 
 
+def stable_dt_bound(scene: Scene) -> float:
+    """The Silling-Askari bound of the sheet without building it, s (cheap: for checking a scene
+    before it is queued). Every free point has a full in-plane family of free or clamped points,
+    and clamp nodes carry bulk corrections, so the bound depends only on the layer: the centre
+    column of a patch of (4r+1)^2 columns (neighbours of neighbours complete) gives it exactly."""
+    dx, m = scene.effective_dx, scene.numerics.horizon_factor
+    r = int(math.ceil(m))
+    n = 4 * r + 1
+    patch = block_points(n, n, max(1, round(scene.plate.thickness / dx)), dx, halo=r)
+    offs = make_offsets(dx, m, scene.numerics.volume_correction)
+    const = bond_constants(scene.material, scene.horizon)
+    bonds = build_bonds(patch, offs, const.micromodulus, scene.material.youngs_modulus,
+                        scene.numerics.surface_correction)
+    out = np.empty(len(patch.kind))
+    stable_dt_per_point(bonds.start, bonds.koff, bonds.offsets.length, bonds.weight, scene.material.density, out)
+    nz, ny, nx = patch.shape
+    return float(out[np.arange(nz) * (ny * nx) + (ny // 2) * nx + nx // 2].min())
+
+
+def check_time_step(scene: Scene, bound: float) -> float:
+    """The time step the scene runs with, s, against the stable bound; raises SceneError with what
+    to change."""
+    num, dx = scene.numerics, scene.effective_dx
+    if num.dt is not None and num.dt > bound:
+        raise SceneError(
+            f"numerics.dt ({num.dt:.4g} s) is above the stable bound {bound:.4g} s for dx = {dx:.4g} m: "
+            f"use numerics.dt <= {bound:.4g} or leave it unset")
+    dt = num.dt if num.dt is not None else num.dt_safety * bound
+    # a point of the sheet must not be crossed by the projectile in one step
+    if scene.projectile.impact_velocity * dt > 0.25 * dx:
+        raise SceneError(
+            f"projectile.impact_velocity ({scene.projectile.impact_velocity} m/s) moves the projectile "
+            f"more than dx/4 per step (dt = {dt:.3g} s): lower numerics.dt_safety or the velocity")
+    return dt
+
+
 def build_model(scene: Scene, symmetry: str | None = None) -> Model:
     """Discretise and check a scene; raises SceneError with what to change."""
     try:
@@ -72,19 +108,6 @@ def build_model(scene: Scene, symmetry: str | None = None) -> Model:
     bonds = build_bonds(points, offs, const.micromodulus, scene.material.youngs_modulus,
                         scene.numerics.surface_correction)
     dt_c = stable_dt(points, bonds, scene.material.density)
-    num = scene.numerics
-    if num.dt is not None:
-        if num.dt > dt_c:
-            raise SceneError(
-                f"numerics.dt ({num.dt:.4g} s) is above the stable bound {dt_c:.4g} s for dx = {dx:.4g} m: "
-                f"use numerics.dt <= {dt_c:.4g} or leave it unset")
-        dt = num.dt
-    else:
-        dt = num.dt_safety * dt_c
-    # a point of the sheet must not be crossed by the projectile in one step
-    if scene.projectile.impact_velocity * dt > 0.25 * dx:
-        raise SceneError(
-            f"projectile.impact_velocity ({scene.projectile.impact_velocity} m/s) moves the projectile "
-            f"more than dx/4 per step (dt = {dt:.3g} s): lower numerics.dt_safety or the velocity")
-    n_steps = int(math.ceil(num.end_time / dt))
+    dt = check_time_step(scene, dt_c)
+    n_steps = int(math.ceil(scene.numerics.end_time / dt))
     return Model(scene, sym, points, bonds, const, dt_c, dt, n_steps, 0.25 if sym == "quarter" else 1.0)

@@ -28,7 +28,7 @@ from .config import Settings
 from .files import link_cached, png_path, remove_job_files
 from .pool import WorkerPool
 from .problems import ProblemError, install as install_problems
-from .scenes import SceneRejected, build_scene, check_limits, request_schema
+from .scenes import SceneRejected, build_scene, check_limits, check_time_step, request_schema
 from .store import STATUSES, TERMINAL, Store, is_job_id, new_job_id
 
 STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
@@ -209,6 +209,7 @@ def create_app(settings: Settings, start_pool: bool = True) -> FastAPI:
         try:
             scene = build_scene(body)
             check_limits(scene, settings.max_points, settings.max_end_time)
+            check_time_step(scene)
         except SceneRejected as e:
             kind = "scene-too-large" if e.limit else "invalid-scene"
             raise ProblemError(422, kind, e.title, e.detail, errors=e.errors, limit=e.limit) from None

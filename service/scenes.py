@@ -2,7 +2,8 @@
 
 Validation is the engine's own (pydantic models in engine.scene), so the HTTP API and the CLI
 accept and refuse exactly the same scenes; the service adds its configurable limits on the
-model's points and the simulated time. Nothing here runs or discretises a simulation.
+model's points and the simulated time. The time step is checked on a small patch of the lattice
+(engine.model.stable_dt_bound, exact and a few milliseconds); nothing here runs a simulation.
 """
 from __future__ import annotations
 
@@ -104,6 +105,19 @@ def model_points(scene: Scene) -> int:
     """Points of the model that will run: a quarter of the plate under quarter symmetry."""
     n = estimated_points(scene)
     return n // 4 if resolve_symmetry(scene) == "quarter" else n
+
+
+def check_time_step(scene: Scene) -> None:
+    """Refuse a numerics.dt above the stable bound (or a step the projectile would jump) before the
+    job is queued, with the engine's own message."""
+    from engine import SceneError
+    from engine.model import check_time_step as engine_check, stable_dt_bound
+
+    try:
+        engine_check(scene, stable_dt_bound(scene))
+    except SceneError as e:
+        field = "numerics.dt" if str(e).startswith("numerics.dt") else "projectile.impact_velocity"
+        raise SceneRejected(str(e), [{"field": field, "message": str(e)}]) from None
 
 
 def check_limits(scene: Scene, max_points: int, max_end_time: float) -> None:

@@ -314,6 +314,22 @@ def slot_bonds(bonds: Bonds) -> tuple[np.ndarray, np.ndarray]:
     return (np.concatenate(node), np.concatenate(k)) if node else (np.zeros(0, np.int64),) * 2
 
 
+def _clamp_as_bulk(points: Points, start: np.ndarray, g: np.ndarray) -> None:
+    """The clamp holds a sheet that goes on under it: its outer rim is no free surface. Clamp nodes
+    take the correction of the free node of their layer with the fullest family, so that free
+    points next to the clamp see bulk material (and every free point of a layer the same bound)."""
+    clamp = points.kind == CLAMP
+    if not clamp.any():
+        return
+    nz, ny, nx = points.shape
+    layer = np.arange(len(points.kind)) // (ny * nx)
+    counts = np.diff(start)
+    for iz in range(nz):
+        free = np.flatnonzero((points.kind == FREE) & (layer == iz))
+        if len(free):
+            g[clamp & (layer == iz)] = g[free[np.argmax(counts[free])]]
+
+
 def build_bonds(points: Points, offs: Offsets, micromodulus: float, youngs_modulus: float,
                 surface_correction: bool) -> Bonds:
     """Bond families of all material nodes. Bond weights are calibrated so that every node (with
@@ -338,6 +354,7 @@ def build_bonds(points: Points, offs: Offsets, micromodulus: float, youngs_modul
         d = dens[mat]
         # a direction with no bond component (e.g. z in a one-layer sheet) needs no correction
         g[mat] = np.divide(target, d, out=np.ones_like(d), where=d > 0)
+        _clamp_as_bulk(points, start, g)
         g[points.ghost_dst] = g[points.ghost_src]  # a ghost is its partner's mirror image
     else:
         n4 = (offs.xi[0] / offs.length) ** 4

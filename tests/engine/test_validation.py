@@ -72,3 +72,17 @@ def test_scene_hash_is_canonical():
     assert a.scene_hash() == b.scene_hash()
     assert a.scene_hash() != preset("tiny", nose="conical", impact_velocity=151).scene_hash()
     assert a.model_copy(update={"preset": None}).scene_hash() == a.scene_hash()  # label not hashed
+
+
+@pytest.mark.parametrize("name,sections", [
+    ("tiny", {}), ("coarse", {}), ("tiny", {"plate": {"span_shape": "square"}}),
+    ("tiny", {"numerics": {"dx": 1e-3 / 3}}), ("tiny", {"numerics": {"surface_correction": False}}),
+    ("tiny", {"numerics": {"symmetry": "full"}}),
+])
+def test_patch_bound_equals_the_plate_bound(name, sections):
+    from engine.model import stable_dt_bound
+
+    scene = preset(name, **sections)
+    # every free point sees bulk or clamp (bulk-corrected) neighbours, so a small patch gives the
+    # same minimum as the whole sheet
+    assert stable_dt_bound(scene) == pytest.approx(build_model(scene).dt_stable, rel=1e-12)

@@ -189,13 +189,15 @@ def test_cancel_or_delete_a_finished_job(api, done):
     assert p["job_status"] == "succeeded"
 
 
-def test_scene_refused_by_the_engine_fails_with_a_problem(api):
-    job = submit(api, tiny(numerics={"dt": 1e-6}))  # above the stable time step: found by the worker
-    job = wait_status(api, job["id"], ("succeeded", "failed"))
-    assert job["status"] == "failed" and job["result"] is None
-    e = job["error"]
-    assert e["status"] == 422 and e["type"].endswith("invalid-scene") and "numerics.dt" in e["detail"]
-    assert_problem(api.get(f"/jobs/{job['id']}/velocity"), 409)
+def test_time_step_above_the_bound_is_refused_before_queueing(api):
+    before = api.get("/jobs").json()["total"]
+    r = api.post("/jobs", json=tiny(numerics={"dt": 1e-6}))  # above the stable time step
+    e = assert_problem(r, 422)
+    assert e["type"].endswith("invalid-scene") and "numerics.dt" in e["detail"] and "stable bound" in e["detail"]
+    assert e["errors"][0]["field"] == "numerics.dt"
+    assert api.get("/jobs").json()["total"] == before  # nothing was queued
+    ok = api.post("/jobs", json=tiny(numerics={"dt": 5e-8}))  # under the bound (8.3e-8 s on tiny)
+    assert ok.status_code == 202, ok.text
 
 
 def test_a_corrupt_result_file_is_a_500_problem_without_traceback(api):
