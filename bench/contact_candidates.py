@@ -30,7 +30,7 @@ def main() -> None:
     st.proj[0] -= 0.5e-3  # tip half-way into the sheet: a realistic search
     everyone = np.flatnonzero(model.points.movable).astype(np.int64)
     chunk = model.n_steps // scene.numerics.history_points
-    near = _candidates(model, st, chunk * model.dt)
+    near = _candidates(model, st, chunk * model.dt, 0.0)
     a, b = per_call_ms(model, st, everyone), per_call_ms(model, st, near)
     print(f"all movable points: {len(everyone)} checked, {a:.3f} ms/step; near the projectile: {len(near)} checked, "
           f"{b:.3f} ms/step (list rebuilt once per {chunk}-step chunk); ratio {a / b:.1f}x")

@@ -33,6 +33,11 @@ class Model:
         return self.scene.projectile.mass * self.share
 
     @property
+    def n_bonds(self) -> int:
+        """Directed bonds of the material points (each pair counts twice)."""
+        return int(self.bonds.n_initial.sum())
+
+    @property
     def dtype(self) -> type:
         """Precision of the bond state and arithmetic."""
         return np.float32 if self.scene.numerics.precision == "float32" else np.float64
@@ -51,10 +56,14 @@ class Model:
         return math.tan(math.radians(self.scene.projectile.cone_angle_deg) / 2)
 
 
-def stable_dt(points: Points, bonds: Bonds, density: float) -> float:
+def _dt_per_point(points: Points, bonds: Bonds, density: float) -> np.ndarray:
     out = np.empty(len(points.kind))
     stable_dt_per_point(bonds.start, bonds.koff, bonds.offsets.length, bonds.weight, density, out)
-    return float(out[points.kind == FREE].min())
+    return out
+
+
+def stable_dt(points: Points, bonds: Bonds, density: float) -> float:
+    return float(_dt_per_point(points, bonds, density)[points.kind == FREE].min())
 
 
 def stable_dt_bound(scene: Scene) -> float:
@@ -70,8 +79,7 @@ def stable_dt_bound(scene: Scene) -> float:
     const = bond_constants(scene.material, scene.horizon)
     bonds = build_bonds(patch, offs, const.micromodulus, scene.material.youngs_modulus,
                         scene.numerics.surface_correction)
-    out = np.empty(len(patch.kind))
-    stable_dt_per_point(bonds.start, bonds.koff, bonds.offsets.length, bonds.weight, scene.material.density, out)
+    out = _dt_per_point(patch, bonds, scene.material.density)
     nz, ny, nx = patch.shape
     return float(out[np.arange(nz) * (ny * nx) + (ny // 2) * nx + nx // 2].min())
 

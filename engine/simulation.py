@@ -42,6 +42,7 @@ class _State:
         self.intact = np.zeros(n, np.int32)
         self.c_index = np.zeros(n, np.int64)  # contact scratch: points moved this step, their impulse
         self.c_impulse = np.zeros((3, n))
+        self.movable = model.points.movable  # derived once, read every step
         # tip height (starts at the top face), axial velocity (-z is the flight direction),
         # accumulated axial impulse on the projectile, contact dissipation
         self.proj = np.array([model.scene.plate.thickness, -model.scene.projectile.impact_velocity, 0.0, 0.0])
@@ -57,7 +58,7 @@ def ledger(model: Model, st: _State) -> dict:
     """Energies of the whole plate, J (a quarter model's figures times 4)."""
     scale = 1.0 / model.share
     p = model.points
-    K.fill_ghosts(st.uc, p.ghost_dst, p.ghost_src, p.ghost_flip)
+    # ghosts are current: the loop fills them after the last change of the displacement
     K.elastic_energy(*st.stencil(model), st.w, st.sp, st.uc, p.volume, st.e_scratch)
     m_pt = model.scene.material.density * p.volume
     e = {
@@ -88,11 +89,16 @@ def _positions(model: Model, st: _State) -> np.ndarray:
     return model.points.x + st.u
 
 
-def _candidates(model: Model, st: _State, horizon_time: float) -> np.ndarray:
-    """Movable points the projectile can reach within horizon_time (contact work only near it)."""
+def max_speed(st: _State) -> float:
+    """Fastest point of the sheet, m/s."""
+    return float(np.sqrt(np.max(np.sum(st.v * st.v, axis=0))))
+
+
+def _candidates(model: Model, st: _State, horizon_time: float, vmax: float) -> np.ndarray:
+    """Movable points the projectile can reach within horizon_time (contact work only near it),
+    given the fastest point's speed vmax, m/s."""
     p = model.points
     y = _positions(model, st)
-    vmax = float(np.sqrt(np.max(np.sum(st.v * st.v, axis=0))))
     reach = 2.0 * p.dx + (vmax + abs(st.proj[1])) * horizon_time * 1.5
     radius = 0.5 * model.scene.projectile.diameter
     near = (y[0] ** 2 + y[1] ** 2 < (radius + reach) ** 2) & (y[2] > st.proj[0] - reach)
@@ -129,11 +135,10 @@ def _attached_to_clamp(model: Model, st: _State) -> np.ndarray:
     return np.isin(label, np.unique(label[p.kind == CLAMP]))
 
 
-def _guard(model: Model, st: _State, step: int, t: float, energy: dict) -> None:
+def _guard(model: Model, st: _State, step: int, t: float, energy: dict, vmax: float) -> None:
     where = f"at step {step} (t = {t * 1e6:.2f} us)"
     if not (np.isfinite(st.proj).all() and np.isfinite(st.u).all() and np.isfinite(st.v).all()):
         raise SimulationError(f"non-finite state {where}: lower numerics.dt_safety or use a finer numerics.dx")
-    vmax = float(np.sqrt(np.max(np.sum(st.v * st.v, axis=0))))
     vlim = 0.25 * model.points.dx / model.dt
     if vmax > vlim:
         raise SimulationError(
@@ -152,6 +157,18 @@ def _snapshot(model: Model, st: _State, t: float) -> Snapshot:
                     displacement=np.ascontiguousarray(st.u[:, mat].T), damage=damage(model, st)[mat])
 
 
+def advance(model: Model, st: _State, n_steps: int, vmax: float) -> int:
+    """n_steps of the time loop; vmax (m/s) sizes the contact search. Returns the points in
+    contact at the last step."""
+    p, c, proj = model.points, model.constants, model.scene.projectile
+    cand = _candidates(model, st, n_steps * model.dt, vmax)
+    return K.run_steps(n_steps, model.dt, p.x, st.u, st.uc, st.v, st.a, st.movable, cand, p.ghost_dst,
+                       p.ghost_src, p.ghost_flip, *st.stencil(model), st.w, st.sp, model.kernel_yield_stretch,
+                       c.break_stretch, model.scene.material.density, p.volume, st.e_plastic, st.e_broken,
+                       st.proj, model.model_mass, model.nose_code, 0.5 * proj.diameter, model.tan_half_angle,
+                       proj.edge_radius, st.c_index, st.c_impulse)
+
+
 def simulate(scene: Scene, progress: Optional[ProgressFn] = None,
              should_stop: Optional[Callable[[], bool]] = None, model: Optional[Model] = None) -> Result:
     """Run one impact. progress(fraction, simulated_time_s) and should_stop() are called between
@@ -165,11 +182,9 @@ def simulate(scene: Scene, progress: Optional[ProgressFn] = None,
     dt, n_total = model.dt, model.n_steps
     chunk = max(1, n_total // num.history_points)
     snap_every = max(1, n_total // num.snapshots) if num.snapshots else 0
-    c = model.constants
     radius = 0.5 * proj.diameter
     rows = {k: [] for k in HISTORY_FIELDS}
     snapshots: list[Snapshot] = []
-    b = model.bonds
     setup_s = time.perf_counter() - t_setup
 
     def record(t: float, force: float, n_contact: int) -> dict:
@@ -183,27 +198,21 @@ def simulate(scene: Scene, progress: Optional[ProgressFn] = None,
 
     energy = record(0.0, 0.0, 0)
     t0 = time.perf_counter()
-    step, quiet, settle = 0, 0.0, None
+    step, quiet, settle, vmax = 0, 0.0, None, 0.0
     outcome, decided = None, False
     next_snap = snap_every
     while step < n_total:
         if should_stop is not None and should_stop():
             raise Cancelled(f"cancelled at step {step} (t = {step * dt * 1e6:.2f} us)")
         n = min(chunk, n_total - step)
-        cand = _candidates(model, st, n * dt)
         impulse_before = st.proj[2]
-        p = model.points
-        n_contact = K.run_steps(n, dt, p.x, st.u, st.uc, st.v, st.a, p.movable, cand, p.ghost_dst, p.ghost_src,
-                                p.ghost_flip, *st.stencil(model), st.w, st.sp,
-                                model.kernel_yield_stretch, c.break_stretch, scene.material.density, p.volume,
-                                st.e_plastic, st.e_broken, st.proj, model.model_mass,
-                                model.nose_code, radius, model.tan_half_angle, proj.edge_radius,
-                                st.c_index, st.c_impulse)
+        n_contact = advance(model, st, n, vmax)
         step += n
         t = step * dt
         impulse = (st.proj[2] - impulse_before) / model.share  # whole projectile, N s
         energy = record(t, impulse / (n * dt), n_contact)
-        _guard(model, st, step, t, energy)
+        vmax = max_speed(st)
+        _guard(model, st, step, t, energy, vmax)
         if snap_every and step >= next_snap and len(snapshots) < num.snapshots:
             snapshots.append(_snapshot(model, st, t))
             next_snap += snap_every
@@ -238,7 +247,7 @@ def simulate(scene: Scene, progress: Optional[ProgressFn] = None,
         residual_velocity=float(speed) if outcome == "perforated" else 0.0,
         history=hist, snapshots=snapshots, fixed=(model.points.kind[mat] == CLAMP).astype(np.uint8),
         reference=np.ascontiguousarray(model.points.x[:, mat].T),
-        n_points=len(mat), n_bonds=int(b.n_initial.sum()), n_steps=step, dt=dt,
+        n_points=len(mat), n_bonds=model.n_bonds, n_steps=step, dt=dt,
         dt_stable=model.dt_stable,
         simulated_time=t_end, wall_time_s=wall, setup_time_s=setup_s,
         energy_balance_error=float(energy["balance_error"]),

@@ -45,27 +45,21 @@ def time_steps(scene, steps: int) -> dict:
     """Time `steps` steps of the real time loop (contact, forces, bond law, integration) from the
     start of the impact, after one warm-up chunk."""
     from engine.model import build_model
-    from engine.simulation import _State, _candidates
-    from engine.solver import kernels as K
+    from engine.simulation import _State, advance, max_speed
     import numba
 
     model = build_model(scene)
     st = _State(model)
-    p, c, proj = model.points, model.constants, scene.projectile
+    p = model.points
 
     def run(n):
-        cand = _candidates(model, st, n * model.dt)
-        K.run_steps(n, model.dt, p.x, st.u, st.uc, st.v, st.a, p.movable, cand, p.ghost_dst, p.ghost_src,
-                    p.ghost_flip, *st.stencil(model), st.w, st.sp, model.kernel_yield_stretch,
-                    c.break_stretch, scene.material.density, p.volume, st.e_plastic, st.e_broken, st.proj,
-                    model.model_mass, model.nose_code, 0.5 * proj.diameter, model.tan_half_angle,
-                    proj.edge_radius, st.c_index, st.c_impulse)
+        advance(model, st, n, max_speed(st))
 
     run(5)
     t0 = time.perf_counter()
     run(steps)
     wall = time.perf_counter() - t0
-    n_bonds = int(model.bonds.n_initial.sum())  # directed bonds of the material nodes
+    n_bonds = model.n_bonds
     n_points = len(p.material)
     per_s = n_bonds * steps / wall
     return {

@@ -85,10 +85,6 @@ class Bonds:
     block_start: np.ndarray  # (B+1,) pointers into the row list (rows sorted by block)
     color_start: np.ndarray  # (3,) pointers into the block list: colour 0 blocks, colour 1 blocks
 
-    @property
-    def count(self) -> int:
-        return int(self.nbr.shape[0])
-
 
 def make_offsets(dx: float, m: float, volume_correction: bool) -> Offsets:
     r = int(math.ceil(m))

@@ -18,6 +18,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from ..discretization.lattice import GHOST
 from ..physics.bond_law import ductile
 from ..physics.nose import nearest_surface
 
@@ -33,6 +34,15 @@ def _stretch(xk, yk, zk, L, ex, ey, ez):
     num = 2.0 * (xk * ex + yk * ey + zk * ez) + (ex * ex + ey * ey + ez * ez)
     d = math.sqrt(L * L + num)
     return d, num / (L * (d + L))
+
+
+@njit(inline="always", **_OPTS)
+def _row(r, row_node, row_len, row_layer, layer_start, kind):
+    """First node, length, offset range of row r, and its energy share: a pair with a mirror
+    ghost is shared with the mirrored quarter, so it books half."""
+    lay = row_layer[r]
+    i0 = row_node[r]
+    return i0, row_len[r], layer_start[lay], layer_start[lay + 1], 0.5 if kind[i0] == GHOST else 1.0
 
 
 @njit(**_OPTS)
@@ -69,11 +79,7 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
     for color in range(2):
         for blk in prange(color_start[color], color_start[color + 1]):
             for r in range(block_start[blk], block_start[blk + 1]):
-                i0 = row_node[r]
-                n = row_len[r]
-                lay = row_layer[r]
-                # a pair with a mirror ghost is shared with the mirrored quarter: book half of it
-                row_share = 0.5 if kind[i0] == 3 else 1.0
+                i0, n, q0, q1, row_share = _row(r, row_node, row_len, row_layer, layer_start, kind)
                 ax = a[0, i0:i0 + n]
                 ay = a[1, i0:i0 + n]
                 az = a[2, i0:i0 + n]
@@ -82,8 +88,7 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
                 uzi = u[2, i0:i0 + n]
                 ep = 0.0
                 eb = 0.0
-                q0 = layer_start[lay]
-                for q in range(q0, layer_start[lay + 1]):
+                for q in range(q0, q1):
                     k = layer_k[q]
                     j0 = i0 + lin_off[k]
                     uxj = u[0, j0:j0 + n]
@@ -121,7 +126,7 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
                         spb = spk[t]
                         se, spn, broken = ductile(s, spb, sy, sb)
                         wn = zero if broken else wb  # a weight of 0 (no bond, broken) adds nothing
-                        sh = T(0.5) if kj[t] == 3 else one
+                        sh = T(0.5) if kj[t] == GHOST else one
                         ebk += sh * (wb - wn) * se * se
                         epk += sh * wn * abs(spn - spb)
                         if broken:
@@ -155,12 +160,8 @@ def elastic_energy(row_node, row_base, row_len, row_layer, layer_k, layer_start,
     for color in range(2):
         for blk in prange(color_start[color], color_start[color + 1]):
             for r in range(block_start[blk], block_start[blk + 1]):
-                i0 = row_node[r]
-                n = row_len[r]
-                lay = row_layer[r]
-                row_share = 0.5 if kind[i0] == 3 else 1.0
-                q0 = layer_start[lay]
-                for q in range(q0, layer_start[lay + 1]):
+                i0, n, q0, q1, row_share = _row(r, row_node, row_len, row_layer, layer_start, kind)
+                for q in range(q0, q1):
                     k = layer_k[q]
                     j0 = i0 + lin_off[k]
                     b0 = row_base[r] + (q - q0) * n
@@ -169,7 +170,7 @@ def elastic_energy(row_node, row_base, row_len, row_layer, layer_k, layer_start,
                         _, s = _stretch(xi[0, k], xi[1, k], xi[2, k], L, u[0, j0 + t] - u[0, i0 + t],
                                         u[1, j0 + t] - u[1, i0 + t], u[2, j0 + t] - u[2, i0 + t])
                         se = s - sp[b0 + t]
-                        sh = row_share * (0.5 if kind[j0 + t] == 3 else 1.0)
+                        sh = row_share * (0.5 if kind[j0 + t] == GHOST else 1.0)
                         e = 0.25 * sh * float(w[b0 + t] * se * se * L) * vol
                         out[i0 + t] += e
                         out[j0 + t] += e
