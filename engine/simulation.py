@@ -35,6 +35,7 @@ class _State:
         self.sp = np.zeros_like(self.w)
         self.xi = model.bonds.offsets.xi.astype(T)
         self.length = model.bonds.offsets.length.astype(T)
+        self.inv_length = (1.0 / model.bonds.offsets.length).astype(T)
         rows = len(model.bonds.row_node)
         self.e_plastic = np.zeros(rows)  # per row of the stencil
         self.e_broken = np.zeros(rows)
@@ -51,7 +52,7 @@ class _State:
         """Stencil arguments of the kernels, geometry in the bond precision."""
         b = model.bonds
         return (b.row_node, b.row_base, b.row_len, b.row_layer, b.layer_k, b.layer_start, b.lin_off,
-                self.xi, self.length, b.block_start, b.color_start, model.points.kind)
+                self.xi, self.length, self.inv_length, b.block_start, b.color_start, model.points.kind)
 
 
 def ledger(model: Model, st: _State) -> dict:

@@ -55,12 +55,12 @@ def fill_ghosts(u, dst, src, flip):
 
 
 @njit(parallel=True, **_VEC)
-def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
+def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, inv_length,
            block_start, color_start, kind, w, sp, u, s_y, s_break, inv_rho, vol, a, e_plastic, e_broken):
     """Bond forces, bond-law update and breaking, each pair once (half stencil): the pair force
     f = c s_e (y_j - y_i)/|y_j - y_i| (Silling & Askari 2005) goes to i and, opposite, to j.
     Blocks of one colour run in parallel and never share a node. Generic in the bond precision
-    T = w.dtype: u, xi, length and a are of type T too. e_plastic, e_broken: (rows,) float64, J.
+    T = w.dtype: u, xi, length, inv_length (1/|xi| per offset, 1/m) and a are of type T too. e_plastic, e_broken: (rows,) float64, J.
 
     The inner loop runs over zero-based slices of one row for one offset with no branch, so that
     Numba drops the negative-index checks and LLVM vectorises it; it has one division and one
@@ -106,7 +106,7 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
                     zk = xi[2, k]
                     L = length[k]
                     L2 = L * L
-                    iL = one / L
+                    iL = inv_length[k]  # loaded, not one / L: LLVM would turn x * (1/L) into a second division
                     epk = zero
                     ebk = zero
                     for t in range(n):
@@ -151,7 +151,7 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
 
 
 @njit(parallel=True, **_VEC)
-def elastic_energy(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
+def elastic_energy(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, inv_length,
                    block_start, color_start, kind, w, sp, u, vol, out):
     """Elastic energy per node, J (out: (n,)): half of each intact pair's 1/2 c s_e^2 |xi| V_i V_j
     to each end, a pair with a mirror ghost counted half (it is shared with the mirrored quarter)."""
@@ -282,7 +282,7 @@ def contact(x, u, uc, v, a, candidates, mass_point, proj, model_mass, nose, radi
 
 @njit(nogil=True, **_OPTS)  # releases the GIL: a worker's heartbeat thread runs during a chunk
 def run_steps(n_steps, dt, x, u, uc, v, a, movable, candidates, ghost_dst, ghost_src, ghost_flip,
-              row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
+              row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, inv_length,
               block_start, color_start, kind, w, sp,
               s_y, s_break, rho, vol, e_plastic, e_broken, proj, model_mass,
               nose, radius, tan_half, edge, c_index, c_impulse):
@@ -297,7 +297,7 @@ def run_steps(n_steps, dt, x, u, uc, v, a, movable, candidates, ghost_dst, ghost
         n_in = contact(x, u, uc, v, a, candidates, mass_point, proj, model_mass,
                        nose, radius, tan_half, edge, dt, c_index, c_impulse)
         fill_ghosts(uc, ghost_dst, ghost_src, ghost_flip)
-        forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length,
+        forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, inv_length,
                block_start, color_start, kind, w, sp, uc, s_y, s_break, inv_rho, vol, a, e_plastic, e_broken)
     kick(movable, v, a, dt)  # closing half kick: full-step velocities for the ledger
     return n_in

@@ -33,7 +33,7 @@ class Block:
     def stencil(self) -> tuple:
         b = self.bonds
         return (b.row_node, b.row_base, b.row_len, b.row_layer, b.layer_k, b.layer_start, b.lin_off,
-                b.offsets.xi, b.offsets.length, b.block_start, b.color_start, self.points.kind)
+                b.offsets.xi, b.offsets.length, 1.0 / b.offsets.length, b.block_start, b.color_start, self.points.kind)
 
     def elastic_density(self) -> np.ndarray:
         """(n,) elastic energy density of each node, J/m^3 (0 off material)."""
