@@ -1,5 +1,5 @@
-"""Bond law as a scalar Numba function: returns (elastic stretch carrying force, new plastic
-stretch, broken flag) for a bond of total stretch s and plastic stretch sp; the force density on
+"""Bond law as a scalar Numba function: returns (elastic stretch carrying force, plastic stretch
+increment, broken flag) for a bond of total stretch s and plastic stretch sp; the force density on
 the bond is c * elastic stretch. Written with selects, not branches, so that the stencil kernel's
 inner loop vectorises.
 
@@ -18,8 +18,10 @@ NEVER_YIELDS = 1e300  # yield stretch that makes the ductile law purely elastic
 def ductile(s: float, sp: float, s_y: float, s_u: float):
     """Elastic-perfectly-plastic bond (the paper's modified bond): elastic while |s - sp| <= s_y,
     force held at c*s_y while the plastic stretch sp follows, broken once total stretch s >= s_u.
-    Unloading is elastic from the permanent set sp. Yields in compression too (a known limit)."""
-    se = s - sp
-    sp_new = s - s_y if se > s_y else (s + s_y if se < -s_y else sp)
-    se = s - sp_new
-    return se, sp_new, s >= s_u
+    Unloading is elastic from the permanent set sp. Yields in compression too (a known limit).
+    Written as a clamp (min/max): the elastic stretch is s - sp held in [-s_y, s_y]. Returns the
+    plastic increment d_sp = (s - sp) - s_e, exactly 0.0 while elastic, so the caller stores a new
+    sp = s - s_e only where it is nonzero and an elastic bond keeps its sp bit for bit."""
+    se0 = s - sp
+    se = min(max(se0, -s_y), s_y)
+    return se, se0 - se, s >= s_u

@@ -16,7 +16,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.extending import overload
 
 from ..discretization.lattice import GHOST
 from ..physics.bond_law import ductile
@@ -34,6 +35,33 @@ def _stretch(xk, yk, zk, L, ex, ey, ez):
     num = 2.0 * (xk * ex + yk * ey + zk * ez) + (ex * ex + ey * ey + ez * ez)
     d = math.sqrt(L * L + num)
     return d, num / (L * (d + L))
+
+
+def bond_stretch(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL):
+    """(stretch s = |y|/|xi| - 1, 1/|y|) of a bond of deformed vector y = (rx, ry, rz) = xi + eta
+    (Silling & Askari 2005), in the precision of its arguments; compiled through the overload below."""
+    raise NotImplementedError("only callable from compiled kernels")
+
+
+@overload(bond_stretch, inline="always")
+def _bond_stretch(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL):
+    if isinstance(rx, types.Float) and rx.bitwidth == 32:
+        one, tiny = np.float32(1.0), np.float32(1e-30)
+
+        def single(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL):
+            # |xi+eta|^2 - |xi|^2 = (2 xi + eta).eta: no cancellation, which single precision needs
+            num = (xk + rx) * ex + (yk + ry) * ey + (zk + rz) * ez
+            d = max(math.sqrt(L * L + num), tiny)
+            inv = one / (d * (d + L))  # 1/d = inv (d + L), 1/(d + L) = inv d
+            return num * inv * d * iL, inv * (d + L)
+        return single
+
+    def double(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL):
+        # |y|/|xi| - 1 directly: the cancellation costs ~1e-16 of stretch in float64, and this
+        # form needs one square root, one division and no correction terms
+        d = math.sqrt(rx * rx + ry * ry + rz * rz)
+        return d * iL - 1.0, 1.0 / max(d, 1e-30)
+    return double
 
 
 @njit(inline="always", **_OPTS)
@@ -71,7 +99,6 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
     irho = T(inv_rho)
     zero = T(0.0)
     one = T(1.0)
-    tiny = T(1e-30)
     for i in prange(a.shape[1]):
         a[0, i] = zero
         a[1, i] = zero
@@ -105,7 +132,6 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
                     yk = xi[1, k]
                     zk = xi[2, k]
                     L = length[k]
-                    L2 = L * L
                     iL = inv_length[k]  # loaded, not one / L: LLVM would turn x * (1/L) into a second division
                     epk = zero
                     ebk = zero
@@ -116,24 +142,18 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
                         rx = xk + ex
                         ry = yk + ey
                         rz = zk + ez
-                        # |xi+eta|^2 - |xi|^2 = (2 xi + eta).eta: the stretch without cancellation
-                        num = (xk + rx) * ex + (yk + ry) * ey + (zk + rz) * ez
-                        d = math.sqrt(L2 + num)
-                        dd = d if d > tiny else tiny
-                        inv = one / (dd * (dd + L))  # 1/d = inv (d + L), 1/(d + L) = inv d
-                        s = num * inv * dd * iL
+                        s, inv_d = bond_stretch(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL)
                         wb = wk[t]
-                        spb = spk[t]
-                        se, spn, broken = ductile(s, spb, sy, sb)
+                        se, d_sp, broken = ductile(s, spk[t], sy, sb)
                         wn = zero if broken else wb  # a weight of 0 (no bond, broken) adds nothing
                         sh = T(0.5) if kj[t] == GHOST else one
                         ebk += sh * (wb - wn) * se * se
-                        epk += sh * wn * abs(spn - spb)
+                        epk += sh * wn * abs(d_sp)
                         if broken:
                             wk[t] = zero
-                        if spn != spb:
-                            spk[t] = spn
-                        f = wn * se * irho * inv * (dd + L)
+                        if d_sp != zero:
+                            spk[t] = s - se
+                        f = wn * se * irho * inv_d
                         fx = f * rx
                         fy = f * ry
                         fz = f * rz

@@ -15,7 +15,8 @@ def drive(path):
     """Apply a sequence of total stretches to one ductile bond; return (s_e, sp, broken) per step."""
     sp, out, broken = 0.0, [], False
     for s in path:
-        se, sp, broken = ductile(s, sp, SY, SU)
+        se, d_sp, broken = ductile(s, sp, SY, SU)
+        sp = s - se if d_sp != 0.0 else sp
         out.append((se, sp, broken))
         if broken:
             break
