@@ -51,7 +51,8 @@ def _bond_stretch(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL):
         def single(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL):
             # |xi+eta|^2 - |xi|^2 = (2 xi + eta).eta: no cancellation, which single precision needs
             num = (xk + rx) * ex + (yk + ry) * ey + (zk + rz) * ez
-            d = max(math.sqrt(L * L + num), tiny)
+            d = math.sqrt(L * L + num)
+            d = d if d > tiny else tiny
             inv = one / (d * (d + L))  # 1/d = inv (d + L), 1/(d + L) = inv d
             return num * inv * d * iL, inv * (d + L)
         return single
@@ -60,7 +61,7 @@ def _bond_stretch(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL):
         # |y|/|xi| - 1 directly: the cancellation costs ~1e-16 of stretch in float64, and this
         # form needs one square root, one division and no correction terms
         d = math.sqrt(rx * rx + ry * ry + rz * rz)
-        return d * iL - 1.0, 1.0 / max(d, 1e-30)
+        return d * iL - 1.0, 1.0 / (d if d > 1e-30 else 1e-30)
     return double
 
 
@@ -88,7 +89,8 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
     """Bond forces, bond-law update and breaking, each pair once (half stencil): the pair force
     f = c s_e (y_j - y_i)/|y_j - y_i| (Silling & Askari 2005) goes to i and, opposite, to j.
     Blocks of one colour run in parallel and never share a node. Generic in the bond precision
-    T = w.dtype: u, xi, length, inv_length (1/|xi| per offset, 1/m) and a are of type T too. e_plastic, e_broken: (rows,) float64, J.
+    T = w.dtype: u, xi, length, inv_length (1/|xi| per offset, 1/m) and a are of type T too.
+    e_plastic, e_broken: (rows,) float64, J.
 
     The inner loop runs over zero-based slices of one row for one offset with no branch, so that
     Numba drops the negative-index checks and LLVM vectorises it; it has one division and one
