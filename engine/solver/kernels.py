@@ -29,14 +29,6 @@ _OPTS = dict(cache=True, error_model="numpy")
 _VEC = dict(_OPTS, fastmath={"reassoc", "nsz"})
 
 
-@njit(inline="always", **_OPTS)
-def _stretch(xk, yk, zk, L, ex, ey, ez):
-    """Bond length and stretch without cancellation: |xi+eta|^2 - |xi|^2 = 2 xi.eta + eta.eta."""
-    num = 2.0 * (xk * ex + yk * ey + zk * ez) + (ex * ex + ey * ey + ez * ez)
-    d = math.sqrt(L * L + num)
-    return d, num / (L * (d + L))
-
-
 def bond_stretch(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL):
     """(stretch s = |y|/|xi| - 1, 1/|y|) of a bond of deformed vector y = (rx, ry, rz) = xi + eta
     (Silling & Askari 2005), in the precision of its arguments; compiled through the overload below."""
@@ -187,10 +179,14 @@ def elastic_energy(row_node, row_base, row_len, row_layer, layer_k, layer_start,
                     k = layer_k[q]
                     j0 = i0 + lin_off[k]
                     b0 = row_base[r] + (q - q0) * n
+                    xk, yk, zk = xi[0, k], xi[1, k], xi[2, k]
                     L = length[k]
                     for t in range(n):
-                        _, s = _stretch(xi[0, k], xi[1, k], xi[2, k], L, u[0, j0 + t] - u[0, i0 + t],
-                                        u[1, j0 + t] - u[1, i0 + t], u[2, j0 + t] - u[2, i0 + t])
+                        # the force kernel's stretch, so that energy and force agree to rounding
+                        ex = u[0, j0 + t] - u[0, i0 + t]
+                        ey = u[1, j0 + t] - u[1, i0 + t]
+                        ez = u[2, j0 + t] - u[2, i0 + t]
+                        s, _ = bond_stretch(xk + ex, yk + ey, zk + ez, ex, ey, ez, xk, yk, zk, L, inv_length[k])
                         se = s - sp[b0 + t]
                         sh = row_share * (0.5 if kind[j0 + t] == GHOST else 1.0)
                         e = 0.25 * sh * float(w[b0 + t] * se * se * L) * vol
