@@ -39,8 +39,13 @@ class Model:
 
     @property
     def dtype(self) -> type:
-        """Precision of the bond state and arithmetic."""
+        """Precision of the bond arithmetic (and of the displacement copy the kernel reads)."""
         return np.float32 if self.scene.numerics.precision == "float32" else np.float64
+
+    @property
+    def state_dtype(self) -> type:
+        """Storage precision of the bond state (weight, plastic stretch)."""
+        return np.float64 if self.scene.numerics.precision == "float64" else np.float32
 
     @property
     def kernel_yield_stretch(self) -> float:

@@ -89,8 +89,10 @@ class Numerics(_Frozen):
     threads: Optional[int] = Field(None, ge=1, le=256, description="Numba threads (None = all cores)")
     # float32 bonds are 1.1-1.4x faster but not safe as a default: residual velocity within 0.08 %
     # of float64 on the standard runs, yet 2.4 % low at dx = 0.2 mm (docs/performance.md)
-    precision: Literal["float64", "float32"] = Field(
-        "float64", description="bond arithmetic and state; positions, velocities and the ledger stay float64")
+    precision: Literal["float64", "mixed", "float32"] = Field(
+        "float64", description="bond arithmetic and state: float64; mixed = float64 arithmetic with the bond "
+                               "state (weight, plastic stretch) stored in float32; float32 = both single. "
+                               "Positions, velocities and the ledger stay float64")
     volume_correction: bool = True
     surface_correction: bool = True
     max_energy_error: float = Field(0.25, gt=0.0, le=10.0,

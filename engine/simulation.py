@@ -9,7 +9,7 @@ import numpy as np
 
 from . import __version__
 from .errors import Cancelled, SimulationError
-from .discretization.lattice import CLAMP, FREE, slot_bonds
+from .discretization.lattice import CLAMP, FREE, ghosts_before, slot_bonds, yield_flags
 from .model import Model, build_model
 from .physics.nose import nose_length
 from .result import HISTORY_FIELDS, History, Result, Snapshot
@@ -31,8 +31,9 @@ class _State:
         self.uc = self.u if T is np.float64 else np.zeros((3, n), T)  # displacement in the bond precision
         self.v = np.zeros((3, n))
         self.a = np.zeros((3, n), T)
-        self.w = model.bonds.stencil_weight.astype(T)
+        self.w = model.bonds.stencil_weight.astype(model.state_dtype)
         self.sp = np.zeros_like(self.w)
+        self.yielded = yield_flags(model.bonds)  # runs of pairs with a plastic stretch
         self.xi = model.bonds.offsets.xi.astype(T)
         self.length = model.bonds.offsets.length.astype(T)
         self.inv_length = (1.0 / model.bonds.offsets.length).astype(T)
@@ -44,15 +45,18 @@ class _State:
         self.c_index = np.zeros(n, np.int64)  # contact scratch: points moved this step, their impulse
         self.c_impulse = np.zeros((3, n))
         self.movable = model.points.movable  # derived once, read every step
+        self.ghosts_before = ghosts_before(model.points.kind)
         # tip height (starts at the top face), axial velocity (-z is the flight direction),
         # accumulated axial impulse on the projectile, contact dissipation
         self.proj = np.array([model.scene.plate.thickness, -model.scene.projectile.impact_velocity, 0.0, 0.0])
 
     def stencil(self, model: Model) -> tuple:
-        """Stencil arguments of the kernels, geometry in the bond precision."""
+        """Stencil arguments of the kernels, geometry in the arithmetic precision; the block split
+        follows the current Numba thread count."""
         b = model.bonds
         return (b.row_node, b.row_base, b.row_len, b.row_layer, b.layer_k, b.layer_start, b.lin_off,
-                self.xi, self.length, self.inv_length, b.block_start, b.color_start, model.points.kind)
+                self.xi, self.length, self.inv_length, b.block_start, b.color_start,
+                numba.get_num_threads(), model.points.kind, self.ghosts_before)
 
 
 def ledger(model: Model, st: _State) -> dict:
@@ -164,7 +168,8 @@ def advance(model: Model, st: _State, n_steps: int, vmax: float) -> int:
     p, c, proj = model.points, model.constants, model.scene.projectile
     cand = _candidates(model, st, n_steps * model.dt, vmax)
     return K.run_steps(n_steps, model.dt, p.x, st.u, st.uc, st.v, st.a, st.movable, cand, p.ghost_dst,
-                       p.ghost_src, p.ghost_flip, *st.stencil(model), st.w, st.sp, model.kernel_yield_stretch,
+                       p.ghost_src, p.ghost_flip, *st.stencil(model), st.w, st.sp, st.yielded,
+                       model.kernel_yield_stretch,
                        c.break_stretch, model.scene.material.density, p.volume, st.e_plastic, st.e_broken,
                        st.proj, model.model_mass, model.nose_code, 0.5 * proj.diameter, model.tan_half_angle,
                        proj.edge_radius, st.c_index, st.c_impulse)

@@ -173,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=int, default=200, help="time steps to time (speed benchmark)")
     b.add_argument("--preset", default="standard")
     b.add_argument("--symmetry", choices=["full", "quarter"], default="full")
-    b.add_argument("--precision", choices=["float64", "float32"], help="bond precision (default: the scene's)")
+    b.add_argument("--precision", choices=["float64", "mixed", "float32"], help="bond precision (default: the scene's)")
     b.add_argument("--no-lammps", action="store_true", help="skip the LAMMPS side-by-side run")
     b.add_argument("--out", default="docs", help="folder for the accuracy table and PNG")
     b.set_defaults(func=cmd_bench)

@@ -299,6 +299,20 @@ def _stencil(points: Points, offs: Offsets, start, nbr, koff, weight):
                 block_start=block_start, color_start=color_start)
 
 
+def ghosts_before(kind: np.ndarray) -> np.ndarray:
+    """(n+1,) int32: mirror ghosts among nodes [0, j), so that a run of nodes [j0, j1) holds a
+    ghost when ghosts_before[j1] > ghosts_before[j0]."""
+    out = np.zeros(len(kind) + 1, np.int32)
+    np.cumsum(kind == GHOST, out=out[1:])
+    return out
+
+
+def yield_flags(bonds: Bonds) -> np.ndarray:
+    """(rows, max offsets per row) uint8 zeros: the time loop sets (r, q) once a pair of row r with
+    its q-th offset has yielded, and reads the plastic stretch of those runs only."""
+    return np.zeros((len(bonds.row_node), int(np.diff(bonds.layer_start).max(initial=0))), np.uint8)
+
+
 def slot_bonds(bonds: Bonds) -> tuple[np.ndarray, np.ndarray]:
     """(node, offset k) of every stencil slot, for analyses outside the time loop."""
     node, k = [], []

@@ -2,9 +2,10 @@
 
 State layout (n dense lattice nodes; slots = stencil bonds, see lattice.Bonds):
   u, v    : (3, n) float64 displacement m, velocity m/s (structure of arrays)
-  uc      : (3, n) the displacement in the bond precision T (u itself when T is float64)
+  uc      : (3, n) the displacement in the arithmetic precision T (u itself when T is float64)
   a       : (3, n) acceleration m/s^2, in T
-  w, sp   : (slots,) bond weight (0 = no bond or broken) and plastic stretch, in T
+  w, sp   : (slots,) bond weight (0 = no bond or broken) and plastic stretch, in the storage
+            precision S: T, or float32 under float64 arithmetic ("mixed": half the bytes streamed)
   e_plastic, e_broken : (rows,) float64 energy dissipated in plastic flow / lost with broken bonds, J
   proj    : (4,) projectile tip height z m, axial velocity m/s, accumulated axial contact impulse
             on the projectile N s, contact dissipation J
@@ -43,8 +44,7 @@ def _bond_stretch(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL):
         def single(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL):
             # |xi+eta|^2 - |xi|^2 = (2 xi + eta).eta: no cancellation, which single precision needs
             num = (xk + rx) * ex + (yk + ry) * ey + (zk + rz) * ez
-            d = math.sqrt(L * L + num)
-            d = d if d > tiny else tiny
+            d = math.sqrt(L * L + num) + tiny  # the floor leaves any real length unchanged
             inv = one / (d * (d + L))  # 1/d = inv (d + L), 1/(d + L) = inv d
             return num * inv * d * iL, inv * (d + L)
         return single
@@ -53,7 +53,9 @@ def _bond_stretch(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL):
         # |y|/|xi| - 1 directly: the cancellation costs ~1e-16 of stretch in float64, and this
         # form needs one square root, one division and no correction terms
         d = math.sqrt(rx * rx + ry * ry + rz * rz)
-        return d * iL - 1.0, 1.0 / (d if d > 1e-30 else 1e-30)
+        # the floor leaves any real length unchanged (far below its last bit) and keeps f finite at
+        # d = 0; an add, not a select, so the nested inline has no phi node
+        return d * iL - 1.0, 1.0 / (d + 1e-30)
     return double
 
 
@@ -66,6 +68,31 @@ def _row(r, row_node, row_len, row_layer, layer_start, kind):
     return i0, row_len[r], layer_start[lay], layer_start[lay + 1], 0.5 if kind[i0] == GHOST else 1.0
 
 
+@njit(inline="always", **_OPTS)
+def _block_slot(row_base, block_start, n_slots, blk):
+    """First stencil slot of block blk (rows are stored block by block)."""
+    r = block_start[blk]
+    return row_base[r] if r < row_base.shape[0] else n_slots
+
+
+@njit(inline="always", **_OPTS)
+def _part(row_base, block_start, n_slots, b0, b1, p, parts):
+    """First block of part p when blocks [b0, b1) are split into `parts` contiguous runs of about
+    equal slot count (a block goes to the part holding its midpoint): equal counts of blocks would
+    leave one thread 1.3x the other's work on a quarter plate, whose blocks shrink towards the rim."""
+    if p <= 0:
+        return b0
+    if p >= parts:
+        return b1
+    s0 = _block_slot(row_base, block_start, n_slots, b0)
+    target = s0 + (_block_slot(row_base, block_start, n_slots, b1) - s0) * p / parts
+    blk = b0
+    while blk < b1 and 0.5 * (_block_slot(row_base, block_start, n_slots, blk)
+                              + _block_slot(row_base, block_start, n_slots, blk + 1)) < target:
+        blk += 1
+    return blk
+
+
 @njit(**_OPTS)
 def fill_ghosts(u, dst, src, flip):
     """Mirror ghosts take their partner's displacement with u_x / u_y negated across the plane."""
@@ -75,123 +102,170 @@ def fill_ghosts(u, dst, src, flip):
         u[2, dst[g]] = u[2, src[g]]
 
 
+@njit(inline="always", **_VEC)
+def _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj, kj, wk, spk,
+              xk, yk, zk, L, iL, sy, sb, irho, mirror, plastic):
+    """The pairs of one row with one offset: forces to both ends, bond law, breaking. Returns the
+    sums of w |d sp| and of the broken pairs' w s_e^2 (a pair with a mirror ghost counted half),
+    and the number of pairs that yielded. `mirror` and `plastic` are literals at each call:
+    mirror=False (no ghost partner in the run) drops the ghost test; plastic=False (no pair of the
+    run has yielded yet, sp = 0) neither reads nor writes sp, which saves its memory traffic:
+    the caller stores the first plastic stretches with _first_yield."""
+    T = type(L)
+    zero = T(0.0)
+    one = T(1.0)
+    epk = zero
+    ebk = zero
+    n_yield = 0
+    for t in range(n):
+        ex = uxj[t] - uxi[t]
+        ey = uyj[t] - uyi[t]
+        ez = uzj[t] - uzi[t]
+        rx = xk + ex
+        ry = yk + ey
+        rz = zk + ez
+        s, inv_d = bond_stretch(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL)
+        wb = T(wk[t])
+        se, d_sp, broken = ductile(s, T(spk[t]) if plastic else zero, sy, sb)
+        wn = zero if broken else wb  # a weight of 0 (no bond, broken) adds nothing
+        sh = (T(0.5) if kj[t] == GHOST else one) if mirror else one
+        ebk += sh * (wb - wn) * se * se
+        epk += sh * wn * abs(d_sp)
+        if broken:
+            wk[t] = zero
+        if plastic:
+            if d_sp != zero:
+                spk[t] = s - se
+        n_yield += 1 if d_sp != zero else 0
+        f = wn * se * irho * inv_d
+        fx = f * rx
+        fy = f * ry
+        fz = f * rz
+        ax[t] += fx
+        ay[t] += fy
+        az[t] += fz
+        axj[t] -= fx
+        ayj[t] -= fy
+        azj[t] -= fz
+    return epk, ebk, n_yield
+
+
+@njit(inline="always", **_VEC)
+def _first_yield(n, uxi, uyi, uzi, uxj, uyj, uzj, spk, xk, yk, zk, L, iL, sy, sb):
+    """Stores the plastic stretch of the pairs of a so far elastic run that yielded in this step
+    (the same stretch and law as _pair_run with sp = 0); rare, once per run."""
+    zero = type(L)(0.0)
+    for t in range(n):
+        ex = uxj[t] - uxi[t]
+        ey = uyj[t] - uyi[t]
+        ez = uzj[t] - uzi[t]
+        s, _ = bond_stretch(xk + ex, yk + ey, zk + ez, ex, ey, ez, xk, yk, zk, L, iL)
+        se, d_sp, _ = ductile(s, zero, sy, sb)
+        if d_sp != zero:
+            spk[t] = s - se
+
+
 @njit(parallel=True, **_VEC)
 def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, inv_length,
-           block_start, color_start, kind, w, sp, u, s_y, s_break, inv_rho, vol, a, e_plastic, e_broken):
+           block_start, color_start, parts, kind, ghosts_before, w, sp, yielded, u, s_y, s_break, inv_rho, vol,
+           a, e_plastic, e_broken):
     """Bond forces, bond-law update and breaking, each pair once (half stencil): the pair force
     f = c s_e (y_j - y_i)/|y_j - y_i| (Silling & Askari 2005) goes to i and, opposite, to j.
-    Blocks of one colour run in parallel and never share a node. Generic in the bond precision
-    T = w.dtype: u, xi, length, inv_length (1/|xi| per offset, 1/m) and a are of type T too.
-    e_plastic, e_broken: (rows,) float64, J.
+    Blocks of one colour run in parallel and never share a node, split into `parts` (the thread
+    count) runs of equal work; the result does not depend on the split. Generic in the arithmetic
+    precision T = u.dtype: xi, length, inv_length (1/|xi| per offset, 1/m) and a are of type T
+    too; w and sp may be stored narrower (read widened to T, sp rounded on store).
+    ghosts_before: (n+1,) mirror ghosts among nodes [0, j). yielded: (rows, max offsets per row)
+    uint8, 1 once a pair of run (row, q) has yielded. e_plastic, e_broken: (rows,) float64, J.
 
     The inner loop runs over zero-based slices of one row for one offset with no branch, so that
     Numba drops the negative-index checks and LLVM vectorises it; it has one division and one
     square root, and reads the row's pair block front to back."""
-    T = w.dtype.type
+    T = u.dtype.type
     sy = T(s_y)
     sb = T(s_break)
     irho = T(inv_rho)
     zero = T(0.0)
-    one = T(1.0)
     for i in prange(a.shape[1]):
         a[0, i] = zero
         a[1, i] = zero
         a[2, i] = zero
     for color in range(2):
-        for blk in prange(color_start[color], color_start[color + 1]):
-            for r in range(block_start[blk], block_start[blk + 1]):
-                i0, n, q0, q1, row_share = _row(r, row_node, row_len, row_layer, layer_start, kind)
-                ax = a[0, i0:i0 + n]
-                ay = a[1, i0:i0 + n]
-                az = a[2, i0:i0 + n]
-                uxi = u[0, i0:i0 + n]
-                uyi = u[1, i0:i0 + n]
-                uzi = u[2, i0:i0 + n]
-                ep = 0.0
-                eb = 0.0
-                for q in range(q0, q1):
-                    k = layer_k[q]
-                    j0 = i0 + lin_off[k]
-                    uxj = u[0, j0:j0 + n]
-                    uyj = u[1, j0:j0 + n]
-                    uzj = u[2, j0:j0 + n]
-                    axj = a[0, j0:j0 + n]
-                    ayj = a[1, j0:j0 + n]
-                    azj = a[2, j0:j0 + n]
-                    kj = kind[j0:j0 + n]
-                    b0 = row_base[r] + (q - q0) * n
-                    wk = w[b0:b0 + n]
-                    spk = sp[b0:b0 + n]
-                    xk = xi[0, k]
-                    yk = xi[1, k]
-                    zk = xi[2, k]
-                    L = length[k]
-                    iL = inv_length[k]  # loaded, not one / L: LLVM would turn x * (1/L) into a second division
-                    epk = zero
-                    ebk = zero
-                    for t in range(n):
-                        ex = uxj[t] - uxi[t]
-                        ey = uyj[t] - uyi[t]
-                        ez = uzj[t] - uzi[t]
-                        rx = xk + ex
-                        ry = yk + ey
-                        rz = zk + ez
-                        s, inv_d = bond_stretch(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL)
-                        wb = wk[t]
-                        se, d_sp, broken = ductile(s, spk[t], sy, sb)
-                        wn = zero if broken else wb  # a weight of 0 (no bond, broken) adds nothing
-                        sh = T(0.5) if kj[t] == GHOST else one
-                        ebk += sh * (wb - wn) * se * se
-                        epk += sh * wn * abs(d_sp)
-                        if broken:
-                            wk[t] = zero
-                        if d_sp != zero:
-                            spk[t] = s - se
-                        f = wn * se * irho * inv_d
-                        fx = f * rx
-                        fy = f * ry
-                        fz = f * rz
-                        ax[t] += fx
-                        ay[t] += fy
-                        az[t] += fz
-                        axj[t] -= fx
-                        ayj[t] -= fy
-                        azj[t] -= fz
-                    ep += float(epk) * float(L)
-                    eb += float(ebk) * float(L)
-                # plastic work c s_y |d sp| |xi| V_i V_j and stored energy 1/2 c s_e^2 |xi| V_i V_j of the pairs
-                e_plastic[r] += row_share * s_y * ep * vol
-                e_broken[r] += row_share * 0.5 * eb * vol
+        c0, c1 = color_start[color], color_start[color + 1]
+        for p in prange(parts):  # one run of blocks per thread, balanced by slot count
+            for blk in range(_part(row_base, block_start, w.shape[0], c0, c1, p, parts),
+                             _part(row_base, block_start, w.shape[0], c0, c1, p + 1, parts)):
+                for r in range(block_start[blk], block_start[blk + 1]):
+                    i0, n, q0, q1, row_share = _row(r, row_node, row_len, row_layer, layer_start, kind)
+                    ax = a[0, i0:i0 + n]
+                    ay = a[1, i0:i0 + n]
+                    az = a[2, i0:i0 + n]
+                    uxi = u[0, i0:i0 + n]
+                    uyi = u[1, i0:i0 + n]
+                    uzi = u[2, i0:i0 + n]
+                    ep = 0.0
+                    eb = 0.0
+                    for q in range(q0, q1):
+                        k = layer_k[q]
+                        j0 = i0 + lin_off[k]
+                        b0 = row_base[r] + (q - q0) * n
+                        uxj, uyj, uzj = u[0, j0:j0 + n], u[1, j0:j0 + n], u[2, j0:j0 + n]
+                        axj, ayj, azj = a[0, j0:j0 + n], a[1, j0:j0 + n], a[2, j0:j0 + n]
+                        kj, wk, spk = kind[j0:j0 + n], w[b0:b0 + n], sp[b0:b0 + n]
+                        xk, yk, zk, L = xi[0, k], xi[1, k], xi[2, k], length[k]
+                        iL = inv_length[k]  # loaded, not 1/L: LLVM would turn x * (1/L) into a second division
+                        run = yielded[r, q - q0]
+                        if ghosts_before[j0 + n] > ghosts_before[j0]:
+                            epk, ebk, n_yield = _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj,
+                                                          kj, wk, spk, xk, yk, zk, L, iL, sy, sb, irho, True, True)
+                        elif run:
+                            epk, ebk, n_yield = _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj,
+                                                          kj, wk, spk, xk, yk, zk, L, iL, sy, sb, irho, False, True)
+                        else:  # most runs: no ghost partner and elastic so far
+                            epk, ebk, n_yield = _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj,
+                                                          kj, wk, spk, xk, yk, zk, L, iL, sy, sb, irho, False, False)
+                            if n_yield > 0:
+                                _first_yield(n, uxi, uyi, uzi, uxj, uyj, uzj, spk, xk, yk, zk, L, iL, sy, sb)
+                        if n_yield > 0:
+                            yielded[r, q - q0] = 1
+                        ep += float(epk) * float(L)
+                        eb += float(ebk) * float(L)
+                    # plastic work c s_y |d sp| |xi| V_i V_j and stored energy 1/2 c s_e^2 |xi| V_i V_j of the pairs
+                    e_plastic[r] += row_share * s_y * ep * vol
+                    e_broken[r] += row_share * 0.5 * eb * vol
 
 
 @njit(parallel=True, **_VEC)
 def elastic_energy(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, inv_length,
-                   block_start, color_start, kind, w, sp, u, vol, out):
+                   block_start, color_start, parts, kind, ghosts_before, w, sp, u, vol, out):
     """Elastic energy per node, J (out: (n,)): half of each intact pair's 1/2 c s_e^2 |xi| V_i V_j
     to each end, a pair with a mirror ghost counted half (it is shared with the mirrored quarter)."""
     for i in prange(out.shape[0]):
         out[i] = 0.0
     for color in range(2):
-        for blk in prange(color_start[color], color_start[color + 1]):
-            for r in range(block_start[blk], block_start[blk + 1]):
-                i0, n, q0, q1, row_share = _row(r, row_node, row_len, row_layer, layer_start, kind)
-                for q in range(q0, q1):
-                    k = layer_k[q]
-                    j0 = i0 + lin_off[k]
-                    b0 = row_base[r] + (q - q0) * n
-                    xk, yk, zk = xi[0, k], xi[1, k], xi[2, k]
-                    L = length[k]
-                    for t in range(n):
-                        # the force kernel's stretch, so that energy and force agree to rounding
-                        ex = u[0, j0 + t] - u[0, i0 + t]
-                        ey = u[1, j0 + t] - u[1, i0 + t]
-                        ez = u[2, j0 + t] - u[2, i0 + t]
-                        s, _ = bond_stretch(xk + ex, yk + ey, zk + ez, ex, ey, ez, xk, yk, zk, L, inv_length[k])
-                        se = s - sp[b0 + t]
-                        sh = row_share * (0.5 if kind[j0 + t] == GHOST else 1.0)
-                        e = 0.25 * sh * float(w[b0 + t] * se * se * L) * vol
-                        out[i0 + t] += e
-                        out[j0 + t] += e
+        c0, c1 = color_start[color], color_start[color + 1]
+        for p in prange(parts):
+            for blk in range(_part(row_base, block_start, w.shape[0], c0, c1, p, parts),
+                             _part(row_base, block_start, w.shape[0], c0, c1, p + 1, parts)):
+                for r in range(block_start[blk], block_start[blk + 1]):
+                    i0, n, q0, q1, row_share = _row(r, row_node, row_len, row_layer, layer_start, kind)
+                    for q in range(q0, q1):
+                        k = layer_k[q]
+                        j0 = i0 + lin_off[k]
+                        b0 = row_base[r] + (q - q0) * n
+                        xk, yk, zk = xi[0, k], xi[1, k], xi[2, k]
+                        L = length[k]
+                        for t in range(n):
+                            # the force kernel's stretch, so that energy and force agree to rounding
+                            ex = u[0, j0 + t] - u[0, i0 + t]
+                            ey = u[1, j0 + t] - u[1, i0 + t]
+                            ez = u[2, j0 + t] - u[2, i0 + t]
+                            s, _ = bond_stretch(xk + ex, yk + ey, zk + ez, ex, ey, ez, xk, yk, zk, L, inv_length[k])
+                            se = s - sp[b0 + t]
+                            sh = row_share * (0.5 if kind[j0 + t] == GHOST else 1.0)
+                            e = 0.25 * sh * float(w[b0 + t] * se * se * L) * vol
+                            out[i0 + t] += e
+                            out[j0 + t] += e
 
 
 @njit(**_OPTS)
@@ -301,7 +375,7 @@ def contact(x, u, uc, v, a, candidates, mass_point, proj, model_mass, nose, radi
 @njit(nogil=True, **_OPTS)  # releases the GIL: a worker's heartbeat thread runs during a chunk
 def run_steps(n_steps, dt, x, u, uc, v, a, movable, candidates, ghost_dst, ghost_src, ghost_flip,
               row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, inv_length,
-              block_start, color_start, kind, w, sp,
+              block_start, color_start, parts, kind, ghosts_before, w, sp, yielded,
               s_y, s_break, rho, vol, e_plastic, e_broken, proj, model_mass,
               nose, radius, tan_half, edge, c_index, c_impulse):
     """Velocity Verlet with relocation contact for n_steps (inner half kicks fused); returns the
@@ -316,7 +390,8 @@ def run_steps(n_steps, dt, x, u, uc, v, a, movable, candidates, ghost_dst, ghost
                        nose, radius, tan_half, edge, dt, c_index, c_impulse)
         fill_ghosts(uc, ghost_dst, ghost_src, ghost_flip)
         forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, inv_length,
-               block_start, color_start, kind, w, sp, uc, s_y, s_break, inv_rho, vol, a, e_plastic, e_broken)
+               block_start, color_start, parts, kind, ghosts_before, w, sp, yielded, uc, s_y, s_break, inv_rho,
+               vol, a, e_plastic, e_broken)
     kick(movable, v, a, dt)  # closing half kick: full-step velocities for the ledger
     return n_in
 

@@ -3,8 +3,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-from engine.discretization.lattice import Bonds, Points, block_points, build_bonds, make_offsets
+from engine.discretization.lattice import (Bonds, Points, block_points, build_bonds, ghosts_before, make_offsets,
+                                           yield_flags)
 from engine.model import stable_dt
 from engine.physics.bond_law import NEVER_YIELDS
 from engine.physics.constants import micromodulus
@@ -25,6 +27,7 @@ class Block:
     a: np.ndarray
     w: np.ndarray
     sp: np.ndarray
+    yielded: np.ndarray
 
     @property
     def material(self) -> np.ndarray:
@@ -33,7 +36,8 @@ class Block:
     def stencil(self) -> tuple:
         b = self.bonds
         return (b.row_node, b.row_base, b.row_len, b.row_layer, b.layer_k, b.layer_start, b.lin_off,
-                b.offsets.xi, b.offsets.length, 1.0 / b.offsets.length, b.block_start, b.color_start, self.points.kind)
+                b.offsets.xi, b.offsets.length, 1.0 / b.offsets.length, b.block_start, b.color_start,
+                numba.get_num_threads(), self.points.kind, ghosts_before(self.points.kind))
 
     def elastic_density(self) -> np.ndarray:
         """(n,) elastic energy density of each node, J/m^3 (0 off material)."""
@@ -49,7 +53,7 @@ class Block:
         n_pts = len(p.kind)
         K.run_steps(n, self.dt, p.x, self.u, self.u, self.v, self.a, p.movable, np.zeros(0, np.int64),
                     p.ghost_dst, p.ghost_src, p.ghost_flip, *self.stencil(), self.w, self.sp,
-                    s_y, s_break, self.rho, p.volume, np.zeros(rows), np.zeros(rows), proj, 1.0,
+                    self.yielded, s_y, s_break, self.rho, p.volume, np.zeros(rows), np.zeros(rows), proj, 1.0,
                     0, 0.0065, 1.0, 0.0, np.zeros(n_pts, np.int64), np.zeros((3, n_pts)))
 
     def momentum(self) -> np.ndarray:
@@ -64,7 +68,7 @@ def make_block(nx: int, ny: int, nz: int, dx: float = 1e-3, m: float = 3.015,
     n = len(pts.kind)
     dt = 0.8 * stable_dt(pts, bonds, STEEL.density)
     return Block(pts, bonds, dt, STEEL.density, np.zeros((3, n)), np.zeros((3, n)), np.zeros((3, n)),
-                 bonds.stencil_weight.copy(), np.zeros_like(bonds.stencil_weight))
+                 bonds.stencil_weight.copy(), np.zeros_like(bonds.stencil_weight), yield_flags(bonds))
 
 
 def lattice_index(block: Block) -> np.ndarray:
