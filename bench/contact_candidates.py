@@ -13,7 +13,7 @@ from engine.solver import kernels as K
 
 def per_call_ms(model, st, cand, reps=200):
     p = model.points
-    args = (p.x, st.u, st.uc, st.v, st.a, cand, 7850.0 * p.volume, st.proj.copy(), model.model_mass, model.nose_code,
+    args = (p.x, st.u, st.uc, st.v, st.a_cand, cand, 7850.0 * p.volume, st.proj.copy(), model.model_mass, model.nose_code,
             0.0065, model.tan_half_angle, 0.0, model.dt, st.c_index, st.c_impulse)
     K.contact(*args)
     t = time.perf_counter()

@@ -44,6 +44,7 @@ class _State:
         self.intact = np.zeros(n, np.int32)
         self.c_index = np.zeros(n, np.int64)  # contact scratch: points moved this step, their impulse
         self.c_impulse = np.zeros((3, n))
+        self.a_cand = np.zeros((3, n))  # accelerations of the contact candidates
         self.movable = model.points.movable  # derived once, read every step
         self.ghosts_before = ghosts_before(model.points.kind)
         # tip height (starts at the top face), axial velocity (-z is the flight direction),
@@ -172,7 +173,7 @@ def advance(model: Model, st: _State, n_steps: int, vmax: float) -> int:
                        model.kernel_yield_stretch,
                        c.break_stretch, model.scene.material.density, p.volume, st.e_plastic, st.e_broken,
                        st.proj, model.model_mass, model.nose_code, 0.5 * proj.diameter, model.tan_half_angle,
-                       proj.edge_radius, st.c_index, st.c_impulse)
+                       proj.edge_radius, st.c_index, st.c_impulse, st.a_cand)
 
 
 def simulate(scene: Scene, progress: Optional[ProgressFn] = None,

@@ -175,7 +175,8 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
     count) runs of equal work; the result does not depend on the split. Generic in the arithmetic
     precision T = u.dtype: xi, length, inv_length (1/|xi| per offset, 1/m) and a are of type T
     too; w and sp may be stored narrower (read widened to T, sp rounded on store).
-    ghosts_before: (n+1,) mirror ghosts among nodes [0, j). yielded: (rows, max offsets per row)
+    Adds to a, which kick_drift zeroes. ghosts_before: (n+1,) mirror ghosts among nodes [0, j).
+    yielded: (rows, max offsets per row)
     uint8, 1 once a pair of run (row, q) has yielded. e_plastic, e_broken: (rows,) float64, J.
 
     The inner loop runs over zero-based slices of one row for one offset with no branch, so that
@@ -185,11 +186,6 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
     sy = T(s_y)
     sb = T(s_break)
     irho = T(inv_rho)
-    zero = T(0.0)
-    for i in prange(a.shape[1]):
-        a[0, i] = zero
-        a[1, i] = zero
-        a[2, i] = zero
     for color in range(2):
         c0, c1 = color_start[color], color_start[color + 1]
         for p in prange(parts):  # one run of blocks per thread, balanced by slot count
@@ -287,15 +283,20 @@ def intact_bonds(row_node, row_base, row_len, row_layer, layer_start, lin_off, l
 
 @njit(parallel=True, **_OPTS)
 def kick_drift(movable, u, uc, v, a, dt, kick_fraction):
-    """v += kick_fraction dt a, then u += dt v (and its copy uc in the bond precision):
-    kick_fraction 1/2 for the first step of a chunk, 1 where the closing half kick of the previous
-    step is fused with this one (leapfrog)."""
+    """v += kick_fraction dt a, then u += dt v (and its copy uc in the arithmetic precision), and a
+    is zeroed for the next force pass (fused here: one pass over a less): kick_fraction 1/2 for
+    the first step of a chunk, 1 where the closing half kick of the previous step is fused with
+    this one (leapfrog). Fixed nodes have v = 0, so a select instead of a branch keeps them."""
+    h = kick_fraction * dt
     for i in prange(u.shape[1]):
-        if movable[i]:
-            for d in range(3):
-                v[d, i] += kick_fraction * dt * a[d, i]
-                u[d, i] += dt * v[d, i]
-                uc[d, i] = u[d, i]
+        hi = h if movable[i] else 0.0
+        for d in range(3):
+            vd = v[d, i] + hi * a[d, i]
+            v[d, i] = vd
+            ud = u[d, i] + dt * vd
+            u[d, i] = ud
+            uc[d, i] = ud
+            a[d, i] = 0.0
 
 
 @njit(parallel=True, **_OPTS)
@@ -307,7 +308,7 @@ def kick(movable, v, a, dt):
 
 
 @njit(**_OPTS)
-def contact(x, u, uc, v, a, candidates, mass_point, proj, model_mass, nose, radius, tan_half, edge, dt,
+def contact(x, u, uc, v, a_cand, candidates, mass_point, proj, model_mass, nose, radius, tan_half, edge, dt,
             c_index, c_impulse):
     """Relocation contact (the paper's eqs. 3-4, after Silling & Askari 2005): a point found inside
     the projectile moves to the nearest surface point, its velocity becomes (y_new - y_old)/dt, and
@@ -319,8 +320,9 @@ def contact(x, u, uc, v, a, candidates, mass_point, proj, model_mass, nose, radi
     projectile gives J_z (V^n + V^(n+1))/2. The contact dissipates the difference,
     D = sum_i J_i . (V_bar e_z - v_i^n - J_i/(2m)): ~0 for a point riding on the nose, 1/2 m V^2
     for a point at rest picked up in one step (a plastic collision). A plain kinetic-energy
-    difference of the moved points instead books the bond work as a loss. Returns the number of
-    points moved.
+    difference of the moved points instead books the bond work as a loss. a_cand: (3, candidates)
+    the candidates' accelerations a^n (a itself is zeroed by then). Returns the number of points
+    moved.
     """
     zt = proj[0]
     p = 0.0
@@ -342,7 +344,7 @@ def contact(x, u, uc, v, a, candidates, mass_point, proj, model_mass, nose, radi
         dv0 = (xs - yx) / dt
         dv1 = (ys - yy) / dt
         dv2 = (zt + hs - yz) / dt
-        c_index[n_in] = i
+        c_index[n_in] = c
         c_impulse[0, n_in] = mass_point * dv0
         c_impulse[1, n_in] = mass_point * dv1
         c_impulse[2, n_in] = mass_point * dv2
@@ -361,12 +363,13 @@ def contact(x, u, uc, v, a, candidates, mass_point, proj, model_mass, nose, radi
     proj[1] = vp_new
     proj[2] -= p
     d = p * 0.5 * (vp + vp_new)  # sum J_z V_bar
-    for c in range(n_in):
-        i = c_index[c]
+    for m in range(n_in):
+        c = c_index[m]
+        i = candidates[c]
         for k in range(3):
-            jk = c_impulse[k, c]
+            jk = c_impulse[k, m]
             # v^n = v_half - dt/2 a^n, with v_half the drift velocity before the impulse
-            vn = v[k, i] - jk / mass_point - 0.5 * dt * a[k, i]
+            vn = v[k, i] - jk / mass_point - 0.5 * dt * a_cand[k, c]
             d -= jk * (vn + 0.5 * jk / mass_point)
     proj[3] += d
     return n_in
@@ -377,16 +380,19 @@ def run_steps(n_steps, dt, x, u, uc, v, a, movable, candidates, ghost_dst, ghost
               row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, inv_length,
               block_start, color_start, parts, kind, ghosts_before, w, sp, yielded,
               s_y, s_break, rho, vol, e_plastic, e_broken, proj, model_mass,
-              nose, radius, tan_half, edge, c_index, c_impulse):
+              nose, radius, tan_half, edge, c_index, c_impulse, a_cand):
     """Velocity Verlet with relocation contact for n_steps (inner half kicks fused); returns the
-    points in contact at the last step."""
+    points in contact at the last step. a_cand: (3, >= candidates) scratch."""
     inv_rho = 1.0 / rho
     mass_point = rho * vol
     n_in = 0
     for step in range(n_steps):
+        for c in range(candidates.shape[0]):  # contact needs a^n, which kick_drift zeroes
+            for k in range(3):
+                a_cand[k, c] = a[k, candidates[c]]
         kick_drift(movable, u, uc, v, a, dt, 0.5 if step == 0 else 1.0)
         proj[0] += dt * proj[1]
-        n_in = contact(x, u, uc, v, a, candidates, mass_point, proj, model_mass,
+        n_in = contact(x, u, uc, v, a_cand, candidates, mass_point, proj, model_mass,
                        nose, radius, tan_half, edge, dt, c_index, c_impulse)
         fill_ghosts(uc, ghost_dst, ghost_src, ghost_flip)
         forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, inv_length,

@@ -54,7 +54,7 @@ class Block:
         K.run_steps(n, self.dt, p.x, self.u, self.u, self.v, self.a, p.movable, np.zeros(0, np.int64),
                     p.ghost_dst, p.ghost_src, p.ghost_flip, *self.stencil(), self.w, self.sp,
                     self.yielded, s_y, s_break, self.rho, p.volume, np.zeros(rows), np.zeros(rows), proj, 1.0,
-                    0, 0.0065, 1.0, 0.0, np.zeros(n_pts, np.int64), np.zeros((3, n_pts)))
+                    0, 0.0065, 1.0, 0.0, np.zeros(n_pts, np.int64), np.zeros((3, n_pts)), np.zeros((3, n_pts)))
 
     def momentum(self) -> np.ndarray:
         return self.rho * self.points.volume * self.v.sum(axis=1)
