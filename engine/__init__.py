@@ -3,7 +3,7 @@
 `simulate` (and with it Numba and the kernels) is imported on first use, so that a process that
 only validates scenes (the web front of the service) stays light.
 """
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 from .errors import Cancelled, SceneError, SimulationError  # noqa: E402
 from .presets import PRESET_NAMES, preset  # noqa: E402

@@ -43,9 +43,15 @@ class Model:
         return np.float32 if self.scene.numerics.precision == "float32" else np.float64
 
     @property
-    def state_dtype(self) -> type:
-        """Storage precision of the bond state (weight, plastic stretch)."""
+    def weight_dtype(self) -> type:
+        """Storage precision of the bond weights (constant per bond: float32 perturbs each bond's
+        stiffness by at most 6e-8 of itself)."""
         return np.float64 if self.scene.numerics.precision == "float64" else np.float32
+
+    @property
+    def plastic_dtype(self) -> type:
+        """Storage precision of the plastic stretch (state that flows: float32 only in float32)."""
+        return np.float32 if self.scene.numerics.precision == "float32" else np.float64
 
     @property
     def kernel_yield_stretch(self) -> float:

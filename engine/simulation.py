@@ -31,8 +31,8 @@ class _State:
         self.uc = self.u if T is np.float64 else np.zeros((3, n), T)  # displacement in the bond precision
         self.v = np.zeros((3, n))
         self.a = np.zeros((3, n), T)
-        self.w = model.bonds.stencil_weight.astype(model.state_dtype)
-        self.sp = np.zeros_like(self.w)
+        self.w = model.bonds.stencil_weight.astype(model.weight_dtype)
+        self.sp = np.zeros(self.w.shape, model.plastic_dtype)
         self.yielded = yield_flags(model.bonds)  # runs of pairs with a plastic stretch
         self.xi = model.bonds.offsets.xi.astype(T)
         self.length = model.bonds.offsets.length.astype(T)

@@ -4,8 +4,8 @@ State layout (n dense lattice nodes; slots = stencil bonds, see lattice.Bonds):
   u, v    : (3, n) float64 displacement m, velocity m/s (structure of arrays)
   uc      : (3, n) the displacement in the arithmetic precision T (u itself when T is float64)
   a       : (3, n) acceleration m/s^2, in T
-  w, sp   : (slots,) bond weight (0 = no bond or broken) and plastic stretch, in the storage
-            precision S: T, or float32 under float64 arithmetic ("mixed": half the bytes streamed)
+  w, sp   : (slots,) bond weight (0 = no bond or broken) and plastic stretch, each stored in T or
+            narrower (precision "mixed": float32 weights under float64 arithmetic)
   e_plastic, e_broken : (rows,) float64 energy dissipated in plastic flow / lost with broken bonds, J
   proj    : (4,) projectile tip height z m, axial velocity m/s, accumulated axial contact impulse
             on the projectile N s, contact dissipation J
@@ -105,18 +105,18 @@ def fill_ghosts(u, dst, src, flip):
 @njit(inline="always", **_VEC)
 def _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj, kj, wk, spk,
               xk, yk, zk, L, iL, sy, sb, irho, mirror, plastic):
-    """The pairs of one row with one offset: forces to both ends, bond law, breaking. Returns the
-    sums of w |d sp| and of the broken pairs' w s_e^2 (a pair with a mirror ghost counted half),
-    and the number of pairs that yielded. `mirror` and `plastic` are literals at each call:
-    mirror=False (no ghost partner in the run) drops the ghost test; plastic=False (no pair of the
-    run has yielded yet, sp = 0) neither reads nor writes sp, which saves its memory traffic:
-    the caller stores the first plastic stretches with _first_yield."""
+    """The pairs of one row with one offset: forces to both ends, bond law, breaking. Returns
+    (sum of w |d sp|, sum of the broken pairs' w s_e^2, pairs that yielded or broke), a pair with a
+    mirror ghost counted half. `mirror` and `plastic` are literals at each call. mirror=False (no
+    ghost partner in the run) drops the ghost test. plastic=False (no pair of the run has yielded
+    yet, so sp = 0) is the lean path most runs take: sp is neither read nor written, nothing is
+    stored and no energy is summed; when a pair yields or breaks, the caller books it with _settle."""
     T = type(L)
     zero = T(0.0)
     one = T(1.0)
     epk = zero
     ebk = zero
-    n_yield = 0
+    n_event = 0
     for t in range(n):
         ex = uxj[t] - uxi[t]
         ey = uyj[t] - uyi[t]
@@ -128,15 +128,17 @@ def _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj, kj, wk
         wb = T(wk[t])
         se, d_sp, broken = ductile(s, T(spk[t]) if plastic else zero, sy, sb)
         wn = zero if broken else wb  # a weight of 0 (no bond, broken) adds nothing
-        sh = (T(0.5) if kj[t] == GHOST else one) if mirror else one
-        ebk += sh * (wb - wn) * se * se
-        epk += sh * wn * abs(d_sp)
-        if broken:
-            wk[t] = zero
-        if plastic:
+        if plastic or mirror:
+            sh = (T(0.5) if kj[t] == GHOST else one) if mirror else one
+            ebk += sh * (wb - wn) * se * se
+            epk += sh * wn * abs(d_sp)
+            if broken:
+                wk[t] = zero
             if d_sp != zero:
                 spk[t] = s - se
-        n_yield += 1 if d_sp != zero else 0
+            n_event += 1 if d_sp != zero else 0
+        else:
+            n_event += 1 if (d_sp != zero) | broken else 0
         f = wn * se * irho * inv_d
         fx = f * rx
         fy = f * ry
@@ -147,22 +149,35 @@ def _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj, kj, wk
         axj[t] -= fx
         ayj[t] -= fy
         azj[t] -= fz
-    return epk, ebk, n_yield
+    return epk, ebk, n_event
 
 
 @njit(inline="always", **_VEC)
-def _first_yield(n, uxi, uyi, uzi, uxj, uyj, uzj, spk, xk, yk, zk, L, iL, sy, sb):
-    """Stores the plastic stretch of the pairs of a so far elastic run that yielded in this step
-    (the same stretch and law as _pair_run with sp = 0); rare, once per run."""
+def _settle(n, uxi, uyi, uzi, uxj, uyj, uzj, wk, spk, xk, yk, zk, L, iL, sy, sb):
+    """Books the pairs of a lean (elastic, ghost-free) run that yielded or broke in this step: the
+    same stretch and law as _pair_run with sp = 0; stores their plastic stretch and zero weight and
+    returns (sum of w |d sp|, sum of the broken pairs' w s_e^2, pairs that yielded). Rare: a run
+    passes here in the step its first pair yields (or, for a brittle law, a pair breaks)."""
     zero = type(L)(0.0)
+    epk = zero
+    ebk = zero
+    n_yield = 0
     for t in range(n):
         ex = uxj[t] - uxi[t]
         ey = uyj[t] - uyi[t]
         ez = uzj[t] - uzi[t]
         s, _ = bond_stretch(xk + ex, yk + ey, zk + ez, ex, ey, ez, xk, yk, zk, L, iL)
-        se, d_sp, _ = ductile(s, zero, sy, sb)
+        wb = type(L)(wk[t])
+        se, d_sp, broken = ductile(s, zero, sy, sb)
+        wn = zero if broken else wb
+        ebk += (wb - wn) * se * se
+        epk += wn * abs(d_sp)
+        if broken:
+            wk[t] = zero
         if d_sp != zero:
             spk[t] = s - se
+            n_yield += 1
+    return epk, ebk, n_yield
 
 
 @njit(parallel=True, **_VEC)
@@ -210,18 +225,19 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
                         kj, wk, spk = kind[j0:j0 + n], w[b0:b0 + n], sp[b0:b0 + n]
                         xk, yk, zk, L = xi[0, k], xi[1, k], xi[2, k], length[k]
                         iL = inv_length[k]  # loaded, not 1/L: LLVM would turn x * (1/L) into a second division
-                        run = yielded[r, q - q0]
                         if ghosts_before[j0 + n] > ghosts_before[j0]:
                             epk, ebk, n_yield = _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj,
                                                           kj, wk, spk, xk, yk, zk, L, iL, sy, sb, irho, True, True)
-                        elif run:
+                        elif yielded[r, q - q0]:
                             epk, ebk, n_yield = _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj,
                                                           kj, wk, spk, xk, yk, zk, L, iL, sy, sb, irho, False, True)
                         else:  # most runs: no ghost partner and elastic so far
-                            epk, ebk, n_yield = _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj,
+                            epk, ebk, n_event = _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj,
                                                           kj, wk, spk, xk, yk, zk, L, iL, sy, sb, irho, False, False)
-                            if n_yield > 0:
-                                _first_yield(n, uxi, uyi, uzi, uxj, uyj, uzj, spk, xk, yk, zk, L, iL, sy, sb)
+                            n_yield = 0
+                            if n_event > 0:
+                                epk, ebk, n_yield = _settle(n, uxi, uyi, uzi, uxj, uyj, uzj, wk, spk, xk, yk, zk, L, iL,
+                                                            sy, sb)
                         if n_yield > 0:
                             yielded[r, q - q0] = 1
                         ep += float(epk) * float(L)

@@ -40,11 +40,12 @@ def with_precision(scene, precision):
 def test_quarter_model_matches_full_model(tiny_hemi_150):
     assert tiny_hemi_150.symmetry == "quarter"  # auto picks the quarter model for a normal impact
     scene = tiny_hemi_150.scene
-    assert scene.numerics.precision == "float64"
+    assert scene.numerics.precision == "mixed"  # the default
     quarter = tiny_hemi_150
     full = simulate(scene, model=build_model(scene, "full"))
     assert full.n_points == 4 * quarter.n_points
-    # mirror ghosts reproduce the full lattice exactly; only summation order differs (float64)
+    # mirror ghosts reproduce the full lattice exactly (a ghost pair's float32 weight is its mirror
+    # image's); only the summation order differs
     assert full.residual_velocity == pytest.approx(quarter.residual_velocity, rel=1e-9)
     assert full.history["plastic"][-1] == pytest.approx(quarter.history["plastic"][-1], rel=1e-6)
 
@@ -60,13 +61,38 @@ def test_snapshots_and_history_shapes(tiny_hemi_150):
     assert len(r.history) >= 10
 
 
-def test_float32_bonds_stay_within_the_error_budget_on_tiny(tiny_hemi_150):
-    r32 = simulate(with_precision(tiny_hemi_150.scene, "float32"))
-    assert r32.outcome == tiny_hemi_150.outcome
+@pytest.fixture(scope="module")
+def tiny_hemi_150_float64(tiny_hemi_150):
+    return simulate(with_precision(tiny_hemi_150.scene, "float64"))
+
+
+def test_mixed_precision_stays_within_the_error_budget_on_tiny(tiny_hemi_150, tiny_hemi_150_float64):
+    r64 = tiny_hemi_150_float64
+    assert r64.outcome == tiny_hemi_150.outcome
+    # the performance issue's budget, 0.5 % (measured 2e-4 at worst on the standard plate)
+    assert tiny_hemi_150.residual_velocity == pytest.approx(r64.residual_velocity, rel=5e-3)
+    assert tiny_hemi_150.residual_velocity != r64.residual_velocity  # really ran in the other precision
+    assert abs(tiny_hemi_150.energy_balance_error - r64.energy_balance_error) < 1e-3
+
+
+def test_mixed_precision_stores_only_the_bond_weights_in_float32(tiny_hemi_150):
+    from engine.simulation import _State
+
+    model = build_model(tiny_hemi_150.scene)
+    st = _State(model)
+    assert st.w.dtype == np.float32
+    assert st.sp.dtype == st.u.dtype == st.uc.dtype == st.a.dtype == st.xi.dtype == np.float64
+    assert st.uc is st.u
+
+
+def test_float32_bonds_stay_within_the_error_budget_on_tiny(tiny_hemi_150_float64):
+    r64 = tiny_hemi_150_float64
+    r32 = simulate(with_precision(r64.scene, "float32"))
+    assert r32.outcome == r64.outcome
     # the performance issue's budget, 0.5 % (measured 0.008 % here; it fails at dx = 0.2 mm on the
-    # standard plate, -2.4 %, which is why float64 stays the default)
-    assert r32.residual_velocity == pytest.approx(tiny_hemi_150.residual_velocity, rel=5e-3)
-    assert r32.residual_velocity != tiny_hemi_150.residual_velocity  # really ran in the other precision
+    # standard plate, -2.4 %, which is why float32 is not the default)
+    assert r32.residual_velocity == pytest.approx(r64.residual_velocity, rel=5e-3)
+    assert r32.residual_velocity != r64.residual_velocity  # really ran in the other precision
     assert r32.energy_balance_error < 0.01
 
 
