@@ -41,37 +41,57 @@ def startup_times() -> tuple[float, float]:
         return _first_call_seconds(d), _first_call_seconds(d)
 
 
-def time_steps(scene, steps: int) -> dict:
-    """Time `steps` steps of the real time loop (contact, forces, bond law, integration) from the
-    start of the impact, after one warm-up chunk."""
-    from engine.model import build_model
-    from engine.simulation import _State, advance, max_speed
-    import numba
+class StepTimer:
+    """Times `steps` steps of the real time loop (contact, forces, bond law, integration) from the
+    start of the impact, after a 5-step warm-up; every repeat starts again from rest, so that all
+    repeats time the same steps."""
 
-    model = build_model(scene)
-    st = _State(model)
-    p = model.points
+    def __init__(self, scene, steps: int):
+        from engine.model import build_model
 
-    def run(n):
-        advance(model, st, n, max_speed(st))
+        self.scene, self.steps = scene, steps
+        self.model = build_model(scene)
 
-    run(5)
-    t0 = time.perf_counter()
-    run(steps)
-    wall = time.perf_counter() - t0
-    n_bonds = model.n_bonds
-    n_points = len(p.material)
-    per_s = n_bonds * steps / wall
-    return {
-        "preset": scene.preset, "symmetry": model.symmetry, "precision": scene.numerics.precision,
-        "dx": scene.effective_dx,
-        "n_points": n_points, "n_bonds": n_bonds, "steps": steps, "threads": numba.get_num_threads(),
-        "wall_s": wall, "ms_per_step": 1e3 * wall / steps,
-        "bond_updates_per_s": per_s, "points_steps_per_s": n_points * steps / wall,
-        "ns_per_bond_update": 1e9 / per_s,
-        # bond state the kernel streams each step (weight + plastic stretch per stencil slot)
-        "bytes_per_bond": (st.w.nbytes + st.sp.nbytes) / n_bonds,
-    }
+    def once(self) -> float:
+        """Wall seconds of one timed block."""
+        from engine.simulation import _State, advance, max_speed
+
+        st = _State(self.model)
+        advance(self.model, st, 5, max_speed(st))
+        t0 = time.perf_counter()
+        advance(self.model, st, self.steps, max_speed(st))
+        return time.perf_counter() - t0
+
+    def figures(self, walls: list[float]) -> dict:
+        """The contract's figures from the fastest repeat (the least disturbed on a shared machine)."""
+        import numba
+
+        from engine.simulation import _State
+
+        wall = min(walls)
+        model, steps = self.model, self.steps
+        n_bonds = model.n_bonds
+        n_points = len(model.points.material)
+        per_s = n_bonds * steps / wall
+        st = _State(model)
+        return {
+            "preset": self.scene.preset, "symmetry": model.symmetry, "precision": self.scene.numerics.precision,
+            "dx": self.scene.effective_dx,
+            "n_points": n_points, "n_bonds": n_bonds, "steps": steps, "threads": numba.get_num_threads(),
+            "wall_s": wall, "ms_per_step": 1e3 * wall / steps,
+            "ms_per_step_repeats": [1e3 * w / steps for w in walls],
+            "bond_updates_per_s": per_s, "points_steps_per_s": n_points * steps / wall,
+            "ns_per_bond_update": 1e9 / per_s,
+            # bond state held per bond (weight + plastic stretch per stencil slot); the force pass
+            # streams only the weights of runs that never yielded
+            "bytes_per_bond": (st.w.nbytes + st.sp.nbytes) / n_bonds,
+        }
+
+
+def time_steps(scene, steps: int, repeats: int = 1) -> dict:
+    """StepTimer figures from `repeats` timed blocks."""
+    timer = StepTimer(scene, steps)
+    return timer.figures([timer.once() for _ in range(repeats)])
 
 
 def lammps_command() -> list | None:
@@ -107,16 +127,31 @@ def run_speed(args) -> dict:
                    numerics={"symmetry": args.symmetry, **({"precision": args.precision} if args.precision else {}),
                              **({"threads": threads} if threads else {})})
     compile_s, cached_s = startup_times()
-    out = time_steps(scene, args.steps)
+    timer = StepTimer(scene, args.steps)
+    import numba
+
+    ranks = numba.get_num_threads()
+    walls, lams, lam_error = [], [], None
+    # pdimpact and LAMMPS alternate, so that both see the same spells of a shared machine's load;
+    # each keeps its fastest repeat
+    for _ in range(max(1, args.repeats)):
+        walls.append(timer.once())
+        if not args.no_lammps and lam_error is None:
+            lam = time_lammps(ranks, args.steps, scene.effective_dx)
+            if lam is None or "error" in lam:  # not installed, or failed: no further tries
+                lam_error = lam or {}
+            else:
+                lams.append(lam)
+    out = timer.figures(walls)
     out.update(compile_s=compile_s, cached_start_s=cached_s)
-    if not args.no_lammps:
-        lam = time_lammps(out["threads"], args.steps, scene.effective_dx)
-        if lam is not None:
-            out["lammps"] = lam
-            if "ms_per_step" in lam:
-                # same lattice (full model); a quarter model solves the same plate with a quarter of it
-                key = "speedup_vs_lammps" if args.symmetry == "full" else "speedup_vs_lammps_same_plate_quarter_model"
-                out[key] = lam["ms_per_step"] / out["ms_per_step"]
+    if lams:
+        best = min(lams, key=lambda r: r["ms_per_step"])
+        out["lammps"] = dict(best, ms_per_step_repeats=[r["ms_per_step"] for r in lams])
+        # same lattice (full model); a quarter model solves the same plate with a quarter of it
+        key = "speedup_vs_lammps" if args.symmetry == "full" else "speedup_vs_lammps_same_plate_quarter_model"
+        out[key] = best["ms_per_step"] / out["ms_per_step"]
+    elif lam_error:
+        out["lammps"] = lam_error
     return out
 
 

@@ -171,6 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--accuracy", action="store_true", help="grid-spacing ladder: residual velocity against wall time")
     b.add_argument("--threads", type=int)
     b.add_argument("--steps", type=int, default=200, help="time steps to time (speed benchmark)")
+    b.add_argument("--repeats", type=int, default=3,
+                   help="timed blocks of --steps, alternating with LAMMPS; the fastest of each counts")
     b.add_argument("--preset", default="standard")
     b.add_argument("--symmetry", choices=["full", "quarter"], default="full")
     b.add_argument("--precision", choices=["float64", "mixed", "float32"], help="bond precision (default: the scene's)")

@@ -59,3 +59,21 @@ def test_scene_prints_a_scene_that_reads_back(tmp_path):
     f.write_text(p.stdout)
     p2 = run("scene", "--scene", str(f))
     assert Scene.model_validate(json.loads(p2.stdout)).scene_hash() == scene.scene_hash()
+
+
+BENCH_KEYS = {"bond_updates_per_s", "points_steps_per_s", "ns_per_bond_update", "bytes_per_bond", "n_points",
+              "n_bonds", "threads", "compile_s", "cached_start_s"}
+
+
+def test_bench_json_reports_the_issue_keys_from_its_fastest_repeat():
+    p = run("bench", "--json", "--preset", "tiny", "--steps", "20", "--repeats", "2", "--no-lammps")
+    assert p.returncode == 0, p.stderr
+    d = json.loads(p.stdout)
+    assert BENCH_KEYS <= set(d)
+    assert len(d["ms_per_step_repeats"]) == 2 and d["ms_per_step"] == min(d["ms_per_step_repeats"])
+    # the figures are one measurement seen three ways
+    assert d["bond_updates_per_s"] == pytest.approx(d["n_bonds"] * 1e3 / d["ms_per_step"], rel=1e-12)
+    assert d["ns_per_bond_update"] == pytest.approx(1e9 / d["bond_updates_per_s"], rel=1e-12)
+    assert d["precision"] == "mixed" and 4.0 < d["bytes_per_bond"] < 8.0  # float32 weight + float64 sp per pair
+    assert d["cached_start_s"] < d["compile_s"]
+    assert "lammps" not in d
