@@ -103,14 +103,16 @@ def fill_ghosts(u, dst, src, flip):
 
 
 @njit(inline="always", **_VEC)
-def _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj, kj, wk, spk,
-              xk, yk, zk, L, iL, sy, sb, irho, mirror, plastic):
+def _pair_run(n, i0, j0, b0, ux, uy, uz, ax, ay, az, kind, w, sp, xk, yk, zk, L, iL, sy, sb, irho, mirror, plastic):
     """The pairs of one row with one offset: forces to both ends, bond law, breaking. Returns
     (sum of w |d sp|, sum of the broken pairs' w s_e^2, pairs that yielded or broke), a pair with a
     mirror ghost counted half. `mirror` and `plastic` are literals at each call. mirror=False (no
     ghost partner in the run) drops the ghost test. plastic=False (no pair of the run has yielded
     yet, so sp = 0) is the lean path most runs take: sp is neither read nor written, nothing is
-    stored and no energy is summed; when a pair yields or breaks, the caller books it with _settle."""
+    stored and no energy is summed; when a pair yields or breaks, the caller books it with _settle.
+    Nodes i0 + t pair with j0 + t in slot b0 + t (unsigned: Numba adds no negative-index test, and
+    no view is made per run: each view costs two atomic reference-count updates, which for arrays
+    that both threads share cost more than the run's arithmetic)."""
     T = type(L)
     zero = T(0.0)
     one = T(1.0)
@@ -118,24 +120,27 @@ def _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj, kj, wk
     ebk = zero
     n_event = 0
     for t in range(n):
-        ex = uxj[t] - uxi[t]
-        ey = uyj[t] - uyi[t]
-        ez = uzj[t] - uzi[t]
+        i = i0 + np.uint64(t)
+        j = j0 + np.uint64(t)
+        b = b0 + np.uint64(t)
+        ex = ux[j] - ux[i]
+        ey = uy[j] - uy[i]
+        ez = uz[j] - uz[i]
         rx = xk + ex
         ry = yk + ey
         rz = zk + ez
         s, inv_d = bond_stretch(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL)
-        wb = T(wk[t])
-        se, d_sp, broken = ductile(s, T(spk[t]) if plastic else zero, sy, sb)
+        wb = T(w[b])
+        se, d_sp, broken = ductile(s, T(sp[b]) if plastic else zero, sy, sb)
         wn = zero if broken else wb  # a weight of 0 (no bond, broken) adds nothing
         if plastic or mirror:
-            sh = (T(0.5) if kj[t] == GHOST else one) if mirror else one
+            sh = (T(0.5) if kind[j] == GHOST else one) if mirror else one
             ebk += sh * (wb - wn) * se * se
             epk += sh * wn * abs(d_sp)
             if broken:
-                wk[t] = zero
+                w[b] = zero
             if d_sp != zero:
-                spk[t] = s - se
+                sp[b] = s - se
             n_event += 1 if d_sp != zero else 0
         else:
             n_event += 1 if (d_sp != zero) | broken else 0
@@ -143,17 +148,17 @@ def _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj, kj, wk
         fx = f * rx
         fy = f * ry
         fz = f * rz
-        ax[t] += fx
-        ay[t] += fy
-        az[t] += fz
-        axj[t] -= fx
-        ayj[t] -= fy
-        azj[t] -= fz
+        ax[i] += fx
+        ay[i] += fy
+        az[i] += fz
+        ax[j] -= fx
+        ay[j] -= fy
+        az[j] -= fz
     return epk, ebk, n_event
 
 
 @njit(inline="always", **_VEC)
-def _settle(n, uxi, uyi, uzi, uxj, uyj, uzj, wk, spk, xk, yk, zk, L, iL, sy, sb):
+def _settle(n, i0, j0, b0, ux, uy, uz, w, sp, xk, yk, zk, L, iL, sy, sb):
     """Books the pairs of a lean (elastic, ghost-free) run that yielded or broke in this step: the
     same stretch and law as _pair_run with sp = 0; stores their plastic stretch and zero weight and
     returns (sum of w |d sp|, sum of the broken pairs' w s_e^2, pairs that yielded). Rare: a run
@@ -163,19 +168,22 @@ def _settle(n, uxi, uyi, uzi, uxj, uyj, uzj, wk, spk, xk, yk, zk, L, iL, sy, sb)
     ebk = zero
     n_yield = 0
     for t in range(n):
-        ex = uxj[t] - uxi[t]
-        ey = uyj[t] - uyi[t]
-        ez = uzj[t] - uzi[t]
+        i = i0 + np.uint64(t)
+        j = j0 + np.uint64(t)
+        b = b0 + np.uint64(t)
+        ex = ux[j] - ux[i]
+        ey = uy[j] - uy[i]
+        ez = uz[j] - uz[i]
         s, _ = bond_stretch(xk + ex, yk + ey, zk + ez, ex, ey, ez, xk, yk, zk, L, iL)
-        wb = type(L)(wk[t])
+        wb = type(L)(w[b])
         se, d_sp, broken = ductile(s, zero, sy, sb)
         wn = zero if broken else wb
         ebk += (wb - wn) * se * se
         epk += wn * abs(d_sp)
         if broken:
-            wk[t] = zero
+            w[b] = zero
         if d_sp != zero:
-            spk[t] = s - se
+            sp[b] = s - se
             n_yield += 1
     return epk, ebk, n_yield
 
@@ -201,6 +209,8 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
     sy = T(s_y)
     sb = T(s_break)
     irho = T(inv_rho)
+    ux, uy, uz = u[0], u[1], u[2]
+    ax, ay, az = a[0], a[1], a[2]
     for color in range(2):
         c0, c1 = color_start[color], color_start[color + 1]
         for p in prange(parts):  # one run of blocks per thread, balanced by slot count
@@ -208,36 +218,28 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
                              _part(row_base, block_start, w.shape[0], c0, c1, p + 1, parts)):
                 for r in range(block_start[blk], block_start[blk + 1]):
                     i0, n, q0, q1, row_share = _row(r, row_node, row_len, row_layer, layer_start, kind)
-                    ax = a[0, i0:i0 + n]
-                    ay = a[1, i0:i0 + n]
-                    az = a[2, i0:i0 + n]
-                    uxi = u[0, i0:i0 + n]
-                    uyi = u[1, i0:i0 + n]
-                    uzi = u[2, i0:i0 + n]
                     ep = 0.0
                     eb = 0.0
+                    iu = np.uint64(i0)
                     for q in range(q0, q1):
                         k = layer_k[q]
                         j0 = i0 + lin_off[k]
-                        b0 = row_base[r] + (q - q0) * n
-                        uxj, uyj, uzj = u[0, j0:j0 + n], u[1, j0:j0 + n], u[2, j0:j0 + n]
-                        axj, ayj, azj = a[0, j0:j0 + n], a[1, j0:j0 + n], a[2, j0:j0 + n]
-                        kj, wk, spk = kind[j0:j0 + n], w[b0:b0 + n], sp[b0:b0 + n]
+                        ju = np.uint64(j0)
+                        bu = np.uint64(row_base[r] + (q - q0) * n)
                         xk, yk, zk, L = xi[0, k], xi[1, k], xi[2, k], length[k]
                         iL = inv_length[k]  # loaded, not 1/L: LLVM would turn x * (1/L) into a second division
                         if ghosts_before[j0 + n] > ghosts_before[j0]:
-                            epk, ebk, n_yield = _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj,
-                                                          kj, wk, spk, xk, yk, zk, L, iL, sy, sb, irho, True, True)
+                            epk, ebk, n_yield = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w, sp,
+                                                          xk, yk, zk, L, iL, sy, sb, irho, True, True)
                         elif yielded[r, q - q0]:
-                            epk, ebk, n_yield = _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj,
-                                                          kj, wk, spk, xk, yk, zk, L, iL, sy, sb, irho, False, True)
+                            epk, ebk, n_yield = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w, sp,
+                                                          xk, yk, zk, L, iL, sy, sb, irho, False, True)
                         else:  # most runs: no ghost partner and elastic so far
-                            epk, ebk, n_event = _pair_run(n, uxi, uyi, uzi, uxj, uyj, uzj, ax, ay, az, axj, ayj, azj,
-                                                          kj, wk, spk, xk, yk, zk, L, iL, sy, sb, irho, False, False)
+                            epk, ebk, n_event = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w, sp,
+                                                          xk, yk, zk, L, iL, sy, sb, irho, False, False)
                             n_yield = 0
                             if n_event > 0:
-                                epk, ebk, n_yield = _settle(n, uxi, uyi, uzi, uxj, uyj, uzj, wk, spk, xk, yk, zk, L, iL,
-                                                            sy, sb)
+                                epk, ebk, n_yield = _settle(n, iu, ju, bu, ux, uy, uz, w, sp, xk, yk, zk, L, iL, sy, sb)
                         if n_yield > 0:
                             yielded[r, q - q0] = 1
                         ep += float(epk) * float(L)
