@@ -87,11 +87,11 @@ class Numerics(_Frozen):
     snapshots: int = Field(6, ge=0, le=200, description="number of damage snapshots")
     history_points: int = Field(400, ge=10, le=20000, description="rows in the history")
     threads: Optional[int] = Field(None, ge=1, le=256, description="Numba threads (None = all cores)")
-    # mixed: float64 arithmetic and plastic stretch, bond weights stored in float32 (the bytes the
-    # force pass streams per pair drop from 16 to 12, or to 4 where no pair of a run has yielded):
-    # 1.2x faster than float64 on the standard full plate; residual velocity within 2e-4 of
-    # float64 on the most sensitive run measured (docs/performance.md; the budget is
-    # 0.5 %). float32 (all single) fails that budget at dx = 0.2 mm (-2.4 %).
+    # mixed: float64 arithmetic and plastic stretch, bond weights stored in float32 (12 instead of
+    # 16 bytes per pair streamed, 4 instead of 8 where no pair of a run has yielded): 0.92x the
+    # time of float64 on the standard full plate; residual velocity within 2.1e-4 of float64 on
+    # the twelve budget runs (docs/performance.md; the budget is 0.5 %). float32 (all
+    # single) is slower and fails that budget at dx = 0.2 mm (-2.4 %).
     precision: Literal["float64", "mixed", "float32"] = Field(
         "mixed", description="bond arithmetic and state: mixed = float64 with the bond weights stored in "
                              "float32; float64 = all double; float32 = bond arithmetic and state single. "

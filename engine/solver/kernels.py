@@ -197,14 +197,14 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
     Blocks of one colour run in parallel and never share a node, split into `parts` (the thread
     count) runs of equal work; the result does not depend on the split. Generic in the arithmetic
     precision T = u.dtype: xi, length, inv_length (1/|xi| per offset, 1/m) and a are of type T
-    too; w and sp may be stored narrower (read widened to T, sp rounded on store).
+    too; w and sp may be stored narrower (read widened to T).
     Adds to a, which kick_drift zeroes. ghosts_before: (n+1,) mirror ghosts among nodes [0, j).
-    yielded: (rows, max offsets per row)
-    uint8, 1 once a pair of run (row, q) has yielded. e_plastic, e_broken: (rows,) float64, J.
+    yielded: (rows, max offsets per row) uint8, 1 once a pair of run (row, q) has yielded.
+    e_plastic, e_broken: (rows,) float64, J.
 
-    The inner loop runs over zero-based slices of one row for one offset with no branch, so that
-    Numba drops the negative-index checks and LLVM vectorises it; it has one division and one
-    square root, and reads the row's pair block front to back."""
+    The inner loop (_pair_run) covers one run, a row with one offset, with no branch, so that LLVM
+    vectorises it; it has one division and one square root, and reads the row's pair block front
+    to back. It indexes the whole component rows with unsigned offsets rather than taking views."""
     T = u.dtype.type
     sy = T(s_y)
     sb = T(s_break)
