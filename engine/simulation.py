@@ -9,7 +9,7 @@ import numpy as np
 
 from . import __version__
 from .errors import Cancelled, SimulationError
-from .discretization.lattice import CLAMP, FREE, ghosts_before, slot_bonds, yield_flags
+from .discretization.lattice import CLAMP, FREE, ghosts_before, run_states, slot_bonds
 from .model import Model, build_model
 from .physics.nose import nose_length
 from .result import HISTORY_FIELDS, History, Result, Snapshot
@@ -33,7 +33,7 @@ class _State:
         self.a = np.zeros((3, n), T)
         self.w = model.bonds.stencil_weight.astype(model.weight_dtype)
         self.sp = np.zeros(self.w.shape, model.plastic_dtype)
-        self.yielded = yield_flags(model.bonds)  # runs of pairs with a plastic stretch
+        self.runs = run_states(model.bonds)  # elastic, yielded or dead, per run of pairs
         self.xi = model.bonds.offsets.xi.astype(T)
         self.length = model.bonds.offsets.length.astype(T)
         self.inv_length = (1.0 / model.bonds.offsets.length).astype(T)
@@ -169,7 +169,7 @@ def advance(model: Model, st: _State, n_steps: int, vmax: float) -> int:
     p, c, proj = model.points, model.constants, model.scene.projectile
     cand = _candidates(model, st, n_steps * model.dt, vmax)
     return K.run_steps(n_steps, model.dt, p.x, st.u, st.uc, st.v, st.a, st.movable, cand, p.ghost_dst,
-                       p.ghost_src, p.ghost_flip, *st.stencil(model), st.w, st.sp, st.yielded,
+                       p.ghost_src, p.ghost_flip, *st.stencil(model), st.w, st.sp, st.runs,
                        model.kernel_yield_stretch,
                        c.break_stretch, model.scene.material.density, p.volume, st.e_plastic, st.e_broken,
                        st.proj, model.model_mass, model.nose_code, 0.5 * proj.diameter, model.tan_half_angle,

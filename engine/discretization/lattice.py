@@ -307,10 +307,23 @@ def ghosts_before(kind: np.ndarray) -> np.ndarray:
     return out
 
 
-def yield_flags(bonds: Bonds) -> np.ndarray:
-    """(rows, max offsets per row) uint8 zeros: the time loop sets (r, q) once a pair of row r with
-    its q-th offset has yielded, and reads the plastic stretch of those runs only."""
-    return np.zeros((len(bonds.row_node), int(np.diff(bonds.layer_start).max(initial=0))), np.uint8)
+RUN_ELASTIC, RUN_YIELDED, RUN_DEAD = 0, 1, 2  # state of a run of pairs (one row, one offset)
+
+
+def run_states(bonds: Bonds) -> np.ndarray:
+    """(rows, max offsets per row) uint8 initial state of each run of pairs: RUN_DEAD where the run
+    holds no bond (pairs with partners off the plate, ghost-ghost pairs: 8 % of a quarter plate's
+    slots), else RUN_ELASTIC. The time loop sets RUN_YIELDED once a pair of the run yields (it then
+    reads the run's plastic stretch) and RUN_DEAD once its last bond breaks (it then skips it)."""
+    n_q = np.diff(bonds.layer_start)
+    out = np.full((len(bonds.row_node), int(n_q.max(initial=0))), RUN_DEAD, np.uint8)
+    w = bonds.stencil_weight
+    for r in range(len(bonds.row_node)):
+        n, base = int(bonds.row_len[r]), int(bonds.row_base[r])
+        q = int(n_q[bonds.row_layer[r]])
+        alive = np.any(w[base:base + q * n].reshape(q, n) != 0.0, axis=1)
+        out[r, :q] = np.where(alive, RUN_ELASTIC, RUN_DEAD)
+    return out
 
 
 def slot_bonds(bonds: Bonds) -> tuple[np.ndarray, np.ndarray]:

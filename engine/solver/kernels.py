@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit, prange, types
 from numba.extending import overload
 
-from ..discretization.lattice import GHOST
+from ..discretization.lattice import GHOST, RUN_DEAD, RUN_YIELDED
 from ..physics.bond_law import ductile
 from ..physics.nose import nearest_surface
 
@@ -105,8 +105,8 @@ def fill_ghosts(u, dst, src, flip):
 @njit(inline="always", **_VEC)
 def _pair_run(n, i0, j0, b0, ux, uy, uz, ax, ay, az, kind, w, sp, xk, yk, zk, L, iL, sy, sb, irho, mirror, plastic):
     """The pairs of one row with one offset: forces to both ends, bond law, breaking. Returns
-    (sum of w |d sp|, sum of the broken pairs' w s_e^2, pairs that yielded or broke), a pair with a
-    mirror ghost counted half. `mirror` and `plastic` are literals at each call. mirror=False (no
+    (sum of w |d sp|, sum of the broken pairs' w s_e^2, pairs that yielded (lean path: or broke),
+    intact pairs left (lean path: n, not counted)), a pair with a mirror ghost counted half. `mirror` and `plastic` are literals at each call. mirror=False (no
     ghost partner in the run) drops the ghost test. plastic=False (no pair of the run has yielded
     yet, so sp = 0) is the lean path most runs take: sp is neither read nor written, nothing is
     stored and no energy is summed; when a pair yields or breaks, the caller books it with _settle.
@@ -119,6 +119,7 @@ def _pair_run(n, i0, j0, b0, ux, uy, uz, ax, ay, az, kind, w, sp, xk, yk, zk, L,
     epk = zero
     ebk = zero
     n_event = 0
+    n_intact = 0
     for t in range(n):
         i = i0 + np.uint64(t)
         j = j0 + np.uint64(t)
@@ -142,6 +143,7 @@ def _pair_run(n, i0, j0, b0, ux, uy, uz, ax, ay, az, kind, w, sp, xk, yk, zk, L,
             if d_sp != zero:
                 sp[b] = s - se
             n_event += 1 if d_sp != zero else 0
+            n_intact += 1 if wn != zero else 0
         else:
             n_event += 1 if (d_sp != zero) | broken else 0
         f = wn * se * irho * inv_d
@@ -154,19 +156,21 @@ def _pair_run(n, i0, j0, b0, ux, uy, uz, ax, ay, az, kind, w, sp, xk, yk, zk, L,
         ax[j] -= fx
         ay[j] -= fy
         az[j] -= fz
-    return epk, ebk, n_event
+    return epk, ebk, n_event, (n_intact if plastic or mirror else n)
 
 
 @njit(inline="always", **_VEC)
 def _settle(n, i0, j0, b0, ux, uy, uz, w, sp, xk, yk, zk, L, iL, sy, sb):
     """Books the pairs of a lean (elastic, ghost-free) run that yielded or broke in this step: the
     same stretch and law as _pair_run with sp = 0; stores their plastic stretch and zero weight and
-    returns (sum of w |d sp|, sum of the broken pairs' w s_e^2, pairs that yielded). Rare: a run
+    returns (sum of w |d sp|, sum of the broken pairs' w s_e^2, pairs that yielded, intact pairs
+    left). Rare: a run
     passes here in the step its first pair yields (or, for a brittle law, a pair breaks)."""
     zero = type(L)(0.0)
     epk = zero
     ebk = zero
     n_yield = 0
+    n_intact = 0
     for t in range(n):
         i = i0 + np.uint64(t)
         j = j0 + np.uint64(t)
@@ -185,12 +189,13 @@ def _settle(n, i0, j0, b0, ux, uy, uz, w, sp, xk, yk, zk, L, iL, sy, sb):
         if d_sp != zero:
             sp[b] = s - se
             n_yield += 1
-    return epk, ebk, n_yield
+        n_intact += 1 if wn != zero else 0
+    return epk, ebk, n_yield, n_intact
 
 
 @njit(parallel=True, **_VEC)
 def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, inv_length,
-           block_start, color_start, parts, kind, ghosts_before, w, sp, yielded, u, s_y, s_break, inv_rho, vol,
+           block_start, color_start, parts, kind, ghosts_before, w, sp, runs, u, s_y, s_break, inv_rho, vol,
            a, e_plastic, e_broken):
     """Bond forces, bond-law update and breaking, each pair once (half stencil): the pair force
     f = c s_e (y_j - y_i)/|y_j - y_i| (Silling & Askari 2005) goes to i and, opposite, to j.
@@ -199,7 +204,9 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
     precision T = u.dtype: xi, length, inv_length (1/|xi| per offset, 1/m) and a are of type T
     too; w and sp may be stored narrower (read widened to T).
     Adds to a, which kick_drift zeroes. ghosts_before: (n+1,) mirror ghosts among nodes [0, j).
-    yielded: (rows, max offsets per row) uint8, 1 once a pair of run (row, q) has yielded.
+    runs: (rows, max offsets per row) uint8 state of each run (row, q), lattice.run_states: a dead
+    run is skipped (broken bonds cost nothing once the last of a run is gone), a yielded one reads
+    its plastic stretch, an elastic one takes the lean path.
     e_plastic, e_broken: (rows,) float64, J.
 
     The inner loop (_pair_run) covers one run, a row with one offset, with no branch, so that LLVM
@@ -228,20 +235,26 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
                         bu = np.uint64(row_base[r] + (q - q0) * n)
                         xk, yk, zk, L = xi[0, k], xi[1, k], xi[2, k], length[k]
                         iL = inv_length[k]  # loaded, not 1/L: LLVM would turn x * (1/L) into a second division
+                        state = runs[r, q - q0]
+                        if state == RUN_DEAD:  # every bond of the run broken (or none from the start)
+                            continue
                         if ghosts_before[j0 + n] > ghosts_before[j0]:
-                            epk, ebk, n_yield = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w, sp,
-                                                          xk, yk, zk, L, iL, sy, sb, irho, True, True)
-                        elif yielded[r, q - q0]:
-                            epk, ebk, n_yield = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w, sp,
-                                                          xk, yk, zk, L, iL, sy, sb, irho, False, True)
+                            epk, ebk, n_yield, n_intact = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w, sp,
+                                                                    xk, yk, zk, L, iL, sy, sb, irho, True, True)
+                        elif state == RUN_YIELDED:
+                            epk, ebk, n_yield, n_intact = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w, sp,
+                                                                    xk, yk, zk, L, iL, sy, sb, irho, False, True)
                         else:  # most runs: no ghost partner and elastic so far
-                            epk, ebk, n_event = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w, sp,
-                                                          xk, yk, zk, L, iL, sy, sb, irho, False, False)
+                            epk, ebk, n_event, n_intact = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w, sp,
+                                                                    xk, yk, zk, L, iL, sy, sb, irho, False, False)
                             n_yield = 0
                             if n_event > 0:
-                                epk, ebk, n_yield = _settle(n, iu, ju, bu, ux, uy, uz, w, sp, xk, yk, zk, L, iL, sy, sb)
-                        if n_yield > 0:
-                            yielded[r, q - q0] = 1
+                                epk, ebk, n_yield, n_intact = _settle(n, iu, ju, bu, ux, uy, uz, w, sp, xk, yk, zk, L,
+                                                                      iL, sy, sb)
+                        if n_intact == 0:
+                            runs[r, q - q0] = RUN_DEAD
+                        elif n_yield > 0:
+                            runs[r, q - q0] = RUN_YIELDED
                         ep += float(epk) * float(L)
                         eb += float(ebk) * float(L)
                     # plastic work c s_y |d sp| |xi| V_i V_j and stored energy 1/2 c s_e^2 |xi| V_i V_j of the pairs
@@ -396,7 +409,7 @@ def contact(x, u, uc, v, a_cand, candidates, mass_point, proj, model_mass, nose,
 @njit(nogil=True, **_OPTS)  # releases the GIL: a worker's heartbeat thread runs during a chunk
 def run_steps(n_steps, dt, x, u, uc, v, a, movable, candidates, ghost_dst, ghost_src, ghost_flip,
               row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, inv_length,
-              block_start, color_start, parts, kind, ghosts_before, w, sp, yielded,
+              block_start, color_start, parts, kind, ghosts_before, w, sp, runs,
               s_y, s_break, rho, vol, e_plastic, e_broken, proj, model_mass,
               nose, radius, tan_half, edge, c_index, c_impulse, a_cand):
     """Velocity Verlet with relocation contact for n_steps (inner half kicks fused); returns the
@@ -414,7 +427,7 @@ def run_steps(n_steps, dt, x, u, uc, v, a, movable, candidates, ghost_dst, ghost
                        nose, radius, tan_half, edge, dt, c_index, c_impulse)
         fill_ghosts(uc, ghost_dst, ghost_src, ghost_flip)
         forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, inv_length,
-               block_start, color_start, parts, kind, ghosts_before, w, sp, yielded, uc, s_y, s_break, inv_rho,
+               block_start, color_start, parts, kind, ghosts_before, w, sp, runs, uc, s_y, s_break, inv_rho,
                vol, a, e_plastic, e_broken)
     kick(movable, v, a, dt)  # closing half kick: full-step velocities for the ledger
     return n_in

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 from engine.discretization.lattice import (Bonds, Points, block_points, build_bonds, ghosts_before, make_offsets,
-                                           yield_flags)
+                                           run_states)
 from engine.model import stable_dt
 from engine.physics.bond_law import NEVER_YIELDS
 from engine.physics.constants import micromodulus
@@ -27,7 +27,7 @@ class Block:
     a: np.ndarray
     w: np.ndarray
     sp: np.ndarray
-    yielded: np.ndarray
+    runs: np.ndarray
 
     @property
     def material(self) -> np.ndarray:
@@ -53,7 +53,7 @@ class Block:
         n_pts = len(p.kind)
         K.run_steps(n, self.dt, p.x, self.u, self.u, self.v, self.a, p.movable, np.zeros(0, np.int64),
                     p.ghost_dst, p.ghost_src, p.ghost_flip, *self.stencil(), self.w, self.sp,
-                    self.yielded, s_y, s_break, self.rho, p.volume, np.zeros(rows), np.zeros(rows), proj, 1.0,
+                    self.runs, s_y, s_break, self.rho, p.volume, np.zeros(rows), np.zeros(rows), proj, 1.0,
                     0, 0.0065, 1.0, 0.0, np.zeros(n_pts, np.int64), np.zeros((3, n_pts)), np.zeros((3, n_pts)))
 
     def momentum(self) -> np.ndarray:
@@ -68,7 +68,7 @@ def make_block(nx: int, ny: int, nz: int, dx: float = 1e-3, m: float = 3.015,
     n = len(pts.kind)
     dt = 0.8 * stable_dt(pts, bonds, STEEL.density)
     return Block(pts, bonds, dt, STEEL.density, np.zeros((3, n)), np.zeros((3, n)), np.zeros((3, n)),
-                 bonds.stencil_weight.copy(), np.zeros_like(bonds.stencil_weight), yield_flags(bonds))
+                 bonds.stencil_weight.copy(), np.zeros_like(bonds.stencil_weight), run_states(bonds))
 
 
 def lattice_index(block: Block) -> np.ndarray:

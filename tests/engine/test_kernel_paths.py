@@ -1,9 +1,11 @@
 """The force kernel's shortcuts change nothing: the thread split, the elastic-run path (no plastic
-stretch read or written) and the no-ghost path give the same numbers as the general path."""
+stretch read or written), the no-ghost path and skipping dead runs give the same numbers as the
+general path."""
 import numpy as np
 import pytest
 
 from engine import preset
+from engine.discretization.lattice import RUN_DEAD, RUN_ELASTIC, RUN_YIELDED, run_states
 from engine.model import build_model
 from engine.simulation import _State, advance, max_speed
 from engine.solver import kernels as K
@@ -11,23 +13,29 @@ from engine.solver import kernels as K
 
 @pytest.fixture(scope="module")
 def impacted():
-    """A tiny quarter model (mirror ghosts) 150 steps into a 150 m/s impact: yielded and elastic
-    runs side by side."""
+    """A tiny quarter model (mirror ghosts) 150 steps into a 150 m/s impact: elastic, yielded and
+    dead runs side by side."""
     m = build_model(preset("tiny", nose="hemispherical", impact_velocity=150.0))
     st = _State(m)
     for _ in range(5):
         advance(m, st, 30, max_speed(st))
-    assert st.yielded.any() and not st.yielded.all()
+    for state in (RUN_ELASTIC, RUN_YIELDED, RUN_DEAD):
+        assert np.any(st.runs == state)
     return m, st
 
 
-def one_pass(m, st, parts=None, yielded=None):
-    """One force pass on copies of the state: (a, w, sp, yielded, e_plastic, e_broken)."""
+def all_yielded(st):
+    """Run states that send every run down the general path (sp read and written, none skipped)."""
+    return np.full_like(st.runs, RUN_YIELDED)
+
+
+def one_pass(m, st, parts=None, runs=None):
+    """One force pass on copies of the state: (a, w, sp, runs, e_plastic, e_broken)."""
     sten = list(st.stencil(m))
     if parts is not None:
         sten[12] = parts
     w, sp = st.w.copy(), st.sp.copy()
-    y = (st.yielded if yielded is None else yielded).copy()
+    y = (st.runs if runs is None else runs).copy()
     a = np.zeros_like(st.a)
     ep, eb = np.zeros_like(st.e_plastic), np.zeros_like(st.e_broken)
     c = m.constants
@@ -74,37 +82,60 @@ def test_the_split_balances_work_on_a_quarter_plate():
         assert abs(work[0] - work[1]) <= largest_block
 
 
-def test_elastic_runs_skip_the_plastic_stretch_without_changing_anything(impacted):
+def test_elastic_runs_and_dead_runs_take_shortcuts_without_changing_anything(impacted):
     m, st = impacted
-    general = one_pass(m, st, yielded=np.ones_like(st.yielded))  # every run reads and writes sp
-    fast = one_pass(m, st)  # runs never yielded take the elastic path
-    for x, y in zip(fast[:3], general[:3]):  # forces, weights, plastic stretches: bit for bit
+    general = one_pass(m, st, runs=all_yielded(st))  # every run reads and writes sp, none skipped
+    fast = one_pass(m, st)  # elastic runs take the lean path, dead runs are skipped
+    for x, y in zip(fast[:2], general[:2]):  # forces and weights: bit for bit
         np.testing.assert_array_equal(x, y)
+    # plastic stretches bit for bit where a bond is intact; the general path goes on updating the
+    # (unused) plastic stretch of broken bonds, a skipped dead run leaves it as it was
+    intact = fast[1] != 0.0
+    np.testing.assert_array_equal(fast[2][intact], general[2][intact])
     # the energy sums are vector reductions whose lane count may differ between the two loops
     for x, y in zip(fast[4:], general[4:]):
         np.testing.assert_allclose(x, y, rtol=1e-12, atol=0)
-    # a run is flagged exactly when one of its pairs carries a plastic stretch
+    # each run's state says what its pairs hold; a dead run keeps its state untouched
     b = m.bonds
-    y = fast[3]
+    w, sp, runs = fast[1], fast[2], fast[3]
+    for r in range(len(b.row_node)):
+        n, q0 = b.row_len[r], b.layer_start[b.row_layer[r]]
+        for q in range(b.layer_start[b.row_layer[r] + 1] - q0):
+            run = slice(b.row_base[r] + q * n, b.row_base[r] + (q + 1) * n)
+            alive = np.any(w[run] != 0.0)
+            plastic = np.any(sp[run] != 0.0)
+            assert runs[r, q] == (RUN_DEAD if not alive else RUN_YIELDED if plastic else RUN_ELASTIC)
+            if st.runs[r, q] == RUN_DEAD:
+                np.testing.assert_array_equal(sp[run], st.sp[run])
+
+
+def test_a_run_starts_dead_exactly_when_it_holds_no_bond():
+    m = build_model(preset("standard", nose="hemispherical", impact_velocity=100.0))
+    b, runs = m.bonds, run_states(m.bonds)
+    dead = 0
     for r in range(len(b.row_node)):
         n, q0 = b.row_len[r], b.layer_start[b.row_layer[r]]
         for q in range(b.layer_start[b.row_layer[r] + 1] - q0):
             s0 = b.row_base[r] + q * n
-            assert bool(y[r, q]) == bool(np.any(fast[2][s0:s0 + n] != 0.0))
+            empty = not np.any(b.stencil_weight[s0:s0 + n])
+            assert runs[r, q] == (RUN_DEAD if empty else RUN_ELASTIC)
+            dead += empty
+    assert dead > 0.2 * runs.size  # a quarter plate: ghost-ghost pairs, partners off the plate
 
 
 def test_a_first_yield_in_an_elastic_run_is_recorded(impacted):
     m, st = impacted
-    none = np.zeros_like(st.yielded)
     sp_before = one_pass(m, st)[2]
     st_sp, st.sp = st.sp, np.zeros_like(st.sp)  # pretend nothing has yielded yet
+    elastic = np.where(st.runs == RUN_DEAD, RUN_DEAD, RUN_ELASTIC).astype(np.uint8)
     try:
-        a1, _, sp1, y1, ep1, _ = one_pass(m, st, yielded=none)
-        a2, _, sp2, _, ep2, _ = one_pass(m, st, yielded=np.ones_like(st.yielded))
+        a1, _, sp1, y1, ep1, _ = one_pass(m, st, runs=elastic)
+        a2, _, sp2, _, ep2, _ = one_pass(m, st, runs=all_yielded(st))
     finally:
         st.sp = st_sp
-    assert y1.any()
-    np.testing.assert_array_equal(sp1, sp2)  # _first_yield stores what the general path stores
+    assert np.any(y1 == RUN_YIELDED)
+    intact = st.w != 0.0
+    np.testing.assert_array_equal(sp1[intact], sp2[intact])  # _settle stores what the general path stores
     np.testing.assert_array_equal(a1, a2)
     np.testing.assert_allclose(ep1, ep2, rtol=1e-12, atol=0)  # reductions: see above
     assert not np.array_equal(sp1, sp_before)  # the reset really changed the input
