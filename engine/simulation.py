@@ -65,7 +65,7 @@ def ledger(model: Model, st: _State) -> dict:
     scale = 1.0 / model.share
     p = model.points
     # ghosts are current: the loop fills them after the last change of the displacement
-    K.elastic_energy(*st.stencil(model), st.w, st.sp, st.uc, p.volume, st.e_scratch)
+    K.elastic_energy(*st.stencil(model), st.w, st.sp, st.runs, st.uc, p.volume, st.e_scratch)
     m_pt = model.scene.material.density * p.volume
     e = {
         "ke_projectile": 0.5 * model.scene.projectile.mass * st.proj[1] ** 2,

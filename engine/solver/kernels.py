@@ -264,11 +264,13 @@ def forces(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off
 
 @njit(parallel=True, **_VEC)
 def elastic_energy(row_node, row_base, row_len, row_layer, layer_k, layer_start, lin_off, xi, length, inv_length,
-                   block_start, color_start, parts, kind, ghosts_before, w, sp, u, vol, out):
+                   block_start, color_start, parts, kind, ghosts_before, w, sp, runs, u, vol, out):
     """Elastic energy per node, J (out: (n,)): half of each intact pair's 1/2 c s_e^2 |xi| V_i V_j
-    to each end, a pair with a mirror ghost counted half (it is shared with the mirrored quarter)."""
+    to each end, a pair with a mirror ghost counted half (it is shared with the mirrored quarter).
+    Indexed like forces (whole rows, unsigned offsets); dead runs hold no energy and are skipped."""
     for i in prange(out.shape[0]):
         out[i] = 0.0
+    ux, uy, uz = u[0], u[1], u[2]
     for color in range(2):
         c0, c1 = color_start[color], color_start[color + 1]
         for p in prange(parts):
@@ -276,23 +278,30 @@ def elastic_energy(row_node, row_base, row_len, row_layer, layer_k, layer_start,
                              _part(row_base, block_start, w.shape[0], c0, c1, p + 1, parts)):
                 for r in range(block_start[blk], block_start[blk + 1]):
                     i0, n, q0, q1, row_share = _row(r, row_node, row_len, row_layer, layer_start, kind)
+                    iu = np.uint64(i0)
                     for q in range(q0, q1):
+                        if runs[r, q - q0] == RUN_DEAD:
+                            continue
                         k = layer_k[q]
-                        j0 = i0 + lin_off[k]
-                        b0 = row_base[r] + (q - q0) * n
+                        ju = np.uint64(i0 + lin_off[k])
+                        bu = np.uint64(row_base[r] + (q - q0) * n)
                         xk, yk, zk = xi[0, k], xi[1, k], xi[2, k]
                         L = length[k]
+                        iL = inv_length[k]
                         for t in range(n):
+                            i = iu + np.uint64(t)
+                            j = ju + np.uint64(t)
+                            b = bu + np.uint64(t)
                             # the force kernel's stretch, so that energy and force agree to rounding
-                            ex = u[0, j0 + t] - u[0, i0 + t]
-                            ey = u[1, j0 + t] - u[1, i0 + t]
-                            ez = u[2, j0 + t] - u[2, i0 + t]
-                            s, _ = bond_stretch(xk + ex, yk + ey, zk + ez, ex, ey, ez, xk, yk, zk, L, inv_length[k])
-                            se = s - sp[b0 + t]
-                            sh = row_share * (0.5 if kind[j0 + t] == GHOST else 1.0)
-                            e = 0.25 * sh * float(w[b0 + t] * se * se * L) * vol
-                            out[i0 + t] += e
-                            out[j0 + t] += e
+                            ex = ux[j] - ux[i]
+                            ey = uy[j] - uy[i]
+                            ez = uz[j] - uz[i]
+                            s, _ = bond_stretch(xk + ex, yk + ey, zk + ez, ex, ey, ez, xk, yk, zk, L, iL)
+                            se = s - sp[b]
+                            sh = row_share * (0.5 if kind[j] == GHOST else 1.0)
+                            e = 0.25 * sh * float(w[b] * se * se * L) * vol
+                            out[i] += e
+                            out[j] += e
 
 
 @njit(**_OPTS)

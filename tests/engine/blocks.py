@@ -42,7 +42,7 @@ class Block:
     def elastic_density(self) -> np.ndarray:
         """(n,) elastic energy density of each node, J/m^3 (0 off material)."""
         out = np.zeros(len(self.points.kind))
-        K.elastic_energy(*self.stencil(), self.w, self.sp, self.u, self.points.volume, out)
+        K.elastic_energy(*self.stencil(), self.w, self.sp, self.runs, self.u, self.points.volume, out)
         return out / self.points.volume
 
     def step(self, n: int, s_y: float = NEVER_YIELDS, s_break: float = 2.0) -> None:
