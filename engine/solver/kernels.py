@@ -111,8 +111,8 @@ def _pair_run(n, i0, j0, b0, ux, uy, uz, ax, ay, az, kind, w, sp, xk, yk, zk, L,
     yet, so sp = 0) is the lean path most runs take: sp is neither read nor written, nothing is
     stored and no energy is summed; when a pair yields or breaks, the caller books it with _settle.
     Nodes i0 + t pair with j0 + t in slot b0 + t (unsigned: Numba adds no negative-index test, and
-    no view is made per run: each view costs two atomic reference-count updates, which for arrays
-    that both threads share cost more than the run's arithmetic)."""
+    no view is made per run: each view costs a call and an atomic update of its array's reference
+    count, which both threads share; dropping the 9 views per run made the whole step 0.80x)."""
     T = type(L)
     zero = T(0.0)
     one = T(1.0)
