@@ -66,14 +66,12 @@ class StepTimer:
         """The contract's figures from the fastest repeat (the least disturbed on a shared machine)."""
         import numba
 
-        from engine.simulation import _State
-
         wall = min(walls)
         model, steps = self.model, self.steps
         n_bonds = model.n_bonds
         n_points = len(model.points.material)
         per_s = n_bonds * steps / wall
-        st = _State(model)
+        slot_bytes = np.dtype(model.weight_dtype).itemsize + np.dtype(model.plastic_dtype).itemsize
         return {
             "preset": self.scene.preset, "symmetry": model.symmetry, "precision": self.scene.numerics.precision,
             "dx": self.scene.effective_dx,
@@ -84,14 +82,8 @@ class StepTimer:
             "ns_per_bond_update": 1e9 / per_s,
             # bond state held per bond (weight + plastic stretch per stencil slot); the force pass
             # streams only the weights of runs that never yielded
-            "bytes_per_bond": (st.w.nbytes + st.sp.nbytes) / n_bonds,
+            "bytes_per_bond": slot_bytes * len(model.bonds.stencil_weight) / n_bonds,
         }
-
-
-def time_steps(scene, steps: int, repeats: int = 1) -> dict:
-    """StepTimer figures from `repeats` timed blocks."""
-    timer = StepTimer(scene, steps)
-    return timer.figures([timer.once() for _ in range(repeats)])
 
 
 def lammps_command() -> list | None:

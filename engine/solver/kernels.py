@@ -103,11 +103,27 @@ def fill_ghosts(u, dst, src, flip):
 
 
 @njit(inline="always", **_VEC)
+def _pair_stretch(ux, uy, uz, i, j, xk, yk, zk, L, iL):
+    """Deformed bond vector y = xi + u_j - u_i of nodes i, j across offset (xk, yk, zk) of length L,
+    its stretch and 1/|y|: (rx, ry, rz, s, 1/|y|). One definition for force, settle and energy
+    passes, so that they agree to rounding."""
+    ex = ux[j] - ux[i]
+    ey = uy[j] - uy[i]
+    ez = uz[j] - uz[i]
+    rx = xk + ex
+    ry = yk + ey
+    rz = zk + ez
+    s, inv_d = bond_stretch(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL)
+    return rx, ry, rz, s, inv_d
+
+
+@njit(inline="always", **_VEC)
 def _pair_run(n, i0, j0, b0, ux, uy, uz, ax, ay, az, kind, w, sp, xk, yk, zk, L, iL, sy, sb, irho, mirror, plastic):
     """The pairs of one row with one offset: forces to both ends, bond law, breaking. Returns
     (sum of w |d sp|, sum of the broken pairs' w s_e^2, pairs that yielded (lean path: or broke),
-    intact pairs left (lean path: n, not counted)), a pair with a mirror ghost counted half. `mirror` and `plastic` are literals at each call. mirror=False (no
-    ghost partner in the run) drops the ghost test. plastic=False (no pair of the run has yielded
+    intact pairs left (lean path: n, not counted)), a pair with a mirror ghost counted half.
+    `mirror` and `plastic` are literals at each call. mirror=False (no ghost partner in the run)
+    drops the ghost test. plastic=False (no pair of the run has yielded
     yet, so sp = 0) is the lean path most runs take: sp is neither read nor written, nothing is
     stored and no energy is summed; when a pair yields or breaks, the caller books it with _settle.
     Nodes i0 + t pair with j0 + t in slot b0 + t (unsigned: Numba adds no negative-index test, and
@@ -124,13 +140,7 @@ def _pair_run(n, i0, j0, b0, ux, uy, uz, ax, ay, az, kind, w, sp, xk, yk, zk, L,
         i = i0 + np.uint64(t)
         j = j0 + np.uint64(t)
         b = b0 + np.uint64(t)
-        ex = ux[j] - ux[i]
-        ey = uy[j] - uy[i]
-        ez = uz[j] - uz[i]
-        rx = xk + ex
-        ry = yk + ey
-        rz = zk + ez
-        s, inv_d = bond_stretch(rx, ry, rz, ex, ey, ez, xk, yk, zk, L, iL)
+        rx, ry, rz, s, inv_d = _pair_stretch(ux, uy, uz, i, j, xk, yk, zk, L, iL)
         wb = T(w[b])
         se, d_sp, broken = ductile(s, T(sp[b]) if plastic else zero, sy, sb)
         wn = zero if broken else wb  # a weight of 0 (no bond, broken) adds nothing
@@ -164,8 +174,8 @@ def _settle(n, i0, j0, b0, ux, uy, uz, w, sp, xk, yk, zk, L, iL, sy, sb):
     """Books the pairs of a lean (elastic, ghost-free) run that yielded or broke in this step: the
     same stretch and law as _pair_run with sp = 0; stores their plastic stretch and zero weight and
     returns (sum of w |d sp|, sum of the broken pairs' w s_e^2, pairs that yielded, intact pairs
-    left). Rare: a run
-    passes here in the step its first pair yields (or, for a brittle law, a pair breaks)."""
+    left). Rare: a run passes here in the step its first pair yields (or, for a brittle law, a pair
+    breaks)."""
     zero = type(L)(0.0)
     epk = zero
     ebk = zero
@@ -175,10 +185,7 @@ def _settle(n, i0, j0, b0, ux, uy, uz, w, sp, xk, yk, zk, L, iL, sy, sb):
         i = i0 + np.uint64(t)
         j = j0 + np.uint64(t)
         b = b0 + np.uint64(t)
-        ex = ux[j] - ux[i]
-        ey = uy[j] - uy[i]
-        ez = uz[j] - uz[i]
-        s, _ = bond_stretch(xk + ex, yk + ey, zk + ez, ex, ey, ez, xk, yk, zk, L, iL)
+        _, _, _, s, _ = _pair_stretch(ux, uy, uz, i, j, xk, yk, zk, L, iL)
         wb = type(L)(w[b])
         se, d_sp, broken = ductile(s, zero, sy, sb)
         wn = zero if broken else wb
@@ -292,11 +299,7 @@ def elastic_energy(row_node, row_base, row_len, row_layer, layer_k, layer_start,
                             i = iu + np.uint64(t)
                             j = ju + np.uint64(t)
                             b = bu + np.uint64(t)
-                            # the force kernel's stretch, so that energy and force agree to rounding
-                            ex = ux[j] - ux[i]
-                            ey = uy[j] - uy[i]
-                            ez = uz[j] - uz[i]
-                            s, _ = bond_stretch(xk + ex, yk + ey, zk + ez, ex, ey, ez, xk, yk, zk, L, iL)
+                            _, _, _, s, _ = _pair_stretch(ux, uy, uz, i, j, xk, yk, zk, L, iL)
                             se = s - sp[b]
                             sh = row_share * (0.5 if kind[j] == GHOST else 1.0)
                             e = 0.25 * sh * float(w[b] * se * se * L) * vol
