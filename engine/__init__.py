@@ -3,7 +3,7 @@
 `simulate` (and with it Numba and the kernels) is imported on first use, so that a process that
 only validates scenes (the web front of the service) stays light.
 """
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 from .errors import Cancelled, SceneError, SimulationError  # noqa: E402
 from .presets import PRESET_NAMES, preset  # noqa: E402
@@ -16,8 +16,12 @@ def __getattr__(name: str):
         from .simulation import simulate
 
         return simulate
+    if name == "simulate_ensemble":
+        from .ensemble import simulate_ensemble
+
+        return simulate_ensemble
     raise AttributeError(f"module 'engine' has no attribute {name!r}")
 
 
-__all__ = ["simulate", "preset", "PRESET_NAMES", "Scene", "Plate", "Material", "Projectile", "Numerics",
+__all__ = ["simulate", "simulate_ensemble", "preset", "PRESET_NAMES", "Scene", "Plate", "Material", "Projectile", "Numerics",
            "Result", "History", "Snapshot", "SceneError", "SimulationError", "Cancelled", "__version__"]

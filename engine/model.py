@@ -24,7 +24,7 @@ class Model:
     constants: BondConstants
     dt_stable: float       # s
     dt: float              # s
-    n_steps: int           # steps to end_time
+    n_steps: int           # steps to the cap (scene.cap_time); a run stops earlier once decided
     share: float           # fraction of the plate the model holds (1 or 1/4)
 
     @property
@@ -67,6 +67,11 @@ class Model:
         return math.tan(math.radians(self.scene.projectile.cone_angle_deg) / 2)
 
 
+def scene_constants(scene: Scene) -> BondConstants:
+    """Bond constants at the scene's horizon (s_u scaled when the fracture energy is held fixed)."""
+    return bond_constants(scene.material, scene.horizon, scene.ultimate_stretch)
+
+
 def _dt_per_point(points: Points, bonds: Bonds, density: float) -> np.ndarray:
     out = np.empty(len(points.kind))
     stable_dt_per_point(bonds.start, bonds.koff, bonds.offsets.length, bonds.weight, density, out)
@@ -82,12 +87,12 @@ def stable_dt_bound(scene: Scene) -> float:
     before it is queued). Every free point has a full in-plane family of free or clamped points,
     and clamp nodes carry bulk corrections, so the bound depends only on the layer: the centre
     column of a patch of (4r+1)^2 columns (neighbours of neighbours complete) gives it exactly."""
-    dx, m = scene.effective_dx, scene.numerics.horizon_factor
-    r = int(math.ceil(m))
+    dx, m = scene.effective_dx, scene.horizon_factor_used
+    offs = make_offsets(dx, m, scene.numerics.volume_correction, scene.numerics.family)
+    r = int(np.abs(offs.ijk).max())
     n = 4 * r + 1
-    patch = block_points(n, n, max(1, round(scene.plate.thickness / dx)), dx, halo=r)
-    offs = make_offsets(dx, m, scene.numerics.volume_correction)
-    const = bond_constants(scene.material, scene.horizon)
+    patch = block_points(n, n, scene.layers, dx, halo=r)
+    const = scene_constants(scene)
     bonds = build_bonds(patch, offs, const.micromodulus, scene.material.youngs_modulus,
                         scene.numerics.surface_correction)
     out = _dt_per_point(patch, bonds, scene.material.density)
@@ -119,14 +124,13 @@ def build_model(scene: Scene, symmetry: str | None = None) -> Model:
     except ValueError as e:
         raise SceneError(str(e)) from None
     dx = scene.effective_dx
-    delta = scene.horizon
-    const = bond_constants(scene.material, delta)
+    const = scene_constants(scene)
     points = plate_points(scene.plate.span_shape, scene.plate.span_diameter, scene.plate.thickness,
-                          dx, delta, quarter=(sym == "quarter"))
-    offs = make_offsets(dx, scene.numerics.horizon_factor, scene.numerics.volume_correction)
+                          dx, scene.family_reach, quarter=(sym == "quarter"))
+    offs = make_offsets(dx, scene.horizon_factor_used, scene.numerics.volume_correction, scene.numerics.family)
     bonds = build_bonds(points, offs, const.micromodulus, scene.material.youngs_modulus,
                         scene.numerics.surface_correction)
     dt_c = stable_dt(points, bonds, scene.material.density)
     dt = check_time_step(scene, dt_c)
-    n_steps = int(math.ceil(scene.numerics.end_time / dt))
+    n_steps = int(math.ceil(scene.cap_time / dt))
     return Model(scene, sym, points, bonds, const, dt_c, dt, n_steps, 0.25 if sym == "quarter" else 1.0)

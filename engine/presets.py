@@ -7,14 +7,14 @@ from .scene import Numerics, Plate, Projectile, Scene, with_overrides
 _PRESETS: dict[str, Scene] = {
     # A small plate for tests: seconds per run once compiled.
     "tiny": Scene(plate=Plate(span_diameter=0.02),
-                  numerics=Numerics(dx=0.5e-3, end_time=150e-6, snapshots=3, history_points=150),
+                  numerics=Numerics(dx=0.5e-3, max_time=1e-3, snapshots=3, history_points=150),
                   preset="tiny"),
     # The paper's plate at 2 points through the thickness: quick studies.
-    "coarse": Scene(numerics=Numerics(dx=0.5e-3, end_time=400e-6), preset="coarse"),
-    # 4 points through the thickness (DESIGN.md §4: 86.5 k points, 7.4 M bonds full plate).
-    "standard": Scene(numerics=Numerics(dx=0.25e-3, end_time=400e-6), preset="standard"),
+    "coarse": Scene(numerics=Numerics(dx=0.5e-3), preset="coarse"),
+    # 4 points through the thickness (86.6 k points, 7.4 M directed bonds on the full plate).
+    "standard": Scene(numerics=Numerics(dx=0.25e-3), preset="standard"),
     # 5 points through the thickness.
-    "fine": Scene(numerics=Numerics(dx=0.2e-3, end_time=400e-6), preset="fine"),
+    "fine": Scene(numerics=Numerics(dx=0.2e-3), preset="fine"),
 }
 
 PRESET_NAMES = tuple(_PRESETS)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
@@ -47,9 +48,13 @@ class Snapshot:
 class Result:
     scene: Scene
     symmetry: str                 # 'full' or 'quarter' (model actually run)
-    outcome: str                  # perforated, embedded, rebounded
-    decided: bool                 # False when end_time came before the outcome was settled
-    residual_velocity: float      # m/s, 0 unless perforated
+    outcome: str                  # perforated, embedded, rebounded, undecided (engine.outcome)
+    decided: bool                 # False when the cap came before the outcome was settled
+    decided_time: Optional[float]  # s, when the stop rule settled the outcome (None: undecided)
+    residual_velocity: float      # m/s: perforated: final speed; undecided: speed at the cap (an upper
+                                  # bound, provisional); otherwise 0
+    first_contact_time: Optional[float]  # s, first step with an axial contact impulse (None: never)
+    last_contact_time: Optional[float]   # s, last such step
     history: History
     snapshots: list
     fixed: np.ndarray             # (n,) uint8 clamp mask of the points
@@ -63,8 +68,10 @@ class Result:
     wall_time_s: float
     setup_time_s: float
     energy_balance_error: float   # relative, end of run (ledger with contact dissipation)
+    energy_balance_error_max: float  # relative, worst over the run
     mechanical_balance_error: float  # relative, without the contact term
     max_damage: float
+    ultimate_stretch: Optional[float]  # s_u the ductile bonds broke at (scaled when G is held fixed)
     engine_version: str
 
     @property
@@ -72,18 +79,44 @@ class Result:
         return self.outcome == "perforated"
 
     @property
+    def velocity_drop(self) -> float:
+        """v0 - v_r, m/s: what the sheet took from the projectile's speed."""
+        return self.scene.projectile.impact_velocity - self.residual_velocity
+
+    @property
     def bond_updates_per_s(self) -> float:
         return self.n_bonds * self.n_steps / max(self.wall_time_s, 1e-12)
 
+    @property
+    def warnings(self) -> list:
+        """Plain sentences about what limits this result (empty when nothing does)."""
+        out = []
+        if self.first_contact_time is None:
+            out.append("the projectile never touched the sheet: no outcome")
+        if not self.decided:
+            out.append(f"undecided at the cap of {self.simulated_time * 1e6:.0f} us: the residual velocity is the "
+                       f"speed at the cap, an upper bound; raise numerics.max_time")
+        return out
+
     def summary(self) -> dict:
-        """The CLI/HTTP JSON contract of DESIGN.md §3, exactly these keys."""
+        """The CLI/HTTP JSON contract (docs/results.md), exactly these keys."""
+        from .uncertainty import uncertainty
+
         p = self.scene.projectile
+        u, method = uncertainty(self)
         return {
             "nose": p.nose,
             "impact_velocity": p.impact_velocity,
             "residual_velocity": self.residual_velocity,
+            "residual_velocity_uncertainty": u,
+            "uncertainty_method": method,
+            "velocity_drop": self.velocity_drop,
             "perforated": self.perforated,
             "outcome": self.outcome,
+            "decided": self.decided,
+            "decided_time": self.decided_time,
+            "first_contact_time": self.first_contact_time,
+            "last_contact_time": self.last_contact_time,
             "n_points": self.n_points,
             "n_bonds": self.n_bonds,
             "n_steps": self.n_steps,
@@ -92,9 +125,28 @@ class Result:
             "wall_time_s": self.wall_time_s,
             "bond_updates_per_s": self.bond_updates_per_s,
             "energy_balance_error": self.energy_balance_error,
+            "energy_balance_error_max": self.energy_balance_error_max,
             "max_damage": self.max_damage,
             "preset": self.scene.preset,
             "dx": self.scene.effective_dx,
+            "discretisation": discretisation(self.scene, self.symmetry, self.ultimate_stretch),
+            "warnings": self.warnings,
             "engine_version": self.engine_version,
             "scene_hash": self.scene.scene_hash(),
         }
+
+
+def discretisation(scene: Scene, symmetry: str, ultimate_stretch: Optional[float]) -> dict:
+    """What ran: lattice, horizon, family, precision, model share, and the bond law's break point."""
+    from .physics.constants import ductile_fracture_energy
+
+    n = scene.numerics
+    out = {
+        "dx": scene.effective_dx, "layers": scene.layers, "horizon": scene.horizon,
+        "horizon_factor": scene.horizon_factor_used, "family": n.family, "precision": n.precision,
+        "symmetry": symmetry, "bond_law": scene.material.bond_law,
+    }
+    if ultimate_stretch is not None:
+        out["ultimate_stretch"] = ultimate_stretch
+        out["fracture_energy"] = ductile_fracture_energy(scene.material, scene.horizon, ultimate_stretch)  # J/m^2
+    return out

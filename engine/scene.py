@@ -1,7 +1,7 @@
 """Scene: the frozen, validated description of one impact simulation (SI units throughout).
 
 A Scene is what the engine runs, what the service stores and what `scene_hash` identifies.
-Field names are the contract of DESIGN.md §3.
+Field names are a contract with outside tools (docs/scene.md lists them).
 """
 from __future__ import annotations
 
@@ -16,10 +16,16 @@ Nose = Literal["hemispherical", "conical", "blunt"]
 BondLaw = Literal["ductile", "brittle"]
 SpanShape = Literal["disc", "square"]
 Symmetry = Literal["auto", "full", "quarter"]
+# Partners of a point: "centre" takes lattice nodes with |xi| <= delta; "overlap" every node whose
+# cell overlaps the horizon sphere (|xi| < delta + dx/2). Both weigh a partner by the linear
+# partial-volume rule (Madenci & Oterkus 2014).
+Family = Literal["centre", "overlap"]
 
 # Guards against runs too big for one machine (a 24 GiB, 2-core box); the service may lower them.
 MAX_POINTS = 2_000_000
+MAX_BONDS = 250_000_000  # directed bonds of the model that runs (set-up holds ~60 bytes each)
 MAX_END_TIME = 5e-3  # s
+MAX_HORIZON_FACTOR = 8.0
 
 
 class _Frozen(BaseModel):
@@ -47,6 +53,11 @@ class Material(_Frozen):
     yield_stretch: float = Field(0.006, gt=0.0, le=0.5, description="s_y, bond stretch at yield, -")
     ultimate_stretch: float = Field(0.03, gt=0.0, le=1.0, description="s_u, bond stretch at break, -")
     fracture_toughness: float = Field(50e6, ge=1e5, le=1e9, description="K_Ic, Pa m^0.5 (brittle law)")
+    ultimate_stretch_horizon: Optional[float] = Field(
+        None, gt=0.0, le=0.05,
+        description="horizon at which ultimate_stretch holds, m: at another horizon s_u is scaled so that the "
+                    "bond fracture energy G = (18 K delta / 5) s_y (s_u - s_y / 2) stays fixed (delta-convergence "
+                    "at fixed G); None = s_u as given at every horizon (G then grows with delta)")
 
     @model_validator(mode="after")
     def _check(self) -> "Material":
@@ -68,6 +79,10 @@ class Projectile(_Frozen):
     diameter: float = Field(0.013, ge=1e-3, le=0.1, description="shank diameter, m")
     cone_angle_deg: float = Field(90.0, ge=20.0, le=170.0, description="conical nose: included apex angle, deg")
     edge_radius: float = Field(0.0, ge=0.0, description="blunt nose: radius of the rounded edge, m (0 = sharp)")
+    axis_x: float = Field(0.0, ge=-5e-3, le=5e-3, description="impact point: x offset of the axis from the plate "
+                                                              "centre, m (non-zero: full model)")
+    axis_y: float = Field(0.0, ge=-5e-3, le=5e-3, description="impact point: y offset of the axis from the plate "
+                                                              "centre, m (non-zero: full model)")
 
     @model_validator(mode="after")
     def _check(self) -> "Projectile":
@@ -79,10 +94,21 @@ class Projectile(_Frozen):
 
 class Numerics(_Frozen):
     dx: float = Field(0.25e-3, ge=5e-5, le=5e-3, description="lattice spacing, m")
-    horizon_factor: float = Field(3.015, ge=1.5, le=5.0, description="m = delta/dx, -")
+    horizon_factor: float = Field(3.015, ge=1.5, le=MAX_HORIZON_FACTOR,
+                                  description="m = delta/dx, - (ignored when horizon is given)")
+    horizon: Optional[float] = Field(None, gt=0.0, le=0.05,
+                                     description="horizon delta, m (absolute; None = horizon_factor * dx): "
+                                                 "keeps the model fixed while dx shrinks")
+    family: Family = Field("centre", description="neighbour family: centre = partners with |xi| <= delta; "
+                                                 "overlap = partners whose cell overlaps the horizon, "
+                                                 "|xi| < delta + dx/2 (both with linear partial volumes)")
     dt_safety: float = Field(0.8, gt=0.0, le=1.0, description="dt = dt_safety * stable bound, -")
     dt: Optional[float] = Field(None, gt=0.0, description="explicit time step, s (None = from dt_safety)")
-    end_time: float = Field(400e-6, gt=0.0, le=MAX_END_TIME, description="simulated time limit, s")
+    max_time: float = Field(2e-3, gt=0.0, le=MAX_END_TIME,
+                            description="cap of the simulated time, s: a run goes on until its outcome is decided "
+                                        "and stops as undecided at the cap")
+    end_time: Optional[float] = Field(None, gt=0.0, le=MAX_END_TIME,
+                                      description="older name of the cap, s: when given it replaces max_time")
     symmetry: Symmetry = Field("auto", description="auto: quarter model where the scene allows it")
     snapshots: int = Field(6, ge=0, le=200, description="number of damage snapshots")
     history_points: int = Field(400, ge=10, le=20000, description="rows in the history")
@@ -98,7 +124,7 @@ class Numerics(_Frozen):
                              "Positions, velocities and the ledger stay float64")
     volume_correction: bool = True
     surface_correction: bool = True
-    max_energy_error: float = Field(0.25, gt=0.0, le=10.0,
+    max_energy_error: float = Field(0.05, gt=0.0, le=10.0,
                                     description="stop with an error when the ledger error exceeds this, -")
 
 
@@ -121,6 +147,19 @@ class Scene(_Frozen):
             raise ValueError(
                 f"projectile.diameter ({self.projectile.diameter} m) must be smaller than "
                 f"plate.span_diameter ({self.plate.span_diameter} m)")
+        m = self.horizon_factor_used
+        if not 1.5 <= m <= MAX_HORIZON_FACTOR:
+            raise ValueError(
+                f"numerics.horizon ({self.horizon:.4g} m) is {m:.3g} lattice spacings of dx = {self.effective_dx:.4g} m: "
+                f"allowed 1.5 to {MAX_HORIZON_FACTOR:g} (change numerics.horizon or numerics.dx)")
+        if self.material.bond_law == "ductile" and self.ultimate_stretch <= self.material.yield_stretch:
+            raise ValueError(
+                f"material.ultimate_stretch_horizon: at the horizon {self.horizon:.4g} m the fixed fracture energy "
+                f"needs s_u = {self.ultimate_stretch:.4g}, not above material.yield_stretch "
+                f"({self.material.yield_stretch}): use a smaller numerics.horizon")
+        if abs(self.projectile.axis_x) + abs(self.projectile.axis_y) > 0 and self.numerics.symmetry == "quarter":
+            raise ValueError("numerics.symmetry: an offset impact point (projectile.axis_x/axis_y) is not "
+                             "mirror-symmetric; use 'full' or 'auto'")
         n = estimated_points(self)
         if n > MAX_POINTS:
             raise ValueError(
@@ -128,6 +167,11 @@ class Scene(_Frozen):
                 f"use a larger dx or a smaller plate.span_diameter")
         if n < 50:
             raise ValueError(f"numerics.dx ({dx} m) gives only {n} points: use a smaller dx")
+        nb = estimated_bonds(self)
+        if nb > MAX_BONDS:
+            raise ValueError(
+                f"numerics.dx ({dx} m) with a horizon of {m:.3g} dx gives about {nb:,} directed bonds, over the "
+                f"limit of {MAX_BONDS:,}: use a larger dx, a smaller horizon or a smaller plate.span_diameter")
         return self
 
     def canonical_json(self) -> str:
@@ -145,21 +189,76 @@ class Scene(_Frozen):
         return t / max(1, round(t / self.numerics.dx))
 
     @property
+    def layers(self) -> int:
+        """Lattice layers through the thickness."""
+        return max(1, round(self.plate.thickness / self.numerics.dx))
+
+    @property
     def horizon(self) -> float:
-        return self.numerics.horizon_factor * self.effective_dx
+        """delta, m: numerics.horizon, or horizon_factor lattice spacings."""
+        h = self.numerics.horizon
+        return h if h is not None else self.numerics.horizon_factor * self.effective_dx
+
+    @property
+    def horizon_factor_used(self) -> float:
+        """m = delta / dx of the lattice that runs, -."""
+        return self.horizon / self.effective_dx
+
+    @property
+    def family_reach(self) -> float:
+        """Farthest partner of the neighbour family, m (the clamp ring is this wide)."""
+        return self.horizon + (0.5 * self.effective_dx if self.numerics.family == "overlap" else 0.0)
+
+    @property
+    def ultimate_stretch(self) -> float:
+        """s_u used at this scene's horizon: material.ultimate_stretch, or scaled to keep the bond fracture
+        energy fixed when material.ultimate_stretch_horizon is given."""
+        mat = self.material
+        ref = mat.ultimate_stretch_horizon
+        if ref is None:
+            return mat.ultimate_stretch
+        # G ~ delta s_y (s_u - s_y/2) (Silling & Askari 2005 bond energy, integrated over the horizon)
+        return 0.5 * mat.yield_stretch + (mat.ultimate_stretch - 0.5 * mat.yield_stretch) * ref / self.horizon
+
+    @property
+    def cap_time(self) -> float:
+        """Simulated time after which a run stops as undecided, s."""
+        n = self.numerics
+        return n.end_time if n.end_time is not None else n.max_time
+
+    @property
+    def centred(self) -> bool:
+        return self.projectile.axis_x == 0.0 and self.projectile.axis_y == 0.0
 
 
 def estimated_points(scene: Scene) -> int:
+    """Material points of the whole plate (free span and clamp ring)."""
     dx = scene.effective_dx
-    side = scene.plate.span_diameter + 2 * scene.numerics.horizon_factor * dx
+    side = scene.plate.span_diameter + 2 * scene.family_reach
     area = side * side * (math.pi / 4 if scene.plate.span_shape == "disc" else 1.0)
-    return int(area / dx**2) * max(1, round(scene.plate.thickness / dx))
+    return int(area / dx**2) * scene.layers
+
+
+def estimated_bonds(scene: Scene) -> int:
+    """Directed bonds of the model that runs: points times the lattice nodes of a full family, cut
+    by the sheet's faces (an upper bound within a few per cent)."""
+    dx, m = scene.effective_dx, scene.family_reach / scene.effective_dx
+    r = int(math.ceil(m))
+    t = scene.layers
+    per_point = 0.0
+    for iz in range(t):  # nodes of the family inside the sheet, averaged over the layers
+        for dz in range(-r, r + 1):
+            if 0 <= iz + dz < t:
+                per_point += math.pi * max(0.0, m * m - dz * dz)
+    per_point /= t
+    share = 0.25 if resolve_symmetry(scene) == "quarter" else 1.0
+    return int(estimated_points(scene) * per_point * share)
 
 
 def quarter_allowed(scene: Scene) -> bool:
-    """A normal impact of an axisymmetric nose on a centred disc or square span is mirror-symmetric
-    about the x=0 and y=0 planes (every scene this engine describes today)."""
-    return True
+    """A normal impact of an axisymmetric nose on the centre of a disc or square span is
+    mirror-symmetric about the x=0 and y=0 planes; an offset impact point is not."""
+    return scene.centred
 
 
 def resolve_symmetry(scene: Scene) -> str:

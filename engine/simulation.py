@@ -11,14 +11,14 @@ from . import __version__
 from .errors import Cancelled, SimulationError
 from .discretization.lattice import CLAMP, FREE, ghosts_before, run_states, slot_bonds
 from .model import Model, build_model
+from .outcome import Referee, Verdict
+from .physics.constants import DUCTILE
 from .physics.nose import nose_length
 from .result import HISTORY_FIELDS, History, Result, Snapshot
 from .scene import Scene
 from .solver import kernels as K
 
 ProgressFn = Callable[[float, float], None]  # (fraction 0..1, simulated time s)
-
-QUIET_WINDOW = 10e-6  # s without axial contact impulse before the outcome counts as settled
 
 
 class _State:
@@ -47,9 +47,17 @@ class _State:
         self.a_cand = np.zeros((3, n))  # accelerations of the contact candidates
         self.movable = model.points.movable  # derived once, read every step
         self.ghosts_before = ghosts_before(model.points.kind)
-        # tip height (starts at the top face), axial velocity (-z is the flight direction),
-        # accumulated axial impulse on the projectile, contact dissipation
-        self.proj = np.array([model.scene.plate.thickness, -model.scene.projectile.impact_velocity, 0.0, 0.0])
+        proj = model.scene.projectile
+        self.proj = np.zeros(K.PROJ_SIZE)  # indexed by kernels.P_*
+        self.proj[K.P_Z] = model.scene.plate.thickness  # the tip starts at the top face
+        self.proj[K.P_VZ] = -proj.impact_velocity  # -z is the flight direction
+        self.proj[K.P_T_FIRST] = self.proj[K.P_T_LAST] = -1.0
+        self.proj[K.P_AXIS_X], self.proj[K.P_AXIS_Y] = proj.axis_x, proj.axis_y
+
+    @property
+    def speed(self) -> float:
+        """Projectile speed along the flight direction, m/s (negative: moving back)."""
+        return -float(self.proj[K.P_VZ])
 
     def stencil(self, model: Model) -> tuple:
         """Stencil arguments of the kernels, geometry in the arithmetic precision; the block split
@@ -68,12 +76,12 @@ def ledger(model: Model, st: _State) -> dict:
     K.elastic_energy(*st.stencil(model), st.w, st.sp, st.runs, st.uc, p.volume, st.e_scratch)
     m_pt = model.scene.material.density * p.volume
     e = {
-        "ke_projectile": 0.5 * model.scene.projectile.mass * st.proj[1] ** 2,
+        "ke_projectile": 0.5 * model.scene.projectile.mass * st.proj[K.P_VZ] ** 2,
         "ke_plate": scale * 0.5 * m_pt * float(np.sum(st.v * st.v)),
         "elastic": scale * float(np.sum(st.e_scratch)),
         "plastic": scale * float(np.sum(st.e_plastic)),
         "broken": scale * float(np.sum(st.e_broken)),
-        "contact_loss": scale * st.proj[3],
+        "contact_loss": scale * st.proj[K.P_LOSS],
     }
     e0 = 0.5 * model.scene.projectile.mass * model.scene.projectile.impact_velocity ** 2
     total = sum(e.values())
@@ -100,24 +108,30 @@ def max_speed(st: _State) -> float:
     return float(np.sqrt(np.max(np.sum(st.v * st.v, axis=0))))
 
 
+def _axis_r2(model: Model, st: _State, y: np.ndarray) -> np.ndarray:
+    """Squared distance of positions y (3, n) from the projectile's axis, m^2."""
+    return (y[0] - st.proj[K.P_AXIS_X]) ** 2 + (y[1] - st.proj[K.P_AXIS_Y]) ** 2
+
+
 def _candidates(model: Model, st: _State, horizon_time: float, vmax: float) -> np.ndarray:
     """Movable points the projectile can reach within horizon_time (contact work only near it),
     given the fastest point's speed vmax, m/s."""
     p = model.points
     y = _positions(model, st)
-    reach = 2.0 * p.dx + (vmax + abs(st.proj[1])) * horizon_time * 1.5
+    reach = 2.0 * p.dx + (vmax + abs(st.proj[K.P_VZ])) * horizon_time * 1.5
     radius = 0.5 * model.scene.projectile.diameter
-    near = (y[0] ** 2 + y[1] ** 2 < (radius + reach) ** 2) & (y[2] > st.proj[0] - reach)
+    near = (_axis_r2(model, st, y) < (radius + reach) ** 2) & (y[2] > st.proj[K.P_Z] - reach)
     return np.flatnonzero(near & (p.kind == FREE)).astype(np.int64)
 
 
-def _cleared(model: Model, st: _State) -> bool:
-    """Nothing still attached to the clamp lies ahead of the tip inside the projectile's radius
-    (a plug or fragments flying ahead do not count)."""
+def _cleared(model: Model, st: _State, z_top: float) -> bool:
+    """Nothing still attached to the clamp lies inside the projectile's radius below height z_top
+    (m), the part of the swept cylinder the nose has still to pass (a plug or fragments flying
+    ahead do not count)."""
     p = model.points
     y = _positions(model, st)
     radius = 0.5 * model.scene.projectile.diameter
-    ahead = np.flatnonzero((y[0] ** 2 + y[1] ** 2 < radius**2) & (y[2] < st.proj[0]) & (p.kind == FREE))
+    ahead = np.flatnonzero((_axis_r2(model, st, y) < radius**2) & (y[2] < z_top) & (p.kind == FREE))
     if len(ahead) == 0:
         return True
     return not np.any(_attached_to_clamp(model, st)[ahead])
@@ -176,89 +190,124 @@ def advance(model: Model, st: _State, n_steps: int, vmax: float) -> int:
                        proj.edge_radius, st.c_index, st.c_impulse, st.a_cand)
 
 
+class _Rows:
+    """History rows, one per chunk of steps; past 2 x `target` rows, neighbouring pairs merge (the
+    later state, the mean contact force) and the chunk doubles, so a run that goes on long keeps
+    between `target` and 2 x `target` rows."""
+
+    def __init__(self, target: int, chunk: int):
+        self.target, self.chunk = target, chunk
+        self.cols = {k: [] for k in HISTORY_FIELDS}
+
+    def add(self, row: dict) -> None:
+        for k in HISTORY_FIELDS:
+            self.cols[k].append(row[k])
+        if len(self.cols["time"]) >= 2 * self.target:
+            self._merge()
+
+    def _merge(self) -> None:
+        t = self.cols["time"]
+        f = self.cols["contact_force"]
+        # a row's force is the mean over the interval since the row before: merged, the time-weighted mean
+        force = [f[0]] + [(f[i] * (t[i] - t[i - 1]) + f[i + 1] * (t[i + 1] - t[i])) / (t[i + 1] - t[i - 1])
+                          for i in range(1, len(t) - 1, 2)]
+        for k, v in self.cols.items():
+            keep = [v[0]] + v[2::2]  # the t = 0 row, then the later row of each pair
+            if len(v) % 2 == 0:
+                keep.append(v[-1])  # an unpaired last row stays as it is
+            self.cols[k] = keep
+        if len(t) % 2 == 0:
+            force.append(f[-1])
+        self.cols["contact_force"] = force
+        self.chunk *= 2
+
+    def history(self) -> History:
+        return History({k: np.asarray(v, dtype=np.float64) for k, v in self.cols.items()})
+
+
 def simulate(scene: Scene, progress: Optional[ProgressFn] = None,
              should_stop: Optional[Callable[[], bool]] = None, model: Optional[Model] = None) -> Result:
-    """Run one impact. progress(fraction, simulated_time_s) and should_stop() are called between
-    chunks of steps; should_stop() returning True raises Cancelled."""
+    """Run one impact until its outcome is decided (engine.outcome) or the cap is reached.
+    progress(fraction, simulated_time_s) and should_stop() are called between chunks of steps;
+    should_stop() returning True raises Cancelled."""
     t_setup = time.perf_counter()
     if scene.numerics.threads:
         numba.set_num_threads(min(scene.numerics.threads, numba.config.NUMBA_NUM_THREADS))
     model = model or build_model(scene)
     st = _State(model)
     num, proj = scene.numerics, scene.projectile
-    dt, n_total = model.dt, model.n_steps
-    chunk = max(1, n_total // num.history_points)
-    snap_every = max(1, n_total // num.snapshots) if num.snapshots else 0
+    dt, n_cap = model.dt, model.n_steps
     radius = 0.5 * proj.diameter
-    rows = {k: [] for k in HISTORY_FIELDS}
+    referee = Referee(proj.impact_velocity, nose_length(proj.nose, radius, proj.cone_angle_deg),
+                      scene.plate.thickness, scene.cap_time, lambda z: _cleared(model, st, z))
+    n_expected = max(1, int(referee.expected / dt))
+    rows = _Rows(num.history_points, max(1, n_expected // num.history_points))
+    snap_every = max(1, n_expected // num.snapshots) if num.snapshots else 0
     snapshots: list[Snapshot] = []
     setup_s = time.perf_counter() - t_setup
 
     def record(t: float, force: float, n_contact: int) -> dict:
         e = ledger(model, st)
-        for k, val in (("time", t), ("tip_z", st.proj[0]), ("velocity", -st.proj[1]),
-                       ("contact_force", force), ("contact_points", n_contact / model.share)):
-            rows[k].append(val)
-        for k in ("ke_projectile", "ke_plate", "elastic", "plastic", "broken", "contact_loss", "balance_error"):
-            rows[k].append(e[k])
+        rows.add({"time": t, "tip_z": st.proj[K.P_Z], "velocity": st.speed, "contact_force": force,
+                  "contact_points": n_contact / model.share, **e})
         return e
 
     energy = record(0.0, 0.0, 0)
+    e_max = energy["balance_error"]
     t0 = time.perf_counter()
-    step, quiet, settle, vmax = 0, 0.0, None, 0.0
-    outcome, decided = None, False
+    step, vmax, verdict = 0, 0.0, None
     next_snap = snap_every
-    while step < n_total:
+    while step < n_cap:
         if should_stop is not None and should_stop():
             raise Cancelled(f"cancelled at step {step} (t = {step * dt * 1e6:.2f} us)")
-        n = min(chunk, n_total - step)
-        impulse_before = st.proj[2]
+        n = min(rows.chunk, n_cap - step)
+        impulse_before = st.proj[K.P_IMPULSE]
         n_contact = advance(model, st, n, vmax)
         step += n
         t = step * dt
-        impulse = (st.proj[2] - impulse_before) / model.share  # whole projectile, N s
+        impulse = (st.proj[K.P_IMPULSE] - impulse_before) / model.share  # whole projectile, N s
         energy = record(t, impulse / (n * dt), n_contact)
+        e_max = max(e_max, energy["balance_error"])
         vmax = max_speed(st)
         _guard(model, st, step, t, energy, vmax)
         if snap_every and step >= next_snap and len(snapshots) < num.snapshots:
             snapshots.append(_snapshot(model, st, t))
             next_snap += snap_every
+        verdict = referee.judge(t, st.proj[K.P_Z], st.speed, st.proj[K.P_T_FIRST], st.proj[K.P_T_LAST])
+        if verdict is not None:
+            break
         if progress is not None:
-            progress(step / n_total, t)
-        # outcome: decided from contact, not from a fixed depth (petals can grip the nose)
-        quiet = quiet + n * dt if abs(impulse) < 1e-9 * proj.mass * proj.impact_velocity else 0.0
-        speed = -st.proj[1]
-        if speed > 0 and st.proj[0] < 0 and quiet >= QUIET_WINDOW and _cleared(model, st):
-            outcome, decided = "perforated", True
-            break
-        if speed <= 0 and settle is None:
-            settle = t
-        if settle is not None and t - settle >= QUIET_WINDOW:
-            outcome, decided = ("rebounded" if -speed > 0.01 * proj.impact_velocity else "embedded"), True
-            break
+            progress(min(t / referee.estimated_end(t, st.proj[K.P_Z], st.speed), 0.99), t)
     wall = time.perf_counter() - t0
     t_end = step * dt
-    speed = -st.proj[1]
-    if outcome is None:  # end_time came first
-        length = nose_length(proj.nose, radius, proj.cone_angle_deg)
-        if speed > 0 and st.proj[0] < -length and _cleared(model, st):
-            outcome = "perforated"
-        else:
-            outcome = "rebounded" if speed < -0.01 * proj.impact_velocity else "embedded"
+    if verdict is None:
+        verdict = Verdict("undecided", False, None)
+    if progress is not None:
+        progress(1.0, t_end)
     if not snapshots or snapshots[-1].time < t_end:
         snapshots.append(_snapshot(model, st, t_end))
     mat = model.points.material
-    hist = History({k: np.asarray(v, dtype=np.float64) for k, v in rows.items()})
+    speed = st.speed
+    if verdict.outcome == "perforated":
+        v_r = speed
+    elif verdict.outcome == "undecided":
+        v_r = max(speed, 0.0)  # provisional: the sheet only slows the projectile, so an upper bound
+    else:
+        v_r = 0.0
+    t_first, t_last = (float(st.proj[k]) for k in (K.P_T_FIRST, K.P_T_LAST))
     return Result(
-        scene=scene, symmetry=model.symmetry, outcome=outcome, decided=decided,
-        residual_velocity=float(speed) if outcome == "perforated" else 0.0,
-        history=hist, snapshots=snapshots, fixed=(model.points.kind[mat] == CLAMP).astype(np.uint8),
+        scene=scene, symmetry=model.symmetry, outcome=verdict.outcome, decided=verdict.decided,
+        decided_time=verdict.time, residual_velocity=float(v_r),
+        first_contact_time=t_first if t_first >= 0 else None,
+        last_contact_time=t_last if t_last >= 0 else None,
+        history=rows.history(), snapshots=snapshots, fixed=(model.points.kind[mat] == CLAMP).astype(np.uint8),
         reference=np.ascontiguousarray(model.points.x[:, mat].T),
         n_points=len(mat), n_bonds=model.n_bonds, n_steps=step, dt=dt,
         dt_stable=model.dt_stable,
         simulated_time=t_end, wall_time_s=wall, setup_time_s=setup_s,
-        energy_balance_error=float(energy["balance_error"]),
+        energy_balance_error=float(energy["balance_error"]), energy_balance_error_max=float(e_max),
         mechanical_balance_error=float(energy["mechanical_error"]),
         max_damage=float(max(np.max(s.damage) for s in snapshots)) if snapshots else 0.0,
+        ultimate_stretch=model.constants.break_stretch if model.constants.law == DUCTILE else None,
         engine_version=__version__,
     )

@@ -22,7 +22,7 @@ _FIRST_CALL = r"""
 import time, sys
 t0 = time.perf_counter()
 from engine import preset, simulate
-simulate(preset("tiny", nose="hemispherical", impact_velocity=150.0, numerics={"end_time": 2e-6}))
+simulate(preset("tiny", nose="hemispherical", impact_velocity=150.0, numerics={"max_time": 2e-6}))
 print(time.perf_counter() - t0)
 """
 

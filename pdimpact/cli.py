@@ -19,10 +19,11 @@ def _fail(message: str) -> None:
 
 
 class Progress:
-    """Progress on stderr (simulated time, steps per second, time left) once a run passes `after` s."""
+    """Progress on stderr (simulated time, time left) once a run passes `after` s. The fraction is
+    against the run's expected end, which the engine refines as the projectile slows."""
 
-    def __init__(self, n_steps: int, stream=sys.stderr, after: float = 2.0, every: float = 0.5):
-        self.n_steps, self.stream, self.after, self.every = n_steps, stream, after, every
+    def __init__(self, stream=sys.stderr, after: float = 2.0, every: float = 0.5):
+        self.stream, self.after, self.every = stream, after, every
         self.t0 = time.perf_counter()
         self.last = 0.0
         self.shown = False
@@ -33,11 +34,10 @@ class Progress:
         if now < self.after or (now - self.last < (self.every if self.tty else 5.0) and fraction < 1.0):
             return
         self.last = now
-        rate = fraction * self.n_steps / max(now, 1e-9)
-        left = (1.0 - fraction) * self.n_steps / max(rate, 1e-9)
+        left = now * (1.0 - fraction) / max(fraction, 1e-9)
         bar = "#" * int(30 * fraction)
         line = (f"[{bar:<30}] {100 * fraction:5.1f}%  t = {sim_time * 1e6:7.1f} us  "
-                f"{rate:8.0f} steps/s  ~{left:5.0f} s left")
+                f"{sim_time * 1e6 / max(now, 1e-9):8.2f} us/s  ~{left:5.0f} s left")
         self.stream.write(("\r" + line) if self.tty else (line + "\n"))
         self.stream.flush()
         self.shown = True
@@ -83,11 +83,13 @@ def cmd_simulate(args) -> int:
     from engine.model import build_model
 
     scene = _scene_from_args(args)
+    if args.ensemble is not None:
+        return _simulate_ensemble(scene, args)
     try:
         model = build_model(scene)
     except SceneError as e:
         _fail(str(e))
-    bar = Progress(model.n_steps)
+    bar = Progress()
     try:
         result = simulate(scene, progress=bar, model=model)
     except SimulationError as e:
@@ -105,16 +107,77 @@ def cmd_simulate(args) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"{summary['nose']} nose at {summary['impact_velocity']:g} m/s: {summary['outcome']}, "
-              f"residual velocity {summary['residual_velocity']:.2f} m/s")
+        print(describe(summary))
         print(f"{summary['n_points']:,} points ({result.symmetry} model), {summary['n_bonds']:,} bonds, "
               f"{summary['n_steps']:,} steps of {summary['dt'] * 1e9:.2f} ns, {summary['wall_time_s']:.1f} s wall, "
               f"{summary['bond_updates_per_s'] / 1e9:.3f} G bond updates/s")
-        print(f"energy balance error {summary['energy_balance_error']:.2e} "
-              f"(mechanical only {result.mechanical_balance_error:.2e}), max damage {summary['max_damage']:.2f}")
+        print(f"energy balance error {summary['energy_balance_error']:.2e} (worst {summary['energy_balance_error_max']:.2e}; "
+              f"mechanical only {result.mechanical_balance_error:.2e}), max damage {summary['max_damage']:.2f}")
+        for w in summary["warnings"]:
+            print(f"warning: {w}")
         if args.out:
             print(f"fields written to {args.out}")
     return 0
+
+
+def _simulate_ensemble(scene, args) -> int:
+    from engine import SceneError, SimulationError
+    from engine.ensemble import member_scenes, simulate_ensemble
+    from engine.io.hdf5 import write_result
+    from engine.model import check_time_step, stable_dt_bound
+
+    try:
+        member_scenes(scene, args.ensemble)
+    except ValueError as e:
+        _fail(f"--{e}")
+    try:
+        check_time_step(scene, stable_dt_bound(scene))
+    except SceneError as e:
+        _fail(str(e))
+    bar = Progress()
+    try:
+        summary, results = simulate_ensemble(scene, args.ensemble, progress=bar)
+    except SimulationError as e:
+        bar.close()
+        sys.stderr.write(f"pdimpact: simulation stopped: {e}\n")
+        return 1
+    except KeyboardInterrupt:
+        bar.close()
+        sys.stderr.write("pdimpact: interrupted\n")
+        return 130
+    bar.close()
+    if args.out:  # member k goes to FILE-k.h5
+        stem = args.out[:-3] if args.out.endswith(".h5") else args.out
+        for k, r in enumerate(results):
+            write_result(r, f"{stem}-{k}.h5")
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        e = summary["ensemble"]
+        print(describe(summary))
+        print(f"ensemble of {e['members']} impact-point offsets: residual velocity mean {e['mean']:.2f} m/s, "
+              f"std {e['std']:.2f}, range {e['min']:.2f} to {e['max']:.2f} m/s; {summary['wall_time_s']:.1f} s wall")
+        for w in summary["warnings"]:
+            print(f"warning: {w}")
+    return 0
+
+
+def _us(t) -> str:
+    return "never" if t is None else f"{t * 1e6:.1f} us"
+
+
+def describe(summary: dict) -> str:
+    """The outcome in words: residual velocity with its uncertainty, the drop, and when it was decided."""
+    head = f"{summary['nose']} nose at {summary['impact_velocity']:g} m/s: "
+    u = summary["residual_velocity_uncertainty"]
+    pm = f" +- {u:.2f}" if u else ""
+    contact = f"contact {_us(summary['first_contact_time'])} to {_us(summary['last_contact_time'])}"
+    if not summary["decided"]:
+        return (head + f"UNDECIDED at {_us(summary['simulated_time'])} (the cap), speed then "
+                f"{summary['residual_velocity']:.2f} m/s, provisional; {contact}")
+    return (head + f"{summary['outcome']}, residual velocity {summary['residual_velocity']:.2f}{pm} m/s "
+            f"(drop {summary['velocity_drop']:.2f} m/s; {summary['uncertainty_method']}); decided at "
+            f"{_us(summary['decided_time'])}, {contact}")
 
 
 def cmd_scene(args) -> int:
@@ -156,6 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scene_args(s)
     s.add_argument("--out", metavar="FILE.h5", help="write history and snapshots to HDF5 (+ .xdmf)")
     s.add_argument("--json", action="store_true", help="print the result summary as one JSON object")
+    s.add_argument("--ensemble", type=int, metavar="N",
+                   help="run N members with the impact point moved within a lattice cell (full plate) and report "
+                        "their mean, spread and the uncertainty with it (2 to 64)")
     s.set_defaults(func=cmd_simulate)
     sc = sub.add_parser("scene", help="print the fully resolved scene as JSON")
     _add_scene_args(sc)

@@ -72,6 +72,46 @@ def job_view(row: dict, with_scene: bool = True) -> dict:
     return out
 
 
+def ensemble_view(row: dict, members: list, with_scene: bool = True) -> dict:
+    """The public JSON of an ensemble: one job whose status, progress and result come from its
+    members (each a job of its own, linked from `links.members`)."""
+    from engine.ensemble import aggregate
+    from engine.scene import Scene
+
+    statuses = [m["status"] for m in members]
+    if any(s == "failed" for s in statuses):
+        status = "failed"
+    elif statuses and all(s == "succeeded" for s in statuses):
+        status = "succeeded"
+    elif any(s == "cancelled" for s in statuses) and all(s in TERMINAL for s in statuses):
+        status = "cancelled"
+    elif any(s == "running" for s in statuses) or any(s in TERMINAL for s in statuses):
+        status = "running"
+    else:
+        status = "queued"
+    out = job_view({**row, "status": status}, with_scene=with_scene)
+    n = max(len(members), 1)
+    out["progress"] = sum((m["progress"] or 0.0) for m in members) / n
+    out["simulated_time"] = max([m["simulated_time"] or 0.0 for m in members], default=0.0)
+    out["error"] = next((m["error"] for m in members if m["status"] == "failed"), None)
+    out["cancel_requested"] = any(m["cancel_requested"] for m in members)
+    out["started_at"] = _iso(min([m["started_at"] for m in members if m["started_at"]], default=None))
+    done = [m["finished_at"] for m in members if m["finished_at"]]
+    out["finished_at"] = _iso(max(done)) if status in TERMINAL and done else None
+    out["worker"] = None
+    out["ensemble_members"] = [{"id": m["id"], "status": m["status"], "progress": m["progress"] or 0.0,
+                                "residual_velocity": (m["result"] or {}).get("residual_velocity")
+                                if m["status"] == "succeeded" else None} for m in members]
+    out["result"] = (aggregate(Scene.model_validate(row["scene"]), [m["result"] for m in members])
+                     if status == "succeeded" else None)
+    base = f"/jobs/{row['id']}"
+    out["links"] = {"self": base, "events": f"{base}/events", "cancel": f"{base}/cancel",
+                    "members": [f"/jobs/{m['id']}" for m in members]}
+    if status == "succeeded":
+        out["links"]["residual_velocity"] = f"{base}/residual-velocity"
+    return out
+
+
 def _not_found(job_id: str) -> ProblemError:
     shown = job_id if len(job_id) <= 64 else job_id[:61] + "..."
     return ProblemError(404, "job-not-found", "Job not found", f"no job with id {shown!r}", job_id=shown)
@@ -174,8 +214,17 @@ def create_app(settings: Settings, start_pool: bool = True) -> FastAPI:
             raise _not_found(job_id)
         return job
 
+    def view(row: dict, with_scene: bool = True) -> dict:
+        if row.get("kind") == "ensemble":
+            return ensemble_view(row, store.members(row["id"]), with_scene)
+        return job_view(row, with_scene)
+
     def finished(job_id: str) -> dict:
         job = load(job_id)
+        if job.get("kind") == "ensemble":
+            raise ProblemError(409, "ensemble-has-no-fields", "An ensemble has no fields of its own",
+                               f"job {job_id} is an ensemble: its members (links.members of GET /jobs/{job_id}) "
+                               f"hold the histories, snapshots and files")
         if job["status"] != "succeeded":
             raise ProblemError(409, "job-not-succeeded", "No result",
                                f"job {job_id} is {job['status']}; results exist only for succeeded jobs",
@@ -204,26 +253,12 @@ def create_app(settings: Settings, start_pool: bool = True) -> FastAPI:
                            "max_body_bytes": settings.max_body_bytes}}
 
     # -- jobs -----------------------------------------------------------------------------------
-    def submit(body, key: Optional[str]) -> tuple[dict, bool]:
-        """(job, replayed): validate, then reuse the idempotency key's job, a cached result, or queue."""
-        try:
-            scene = build_scene(body)
-            check_limits(scene, settings.max_points, settings.max_end_time)
-            check_time_step(scene)
-        except SceneRejected as e:
-            kind = "scene-too-large" if e.limit else "invalid-scene"
-            raise ProblemError(422, kind, e.title, e.detail, errors=e.errors, limit=e.limit) from None
+    def new_record(scene, body, key: Optional[str] = None) -> dict:
+        """A queued job record for the scene, or a succeeded one sharing a cached result."""
         h, version = scene.scene_hash(), engine.__version__
-        if key is not None:
-            prior = store.by_idempotency_key(key)
-            if prior is not None:
-                if prior["scene_hash"] != h:
-                    raise ProblemError(422, "idempotency-key-reused", "Idempotency-Key reused",
-                                       "this Idempotency-Key was used for a different scene; use a new key")
-                return prior, True
         record = {"id": new_job_id(), "status": "queued", "scene": scene.model_dump(mode="json"),
                   "scene_hash": h, "engine_version": version, "preset": scene.preset,
-                  "request": body, "idempotency_key": key, "end_time": scene.numerics.end_time}
+                  "request": body, "idempotency_key": key, "end_time": scene.cap_time}
         hit = store.find_succeeded(h, version)
         if hit is not None and os.path.exists(hit["result_path"]):
             try:
@@ -235,9 +270,38 @@ def create_app(settings: Settings, start_pool: bool = True) -> FastAPI:
                 record.update(status="succeeded", cached=1, cached_from=hit["id"], result=hit["result"],
                               result_path=str(path), progress=1.0, simulated_time=hit["simulated_time"],
                               started_at=now, finished_at=now)
-        job, created = store.insert(record)
+        return record
+
+    def submit(body, key: Optional[str]) -> tuple[dict, bool]:
+        """(job, replayed): validate, then reuse the idempotency key's job, a cached result, or queue.
+        With "ensemble": N, the job is an ensemble of N member jobs (engine.ensemble)."""
+        try:
+            scene, members = build_scene(body)
+            for sc in (members[:1] or [scene]):  # members differ only by their impact point
+                check_limits(sc, settings.max_points, settings.max_end_time)
+            check_time_step(scene)
+        except SceneRejected as e:
+            kind = "scene-too-large" if e.limit else "invalid-scene"
+            raise ProblemError(422, kind, e.title, e.detail, errors=e.errors, limit=e.limit) from None
+        h = scene.scene_hash() + (f"-x{len(members)}" if members else "")
+        if key is not None:
+            prior = store.by_idempotency_key(key)
+            if prior is not None:
+                if prior["scene_hash"] != h:
+                    raise ProblemError(422, "idempotency-key-reused", "Idempotency-Key reused",
+                                       "this Idempotency-Key was used for a different scene; use a new key")
+                return prior, True
+        record = new_record(scene, body, key)
+        member_records = [new_record(sc, None) for sc in members]
+        if members:  # the parent runs nothing: a record of its own kind, never claimed
+            record.update(kind="ensemble", scene_hash=h, members=[m["id"] for m in member_records],
+                          status="queued", cached=0, result=None, result_path=None, progress=0.0)
+            for k in ("cached_from", "started_at", "finished_at"):
+                record.pop(k, None)
+        job, created = store.insert(record, member_records)
         if not created:  # a concurrent retry with the same key won the race
-            remove_job_files(settings.results_dir, record["id"])
+            for r in [record, *member_records]:
+                remove_job_files(settings.results_dir, r["id"])
             if job["scene_hash"] != h:
                 raise ProblemError(422, "idempotency-key-reused", "Idempotency-Key reused",
                                    "this Idempotency-Key was used for a different scene; use a new key")
@@ -267,7 +331,7 @@ def create_app(settings: Settings, start_pool: bool = True) -> FastAPI:
         headers = {"Location": f"/jobs/{job['id']}"}
         if replayed:
             headers["Idempotent-Replayed"] = "true"
-        return JSONResponse(job_view(job), status_code=202, headers=headers)
+        return JSONResponse(await run_in_threadpool(view, job), status_code=202, headers=headers)
 
     @app.get("/jobs", summary="List jobs, newest first")
     def list_jobs(status: Optional[Literal[STATUSES]] = Query(None),  # type: ignore[valid-type]
@@ -276,30 +340,40 @@ def create_app(settings: Settings, start_pool: bool = True) -> FastAPI:
         nxt = None
         if offset + len(rows) < total:
             nxt = f"/jobs?limit={limit}&offset={offset + limit}" + (f"&status={status}" if status else "")
-        return {"jobs": [job_view(r, with_scene=False) for r in rows], "total": total, "limit": limit,
+        return {"jobs": [view(r, with_scene=False) for r in rows], "total": total, "limit": limit,
                 "offset": offset, "next": nxt}
 
     @app.get("/jobs/{job_id}", summary="One job: status, progress, result or problem")
     def get_job(job_id: str) -> dict:
-        return job_view(load(job_id))
+        return view(load(job_id))
 
     @app.post("/jobs/{job_id}/cancel", summary="Cancel a queued or running job")
     def cancel_job(job_id: str):
         job = load(job_id)
-        if job["status"] in ("succeeded", "failed"):
+        shown = view(job)
+        if shown["status"] in ("succeeded", "failed"):
             raise ProblemError(409, "job-finished", "Job already finished",
-                               f"job {job_id} already {job['status']}", job_status=job["status"])
-        job = store.request_cancel(job_id)
+                               f"job {job_id} already {shown['status']}", job_status=shown["status"])
+        if job.get("kind") == "ensemble":  # cancel every member that has not finished
+            for m in store.members(job_id):
+                if m["status"] not in TERMINAL:
+                    store.request_cancel(m["id"])
+        else:
+            store.request_cancel(job_id)
+        shown = view(load(job_id))
         # 202 while the worker has yet to stop it between chunks of steps; 200 once cancelled
-        return JSONResponse(job_view(job), status_code=200 if job["status"] == "cancelled" else 202)
+        return JSONResponse(shown, status_code=200 if shown["status"] == "cancelled" else 202)
 
     @app.delete("/jobs/{job_id}", status_code=204, summary="Delete a finished job and its files")
     def delete_job(job_id: str):
         job = load(job_id)
-        if job["status"] not in TERMINAL or store.delete(job_id) is None:
+        status = view(job)["status"]
+        members = job.get("members") or []
+        if status not in TERMINAL or store.delete(job_id, members) is None:
             raise ProblemError(409, "job-active", "Job not finished",
-                               f"job {job_id} is {job['status']}: cancel it first", job_status=job["status"])
-        remove_job_files(settings.results_dir, job_id)
+                               f"job {job_id} is {status}: cancel it first", job_status=status)
+        for jid in [job_id, *members]:
+            remove_job_files(settings.results_dir, jid)
         return Response(status_code=204)
 
     @app.get("/jobs/{job_id}/events", summary="Progress as Server-Sent Events (ends when the job does)",
@@ -312,11 +386,11 @@ def create_app(settings: Settings, start_pool: bool = True) -> FastAPI:
             last, quiet, t = None, 0.0, 0.0
             row = job
             while t < SSE_MAX_S:
-                state = (row["status"], row["progress"], row["simulated_time"])
+                data = await run_in_threadpool(view, row, False)
+                state = (data["status"], data["progress"], data["simulated_time"])
                 if state != last:
                     last, quiet = state, 0.0
-                    kind = "end" if row["status"] in TERMINAL else "progress"
-                    data = job_view(row, with_scene=False)
+                    kind = "end" if data["status"] in TERMINAL else "progress"
                     yield f"event: {kind}\nid: {row['updated_at']}\ndata: {json.dumps(data)}\n\n"
                     if kind == "end":
                         return
@@ -341,10 +415,22 @@ def create_app(settings: Settings, start_pool: bool = True) -> FastAPI:
     @app.get("/jobs/{job_id}/residual-velocity", summary="Residual velocity (JSON, or text/plain for curl)",
              responses={200: {"content": {"text/plain": {"example": "139.75\n"}}}})
     def residual_velocity(job_id: str, accept: str = Header("application/json")):
-        r = finished(job_id)["result"]
-        if _prefers_text(accept):
-            return PlainTextResponse(f"{r['residual_velocity']!r}\n")
-        return {"residual_velocity": r["residual_velocity"], "unit": "m/s", "perforated": r["perforated"]}
+        job = load(job_id)
+        if job.get("kind") == "ensemble":
+            shown = view(job)
+            if shown["status"] != "succeeded":
+                raise ProblemError(409, "job-not-succeeded", "No result",
+                                   f"ensemble {job_id} is {shown['status']}; results exist only once every member "
+                                   f"succeeded", job_status=shown["status"])
+            r = shown["result"]
+        else:
+            r = finished(job_id)["result"]
+        if _prefers_text(accept):  # an undecided run says so after the number (an upper bound)
+            flag = "" if r.get("decided", True) else " undecided"
+            return PlainTextResponse(f"{r['residual_velocity']!r}{flag}\n")
+        return {"residual_velocity": r["residual_velocity"], "unit": "m/s", "perforated": r["perforated"],
+                "uncertainty": r.get("residual_velocity_uncertainty"), "decided": r.get("decided", True),
+                "outcome": r["outcome"]}
 
     @app.get("/jobs/{job_id}/velocity", summary="Time series: velocity, contact force, energies")
     def velocity(job_id: str) -> dict:

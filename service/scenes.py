@@ -13,6 +13,7 @@ from typing import Any, Literal, Optional
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from engine import PRESET_NAMES
+from engine.ensemble import MAX_MEMBERS, member_scenes
 from engine.presets import preset as make_preset
 from engine.scene import (Material, Nose, Numerics, Plate, Projectile, Scene, describe_error, estimated_points,
                           resolve_symmetry)
@@ -34,6 +35,10 @@ class JobRequest(BaseModel):
     material: dict[str, Any] = Field(default_factory=dict, description="overrides of material fields")
     projectile: dict[str, Any] = Field(default_factory=dict, description="overrides of projectile fields")
     numerics: dict[str, Any] = Field(default_factory=dict, description="overrides of numerics fields")
+    ensemble: Optional[int] = Field(None, ge=2, le=MAX_MEMBERS,
+                                    description="run this many members with the impact point moved within a "
+                                                "lattice cell (full plate, each a job of its own) and report "
+                                                "them as one job: mean, spread and uncertainty")
 
 
 class SceneRejected(ValueError):
@@ -77,8 +82,9 @@ def request_schema() -> dict:
     return schema
 
 
-def build_scene(body: Any) -> Scene:
-    """Validate a decoded JSON body and resolve it to a full Scene; raises SceneRejected."""
+def build_scene(body: Any) -> tuple[Scene, list]:
+    """Validate a decoded JSON body and resolve it to a full Scene and, for an ensemble, the
+    members' scenes (else []); raises SceneRejected."""
     if not isinstance(body, dict):
         raise SceneRejected("the body must be a JSON object with nose, impact_velocity, preset, ...",
                             [{"field": None, "message": "expected a JSON object"}])
@@ -93,12 +99,14 @@ def build_scene(body: Any) -> Scene:
             msg = f"{key} is given twice with different values ({top!r} and projectile.{key} = {proj[key]!r})"
             raise SceneRejected(msg, [{"field": key, "message": msg}])
     try:
-        return make_preset(req.preset, nose=req.nose, impact_velocity=req.impact_velocity, plate=req.plate,
-                           material=req.material, projectile=proj, numerics=req.numerics)
+        scene = make_preset(req.preset, nose=req.nose, impact_velocity=req.impact_velocity, plate=req.plate,
+                            material=req.material, projectile=proj, numerics=req.numerics)
+        return scene, (member_scenes(scene, req.ensemble) if req.ensemble else [])
     except ValidationError as e:
         raise SceneRejected(describe_error(e), _field_errors(e)) from None
     except ValueError as e:  # the engine's own one-line messages (unknown section, ...)
-        raise SceneRejected(str(e), [{"field": None, "message": str(e)}]) from None
+        field = "ensemble" if str(e).startswith("ensemble") else None
+        raise SceneRejected(str(e), [{"field": field, "message": str(e)}]) from None
 
 
 def model_points(scene: Scene) -> int:
@@ -128,8 +136,9 @@ def check_limits(scene: Scene, max_points: int, max_end_time: float) -> None:
                f"service's limit of {max_points:,}: use a larger numerics.dx or a smaller plate.span_diameter")
         raise SceneRejected(msg, [{"field": "numerics.dx", "message": msg, "allowed": {"max_points": max_points}}],
                             title="Scene too large", limit={"max_points": max_points, "points": n})
-    t = scene.numerics.end_time
+    t = scene.cap_time
     if t > max_end_time:
-        msg = f"numerics.end_time ({t} s) is over this service's limit of {max_end_time} s"
-        raise SceneRejected(msg, [{"field": "numerics.end_time", "message": msg, "allowed": {"le": max_end_time}}],
+        name = "numerics.end_time" if scene.numerics.end_time is not None else "numerics.max_time"
+        msg = f"{name} ({t} s) is over this service's limit of {max_end_time} s"
+        raise SceneRejected(msg, [{"field": name, "message": msg, "allowed": {"le": max_end_time}}],
                             title="Scene too large", limit={"max_end_time": max_end_time})

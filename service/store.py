@@ -30,8 +30,11 @@ _JOB_COLUMNS = {
     "worker": str, "worker_pid": int, "lease_until": float, "cancel_requested": int,
     "result": str, "error": str, "result_path": str,
     "created_at": float, "started_at": float, "finished_at": float, "updated_at": float,
+    # an ensemble is a parent record (kind 'ensemble', never claimed: its status and result are
+    # derived from its members) and member jobs that name it as their parent
+    "kind": str, "parent": str, "members": str,
 }
-_JSON_COLUMNS = ("result", "error", "request", "scene")
+_JSON_COLUMNS = ("result", "error", "request", "scene", "members")
 
 
 def new_job_id() -> str:
@@ -83,6 +86,11 @@ class Store:
                 db["jobs"].create_index(["status", "created_at"])
                 db["jobs"].create_index(["scene_hash", "engine_version", "status"])
                 db["jobs"].create_index(["idempotency_key"], unique=True)
+            else:  # a database made by an older version: add the columns it lacks
+                have = set(db["jobs"].columns_dict)
+                for col, typ in _JOB_COLUMNS.items():
+                    if col not in have:
+                        db["jobs"].add_column(col, typ)
             if "events" not in db.table_names():
                 db["events"].create({"id": int, "job_id": str, "at": float, "kind": str,
                                      "worker": str, "detail": str}, pk="id")
@@ -138,17 +146,24 @@ class Store:
             "SELECT * FROM jobs WHERE scene_hash = ? AND engine_version = ? AND status = 'succeeded' "
             "AND result_path IS NOT NULL ORDER BY cached, created_at LIMIT 1", [scene_hash, engine_version]))
 
+    def members(self, parent_id: str) -> list:
+        """The member jobs of an ensemble, in member order."""
+        rows = {r["id"]: self._decode(r) for r in self.db.query("SELECT * FROM jobs WHERE parent = ?", [parent_id])}
+        parent = self.get(parent_id)
+        return [rows[i] for i in (parent or {}).get("members") or [] if i in rows]
+
     def list(self, status: Optional[str] = None, limit: int = 50, offset: int = 0) -> tuple[list, int]:
-        """(jobs newest first, total matching)."""
-        where, params = ("WHERE status = ?", [status]) if status else ("", [])
+        """(jobs newest first, total matching); members of an ensemble are listed through it."""
+        where, params = ("WHERE parent IS NULL AND status = ?", [status]) if status else ("WHERE parent IS NULL", [])
         total = self._one(f"SELECT count(*) AS n FROM jobs {where}", params)["n"]
         rows = self.db.query(f"SELECT * FROM jobs {where} ORDER BY created_at DESC, rowid DESC "
                              f"LIMIT ? OFFSET ?", params + [limit, offset])
         return [self._decode(r) for r in rows], total
 
     def counts(self) -> dict:
+        """Jobs by status (ensemble members counted, their parent records not: they run nothing)."""
         out = {s: 0 for s in STATUSES}
-        for r in self.db.query("SELECT status, count(*) AS n FROM jobs GROUP BY status"):
+        for r in self.db.query("SELECT status, count(*) AS n FROM jobs WHERE kind IS NULL GROUP BY status"):
             out[r["status"]] = r["n"]
         return out
 
@@ -158,21 +173,32 @@ class Store:
         return list(self.db.query("SELECT * FROM events WHERE job_id = ? ORDER BY id", [job_id]))
 
     # -- submission ------------------------------------------------------------------------
-    def insert(self, record: dict) -> tuple[dict, bool]:
-        """Insert a new job; returns (job, created). With an idempotency key already used, returns
-        the existing job and created=False (the unique index settles concurrent retries)."""
+    def insert(self, record: dict, members: Iterable[dict] = ()) -> tuple[dict, bool]:
+        """Insert a new job (with an ensemble's member jobs, in the same transaction); returns
+        (job, created). With an idempotency key already used, returns the existing job and
+        created=False (the unique index settles concurrent retries)."""
         now = time.time()
-        row = {k: record.get(k) for k in _JOB_COLUMNS if k in record}
-        for k in _JSON_COLUMNS:
-            if k in row and row[k] is not None and not isinstance(row[k], str):
-                row[k] = json.dumps(row[k])
-        row.setdefault("created_at", now)
-        row["updated_at"] = now
-        row.setdefault("status", "queued")
+
+        def row_of(rec: dict) -> dict:
+            row = {k: rec.get(k) for k in _JOB_COLUMNS if k in rec}
+            for k in _JSON_COLUMNS:
+                if k in row and row[k] is not None and not isinstance(row[k], str):
+                    row[k] = json.dumps(row[k])
+            row.setdefault("created_at", now)
+            row["updated_at"] = now
+            row.setdefault("status", "queued")
+            return row
+
+        row = row_of(record)
         try:
             with self._write() as db:
                 db["jobs"].insert(row)
                 self._log(db, row["id"], "cached" if row.get("cached") else "submitted")
+                for m in members:
+                    mrow = row_of({**m, "parent": row["id"]})
+                    db["jobs"].insert(mrow)
+                    self._log(db, mrow["id"], "cached" if mrow.get("cached") else "submitted", None,
+                              f"member of {row['id']}")
         except sqlite3.IntegrityError:
             key = row.get("idempotency_key")
             existing = self.by_idempotency_key(key) if key else None
@@ -188,7 +214,7 @@ class Store:
         now = time.time()
         with self._write() as db:
             rows = list(db.query(
-                "SELECT id FROM jobs j WHERE status = 'queued' AND NOT EXISTS ("
+                "SELECT id FROM jobs j WHERE status = 'queued' AND kind IS NULL AND NOT EXISTS ("
                 " SELECT 1 FROM jobs r WHERE r.status = 'running' AND r.scene_hash = j.scene_hash"
                 " AND r.engine_version = j.engine_version) ORDER BY created_at, rowid LIMIT 1"))
             if not rows:
@@ -271,12 +297,21 @@ class Store:
                     self._log(db, job_id, "cancel-requested")
         return self.get(job_id)
 
-    def delete(self, job_id: str) -> Optional[dict]:
-        """Remove a finished job's record; returns the removed row, None if absent or not finished."""
+    def delete(self, job_id: str, members: Iterable[str] = ()) -> Optional[dict]:
+        """Remove a finished job's record (an ensemble's with its members, all finished); returns
+        the removed row, None if absent or not finished."""
+        members = list(members)
         with self._write() as db:
             row = self._one("SELECT * FROM jobs WHERE id = ?", [job_id])
-            if row is None or row["status"] not in TERMINAL:
+            if row is None or (row["kind"] is None and row["status"] not in TERMINAL):
                 return None
+            for m in members:
+                r = self._one("SELECT status FROM jobs WHERE id = ? AND parent = ?", [m, job_id])
+                if r is not None and r["status"] not in TERMINAL:
+                    return None
+            for m in members:
+                db.execute("DELETE FROM jobs WHERE id = ? AND parent = ?", [m, job_id])
+                self._log(db, m, "deleted", None, f"member of {job_id}")
             db.execute("DELETE FROM jobs WHERE id = ?", [job_id])
             self._log(db, job_id, "deleted")
         return self._decode(row)

@@ -14,7 +14,7 @@ def main() -> int:
 
     # 10 us of contact is enough to call every kernel (steps, contact, ledger, damage, snapshot)
     scene = preset("tiny", nose="conical", impact_velocity=150.0,
-                   numerics={"end_time": 10e-6, "snapshots": 1, "history_points": 10})
+                   numerics={"max_time": 10e-6, "snapshots": 1, "history_points": 10})
     result = simulate(scene)
     print(json.dumps({"warm_s": round(time.perf_counter() - t0, 2), "n_steps": result.n_steps}))
     return 0

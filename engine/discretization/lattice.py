@@ -86,10 +86,21 @@ class Bonds:
     color_start: np.ndarray  # (3,) pointers into the block list: colour 0 blocks, colour 1 blocks
 
 
-def make_offsets(dx: float, m: float, volume_correction: bool) -> Offsets:
-    r = int(math.ceil(m))
+def family_reach(m: float, family: str) -> float:
+    """Farthest partner of the family in lattice spacings: m (centre) or m + 1/2 (overlap)."""
+    return m + 0.5 if family == "overlap" else m
+
+
+def make_offsets(dx: float, m: float, volume_correction: bool, family: str = "centre") -> Offsets:
+    """Lattice offsets of the family: |xi| <= delta (centre), or every node whose cell of side dx
+    overlaps the horizon sphere, |xi| < delta + dx/2 (overlap)."""
+    reach = family_reach(m, family)
+    r = int(math.ceil(reach))
+    # centre: the old closed bound (with a tolerance for m given as a rounded ratio); overlap: an
+    # open bound, a node at exactly delta + dx/2 has no volume inside the horizon
+    bound = m * m + 1e-9 if family == "centre" else reach * reach - 1e-9
     ijk = np.array([(a, b, c) for c in range(-r, r + 1) for b in range(-r, r + 1) for a in range(-r, r + 1)
-                    if 0 < a * a + b * b + c * c <= m * m + 1e-9], dtype=np.int64)
+                    if 0 < a * a + b * b + c * c <= bound], dtype=np.int64)
     xi = np.ascontiguousarray(ijk.T.astype(np.float64) * dx)
     length = np.sqrt((xi**2).sum(axis=0))
     delta = m * dx
@@ -143,19 +154,19 @@ def _dense(material_xy: np.ndarray, free_xy: np.ndarray, lo_x: int, lo_y: int, n
                   ghost_flip=ghost_flip)
 
 
-def plate_points(span_shape: str, span: float, thickness: float, dx: float, delta: float,
+def plate_points(span_shape: str, span: float, thickness: float, dx: float, reach: float,
                  quarter: bool) -> Points:
     """The sheet z in [0, thickness] at cell centres (i + 1/2) dx; the free span is centred on the
-    axis and a ring of width delta outside it is clamped."""
+    axis and a ring outside it, as wide as the farthest partner of a family (reach, m), is clamped."""
     half = 0.5 * span
-    n_half = int(math.ceil((half + delta) / dx))
+    n_half = int(math.ceil((half + reach) / dx))
     nz = max(1, round(thickness / dx))
     lo = 0 if quarter else -n_half
     c = (np.arange(lo, n_half) + 0.5) * dx
     X, Y = np.meshgrid(c, c, indexing="ij")
     rho = np.sqrt(X**2 + Y**2) if span_shape == "disc" else np.maximum(np.abs(X), np.abs(Y))
-    material, free = rho <= half + delta + 1e-12, rho <= half + 1e-12
-    return _dense(material, free, lo, lo, nz, dx, int(math.ceil(delta / dx)), quarter)
+    material, free = rho <= half + reach + 1e-12, rho <= half + 1e-12
+    return _dense(material, free, lo, lo, nz, dx, int(math.ceil(reach / dx - 1e-9)), quarter)
 
 
 def block_points(nx: int, ny: int, nz: int, dx: float, halo: int = 4) -> Points:

@@ -34,14 +34,18 @@ def brittle_critical_stretch(m: Material, delta: float) -> float:
     return math.sqrt(5.0 * g0 / (9.0 * bulk_modulus(m) * delta))
 
 
-def ductile_fracture_energy(m: Material, delta: float) -> float:
-    # G = (18 K delta / 5) s_y (s_u - s_y/2): work to break all bonds across a unit area (DESIGN.md §2)
-    return 18.0 * bulk_modulus(m) * delta / 5.0 * m.yield_stretch * (m.ultimate_stretch - 0.5 * m.yield_stretch)
+def ductile_fracture_energy(m: Material, delta: float, ultimate_stretch: float) -> float:
+    """Work to break every elastic-perfectly-plastic bond across a unit area, J/m^2."""
+    # G = (18 K delta / 5) s_y (s_u - s_y/2): the PMB energy integral of Silling & Askari 2005 with
+    # the bond work c s_y (s_u - s_y/2) |xi| of a bond held at c s_y from s_y to s_u
+    return 18.0 * bulk_modulus(m) * delta / 5.0 * m.yield_stretch * (ultimate_stretch - 0.5 * m.yield_stretch)
 
 
-def bond_constants(m: Material, delta: float) -> BondConstants:
+def bond_constants(m: Material, delta: float, ultimate_stretch: float | None = None) -> BondConstants:
+    """Constants at horizon delta; ultimate_stretch (ductile) defaults to the material's."""
     c = micromodulus(m, delta)
     if m.bond_law == "brittle":
         s0 = brittle_critical_stretch(m, delta)
         return BondConstants(BRITTLE, c, s0, s0, bulk_modulus(m))
-    return BondConstants(DUCTILE, c, m.yield_stretch, m.ultimate_stretch, bulk_modulus(m))
+    s_u = m.ultimate_stretch if ultimate_stretch is None else ultimate_stretch
+    return BondConstants(DUCTILE, c, m.yield_stretch, s_u, bulk_modulus(m))

@@ -7,8 +7,7 @@ State layout (n dense lattice nodes; slots = stencil bonds, see lattice.Bonds):
   w, sp   : (slots,) bond weight (0 = no bond or broken) and plastic stretch, each stored in T or
             narrower (precision "mixed": float32 weights under float64 arithmetic)
   e_plastic, e_broken : (rows,) float64 energy dissipated in plastic flow / lost with broken bonds, J
-  proj    : (4,) projectile tip height z m, axial velocity m/s, accumulated axial contact impulse
-            on the projectile N s, contact dissipation J
+  proj    : (PROJ_SIZE,) projectile state, indexed by the P_* constants below
 Each pair is stored once (half stencil). Energies are per model (a quarter model books a
 quarter of the plate).
 """
@@ -23,6 +22,21 @@ from numba.extending import overload
 from ..discretization.lattice import GHOST, RUN_DEAD, RUN_YIELDED
 from ..physics.bond_law import ductile
 from ..physics.nose import nearest_surface
+
+# Projectile state (one float64 array the kernels update in place):
+P_Z = 0          # tip height, m (back face of the sheet at 0)
+P_VZ = 1         # axial velocity, m/s (the flight direction is -z: negative while it flies in)
+P_IMPULSE = 2    # accumulated axial contact impulse on the projectile (model share), N s
+P_LOSS = 3       # contact dissipation (model share), J
+P_T_FIRST = 4    # time of the first step with an axial contact impulse, s (-1: none yet)
+P_T_LAST = 5     # time of the last such step, s (-1: none yet)
+P_AXIS_X = 6     # impact point: axis offset from the plate centre, m
+P_AXIS_Y = 7
+P_TIME = 8       # simulated time, s
+PROJ_SIZE = 9
+# an axial impulse below this fraction of (model mass x 1 m/s) in one step is rounding (a point
+# relocated onto the side of the shank moves radially only), not contact
+CONTACT_IMPULSE_EPS = 1e-12
 
 _OPTS = dict(cache=True, error_model="numpy")
 # Reassociation lets LLVM vectorise the energy sums of the stencil loop; results stay
@@ -364,10 +378,13 @@ def contact(x, u, uc, v, a_cand, candidates, mass_point, proj, model_mass, nose,
     D = sum_i J_i . (V_bar e_z - v_i^n - J_i/(2m)): ~0 for a point riding on the nose, 1/2 m V^2
     for a point at rest picked up in one step (a plastic collision). A plain kinetic-energy
     difference of the moved points instead books the bond work as a loss. a_cand: (3, candidates)
-    the candidates' accelerations a^n (a itself is zeroed by then). Returns the number of points
-    moved.
+    the candidates' accelerations a^n (a itself is zeroed by then). Positions relative to the
+    axis (proj[P_AXIS_X], proj[P_AXIS_Y]). A step with an axial impulse above CONTACT_IMPULSE_EPS
+    sets the first and last contact times. Returns the number of points moved.
     """
-    zt = proj[0]
+    zt = proj[P_Z]
+    ax = proj[P_AXIS_X]
+    ay = proj[P_AXIS_Y]
     p = 0.0
     n_in = 0
     r2max = radius * radius
@@ -377,8 +394,8 @@ def contact(x, u, uc, v, a_cand, candidates, mass_point, proj, model_mass, nose,
         h = yz - zt
         if h <= 0.0:
             continue
-        yx = x[0, i] + u[0, i]
-        yy = x[1, i] + u[1, i]
+        yx = x[0, i] + u[0, i] - ax
+        yy = x[1, i] + u[1, i] - ay
         if yx * yx + yy * yy >= r2max:
             continue
         inside, xs, ys, hs = nearest_surface(nose, radius, tan_half, edge, yx, yy, h)
@@ -393,18 +410,22 @@ def contact(x, u, uc, v, a_cand, candidates, mass_point, proj, model_mass, nose,
         c_impulse[2, n_in] = mass_point * dv2
         n_in += 1
         p += mass_point * dv2
-        u[0, i] = xs - x[0, i]
-        u[1, i] = ys - x[1, i]
+        u[0, i] = xs + ax - x[0, i]
+        u[1, i] = ys + ay - x[1, i]
         u[2, i] = zt + hs - x[2, i]
         for k in range(3):
             uc[k, i] = u[k, i]
         v[0, i] += dv0
         v[1, i] += dv1
         v[2, i] += dv2
-    vp = proj[1]
+    if abs(p) > CONTACT_IMPULSE_EPS * model_mass:
+        if proj[P_T_FIRST] < 0.0:
+            proj[P_T_FIRST] = proj[P_TIME]
+        proj[P_T_LAST] = proj[P_TIME]
+    vp = proj[P_VZ]
     vp_new = vp - p / model_mass
-    proj[1] = vp_new
-    proj[2] -= p
+    proj[P_VZ] = vp_new
+    proj[P_IMPULSE] -= p
     d = p * 0.5 * (vp + vp_new)  # sum J_z V_bar
     for m in range(n_in):
         c = c_index[m]
@@ -414,7 +435,7 @@ def contact(x, u, uc, v, a_cand, candidates, mass_point, proj, model_mass, nose,
             # v^n = v_half - dt/2 a^n, with v_half the drift velocity before the impulse
             vn = v[k, i] - jk / mass_point - 0.5 * dt * a_cand[k, c]
             d -= jk * (vn + 0.5 * jk / mass_point)
-    proj[3] += d
+    proj[P_LOSS] += d
     return n_in
 
 
@@ -434,7 +455,8 @@ def run_steps(n_steps, dt, x, u, uc, v, a, movable, candidates, ghost_dst, ghost
             for k in range(3):
                 a_cand[k, c] = a[k, candidates[c]]
         kick_drift(movable, u, uc, v, a, dt, 0.5 if step == 0 else 1.0)
-        proj[0] += dt * proj[1]
+        proj[P_Z] += dt * proj[P_VZ]
+        proj[P_TIME] += dt
         n_in = contact(x, u, uc, v, a_cand, candidates, mass_point, proj, model_mass,
                        nose, radius, tan_half, edge, dt, c_index, c_impulse)
         fill_ghosts(uc, ghost_dst, ghost_src, ghost_flip)

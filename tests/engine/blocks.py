@@ -48,7 +48,8 @@ class Block:
     def step(self, n: int, s_y: float = NEVER_YIELDS, s_break: float = 2.0) -> None:
         """n free velocity-Verlet steps (no projectile), elastic bonds unless s_y/s_break are given."""
         p = self.points
-        proj = np.array([1e3, 0.0, 0.0, 0.0])  # a projectile far above: no contact
+        proj = np.zeros(K.PROJ_SIZE)
+        proj[K.P_Z] = 1e3  # a projectile far above: no contact
         rows = len(self.bonds.row_node)
         n_pts = len(p.kind)
         K.run_steps(n, self.dt, p.x, self.u, self.u, self.v, self.a, p.movable, np.zeros(0, np.int64),
@@ -61,9 +62,9 @@ class Block:
 
 
 def make_block(nx: int, ny: int, nz: int, dx: float = 1e-3, m: float = 3.015,
-               surface_correction: bool = True, volume_correction: bool = True) -> Block:
-    pts = block_points(nx, ny, nz, dx)
-    offs = make_offsets(dx, m, volume_correction)
+               surface_correction: bool = True, volume_correction: bool = True, family: str = "centre") -> Block:
+    pts = block_points(nx, ny, nz, dx, halo=int(m + 1.5))
+    offs = make_offsets(dx, m, volume_correction, family)
     bonds = build_bonds(pts, offs, micromodulus(STEEL, m * dx), STEEL.youngs_modulus, surface_correction)
     n = len(pts.kind)
     dt = 0.8 * stable_dt(pts, bonds, STEEL.density)

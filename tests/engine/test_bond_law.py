@@ -77,5 +77,21 @@ def test_constants_closed_forms():
     s0 = brittle_critical_stretch(m, delta)
     # inverse of s0: G0 = 9 K delta s0^2 / 5 must give back K_Ic^2/E
     assert 9 * K * delta * s0**2 / 5 == pytest.approx(m.fracture_toughness**2 / m.youngs_modulus, rel=1e-12)
-    # G of an elastic-perfectly-plastic bond grows with delta at fixed s_y, s_u (DESIGN.md §2)
-    assert ductile_fracture_energy(m, 2 * delta) == pytest.approx(2 * ductile_fracture_energy(m, delta))
+    # G of an elastic-perfectly-plastic bond grows with delta at fixed s_y, s_u
+    assert ductile_fracture_energy(m, 2 * delta, m.ultimate_stretch) == pytest.approx(
+        2 * ductile_fracture_energy(m, delta, m.ultimate_stretch))
+
+
+@pytest.mark.parametrize("delta", [0.5e-3, 0.75375e-3, 1.5e-3])
+def test_ultimate_stretch_horizon_holds_the_fracture_energy(delta):
+    from engine.presets import preset
+
+    ref = 0.75375e-3
+    scene = preset("standard", material={"ultimate_stretch_horizon": ref}, numerics={"horizon": delta})
+    m = scene.material
+    # the scaled s_u gives the fracture energy of the given s_u at the reference horizon
+    assert ductile_fracture_energy(m, delta, scene.ultimate_stretch) == pytest.approx(
+        ductile_fracture_energy(m, ref, m.ultimate_stretch), rel=1e-12)
+    assert (scene.ultimate_stretch > m.ultimate_stretch) == (delta < ref)
+    unscaled = preset("standard", numerics={"horizon": delta}, material={"ultimate_stretch_horizon": None})
+    assert unscaled.ultimate_stretch == m.ultimate_stretch

@@ -1,4 +1,4 @@
-"""The CLI contract of DESIGN.md §3: JSON keys, exit code 2 with one line for bad arguments."""
+"""The CLI contract (docs/results.md): JSON keys, exit code 2 with one line for bad arguments."""
 import json
 import subprocess
 import sys
@@ -9,7 +9,12 @@ from engine.scene import Scene
 
 CONTRACT_KEYS = {"nose", "impact_velocity", "residual_velocity", "perforated", "outcome", "n_points", "n_bonds",
                  "n_steps", "dt", "simulated_time", "wall_time_s", "bond_updates_per_s", "energy_balance_error",
-                 "max_damage", "preset", "dx", "engine_version", "scene_hash"}
+                 "max_damage", "preset", "dx", "engine_version", "scene_hash",
+                 # the trust issue's keys
+                 "decided", "velocity_drop", "residual_velocity_uncertainty", "uncertainty_method",
+                 "energy_balance_error_max", "first_contact_time", "last_contact_time",
+                 # this project's additions
+                 "decided_time", "discretisation", "warnings"}
 
 
 def run(*args):

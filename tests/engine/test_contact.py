@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from engine.physics.nose import BLUNT, CONICAL, HEMISPHERICAL, nearest_surface
+from engine.solver import kernels as K
 from engine.solver.kernels import contact
 
 R = 0.0065
@@ -69,22 +70,65 @@ def test_points_outside_are_untouched():
     assert not nearest_surface(CONICAL, R, TAN45, 0.0, 0.5 * R, 0.0, 0.4 * R)[0]  # outside the cone
 
 
+def projectile(vz: float, axis=(0.0, 0.0)) -> np.ndarray:
+    proj = np.zeros(K.PROJ_SIZE)
+    proj[K.P_VZ] = vz
+    proj[K.P_T_FIRST] = proj[K.P_T_LAST] = -1.0
+    proj[K.P_AXIS_X], proj[K.P_AXIS_Y] = axis
+    proj[K.P_TIME] = 5e-6
+    return proj
+
+
+def random_points(n: int, seed: int = 3):
+    rng = np.random.default_rng(seed)
+    x = np.array([rng.uniform(-R, R, n), rng.uniform(-R, R, n), rng.uniform(-0.002, 0.004, n)])
+    return x, rng.normal(scale=5.0, size=(3, n)), rng.normal(scale=1e6, size=(3, n))
+
+
 @pytest.mark.parametrize("nose", [HEMISPHERICAL, CONICAL, BLUNT])
 def test_contact_momentum_lost_by_projectile_is_gained_by_plate(nose):
-    rng = np.random.default_rng(3)
     n, dt, m_pt, M = 200, 1e-8, 1e-7, 0.03
-    x = np.array([rng.uniform(-R, R, n), rng.uniform(-R, R, n), rng.uniform(-0.002, 0.004, n)])
+    x, v, a = random_points(n)
     u = np.zeros((3, n))
-    v = rng.normal(scale=5.0, size=(3, n))
-    a = rng.normal(scale=1e6, size=(3, n))
-    proj = np.array([0.0, -150.0, 0.0, 0.0])
+    proj = projectile(-150.0)
     p_plate0 = m_pt * v.sum(axis=1)
-    p_proj0 = M * proj[1]
+    p_proj0 = M * proj[K.P_VZ]
     n_in = contact(x, u, u, v, a, np.arange(n, dtype=np.int64), m_pt, proj, M, nose, R, TAN45, 0.0, dt,
                    np.zeros(n, np.int64), np.zeros((3, n)))
     assert n_in > 10
     gain = m_pt * v.sum(axis=1)[2] - p_plate0[2]
-    loss = p_proj0 - M * proj[1]
+    loss = p_proj0 - M * proj[K.P_VZ]
     assert gain != 0.0
     assert gain == pytest.approx(loss, rel=1e-12)  # axial momentum exchange is exact
-    assert proj[2] == pytest.approx(M * proj[1] - p_proj0, rel=1e-12)  # impulse on the projectile
+    assert proj[K.P_IMPULSE] == pytest.approx(M * proj[K.P_VZ] - p_proj0, rel=1e-12)  # impulse on the projectile
+    # the step's time is booked as the first and the last contact
+    assert proj[K.P_T_FIRST] == proj[K.P_T_LAST] == 5e-6
+
+
+@pytest.mark.parametrize("nose", [HEMISPHERICAL, CONICAL, BLUNT])
+def test_contact_of_an_offset_axis_is_the_centred_contact_translated(nose):
+    n, dt, m_pt, M = 200, 1e-8, 1e-7, 0.03
+    x, v, a = random_points(n, seed=5)
+    shift = np.array([[1.7e-4], [-0.9e-4], [0.0]])
+    runs = []
+    for xs, axis in ((x, (0.0, 0.0)), (x + shift, (shift[0, 0], shift[1, 0]))):
+        u, vv, proj = np.zeros((3, n)), v.copy(), projectile(-150.0, axis)
+        n_in = contact(xs, u, u, vv, a, np.arange(n, dtype=np.int64), m_pt, proj, M, nose, R, TAN45, 0.0, dt,
+                       np.zeros(n, np.int64), np.zeros((3, n)))
+        runs.append((n_in, u, vv, proj))
+    (n0, u0, v0, p0), (n1, u1, v1, p1) = runs
+    assert n0 == n1 > 10
+    # same points moved by the same amount (to rounding of the shifted coordinates, ~1e-19 m)
+    np.testing.assert_allclose(u1, u0, atol=1e-15)
+    np.testing.assert_allclose(v1, v0, atol=1e-15 / dt)
+    assert p1[K.P_VZ] == pytest.approx(p0[K.P_VZ], rel=1e-12)
+
+
+def test_a_step_without_contact_books_no_contact_time():
+    n = 50
+    x, v, a = random_points(n)
+    x[2] = -0.01  # every point below the tip: nothing inside the projectile
+    proj = projectile(-150.0)
+    assert contact(x, np.zeros((3, n)), np.zeros((3, n)), v, a, np.arange(n, dtype=np.int64), 1e-7, proj, 0.03,
+                   HEMISPHERICAL, R, TAN45, 0.0, 1e-8, np.zeros(n, np.int64), np.zeros((3, n))) == 0
+    assert proj[K.P_T_FIRST] == proj[K.P_T_LAST] == -1.0 and proj[K.P_VZ] == -150.0

@@ -62,3 +62,16 @@ def test_surface_correction_restores_in_plane_stiffness_of_a_face(block):
             assert e == pytest.approx(E, rel=0.03)  # measured 0.98 and 1.01
         else:
             assert e < 0.8 * E  # a face point misses ~30 % of its family (measured 0.71)
+
+
+@pytest.mark.parametrize("family,bound", [("overlap", 0.02), ("centre", 0.08)])
+def test_neighbour_family_sets_the_interior_anisotropy(family, bound):
+    b = make_block(16, 16, 16, family=family)
+    g = lattice_index(b)
+    core = (b.points.kind == 0) & np.all((g >= 5) & (g <= 10), axis=0)
+    e = [effective_E(b, strain_along(n))[core].mean() / E for n in ([1, 0, 0], [1, 1, 0], [1, 1, 1])]
+    # an isotropic continuum gives the same E in every direction; the overlap family (partners out to
+    # delta + dx/2) measured 1.003 / 0.992 / 0.988, the centre family 1.000 / 1.052 / 1.070
+    assert max(abs(x - 1.0) for x in e) < bound
+    if family == "centre":
+        assert e[2] > e[1] > 1.04  # the centre family's cubic anisotropy, stiffest along the diagonal

@@ -23,7 +23,10 @@ from service.config import Settings
 ROOT = Path(__file__).resolve().parents[2]
 SUMMARY_KEYS = {"nose", "impact_velocity", "residual_velocity", "perforated", "outcome", "n_points", "n_bonds",
                 "n_steps", "dt", "simulated_time", "wall_time_s", "bond_updates_per_s", "energy_balance_error",
-                "max_damage", "preset", "dx", "engine_version", "scene_hash"}
+                "max_damage", "preset", "dx", "engine_version", "scene_hash",
+                "decided", "velocity_drop", "residual_velocity_uncertainty", "uncertainty_method",
+                "energy_balance_error_max", "first_contact_time", "last_contact_time",
+                "decided_time", "discretisation", "warnings"}
 STARTUP_S = 300.0  # a cold Numba cache compiles for ~10-30 s; a busy CI box can take longer
 JOB_S = 180.0      # upper bound on one tiny job, including a possible first compile
 

@@ -49,7 +49,8 @@ def test_job_succeeds_with_the_contract_keys(done):
 def test_residual_velocity_json_and_text(api, done):
     jid, rv = done["id"], done["result"]["residual_velocity"]
     body = api.get(f"/jobs/{jid}/residual-velocity").json()
-    assert body == {"residual_velocity": rv, "unit": "m/s", "perforated": True}
+    assert body == {"residual_velocity": rv, "unit": "m/s", "perforated": True, "outcome": "perforated",
+                    "decided": True, "uncertainty": done["result"]["residual_velocity_uncertainty"]}
     t = api.get(f"/jobs/{jid}/residual-velocity", headers={"Accept": "text/plain"})
     assert t.headers["content-type"].startswith("text/plain")
     assert t.text.endswith("\n") and float(t.text) == rv
@@ -208,3 +209,50 @@ def test_a_corrupt_result_file_is_a_500_problem_without_traceback(api):
     p = assert_problem(api.get(f"/jobs/{job['id']}/velocity"), 500)
     assert p["type"].endswith("internal-error")
     assert api.get("/health").status_code == 200
+
+
+def test_an_undecided_job_says_so_in_json_and_text(api):
+    job = wait_status(api, submit(api, tiny("hemispherical", 151.0, numerics={"max_time": 20e-6}))["id"],
+                      ("succeeded", "failed"))
+    assert job["status"] == "succeeded", job["error"]
+    r = job["result"]
+    assert r["outcome"] == "undecided" and r["decided"] is False and r["residual_velocity_uncertainty"] is None
+    assert any("undecided" in w for w in r["warnings"])
+    body = api.get(f"/jobs/{job['id']}/residual-velocity").json()
+    assert body["decided"] is False and body["outcome"] == "undecided"
+    text = api.get(f"/jobs/{job['id']}/residual-velocity", headers={"Accept": "text/plain"}).text
+    assert text.endswith(" undecided\n") and float(text.split()[0]) == r["residual_velocity"]
+
+
+def test_an_ensemble_runs_its_members_as_jobs_and_reports_them_as_one(api):
+    job = submit(api, tiny("hemispherical", 152.0, ensemble=2))
+    assert job["status"] == "queued" and len(job["ensemble_members"]) == 2 and job["result"] is None
+    members = [m["id"] for m in job["ensemble_members"]]
+    assert job["links"]["members"] == [f"/jobs/{m}" for m in members]
+    # members are jobs of their own, with their own impact point; the list shows the ensemble once
+    listed = [j["id"] for j in api.get("/jobs?limit=500").json()["jobs"]]
+    assert job["id"] in listed and not set(members) & set(listed)
+    done = wait_status(api, job["id"], ("succeeded", "failed"))
+    assert done["status"] == "succeeded", done["error"]
+    r = done["result"]
+    assert set(r) == SUMMARY_KEYS | {"ensemble"}
+    e = r["ensemble"]
+    singles = [api.get(f"/jobs/{m}").json() for m in members]
+    v = [s["result"]["residual_velocity"] for s in singles]
+    assert e["members"] == 2 and e["residual_velocity"] == v and r["residual_velocity"] == pytest.approx(sum(v) / 2)
+    assert [s["scene"]["projectile"]["axis_x"] for s in singles] == [o[0] for o in e["offsets"]]
+    assert all(s["scene"]["numerics"]["symmetry"] == "auto" and s["result"]["discretisation"]["symmetry"] == "full"
+               for s in singles)
+    assert r["residual_velocity_uncertainty"] == pytest.approx(e["std"])  # tiny is not calibrated
+    assert api.get(f"/jobs/{done['id']}/residual-velocity").json()["residual_velocity"] == r["residual_velocity"]
+    assert assert_problem(api.get(f"/jobs/{done['id']}/velocity"), 409)["type"].endswith("ensemble-has-no-fields")
+    # the same ensemble again is served from its members' results at once
+    again = submit(api, tiny("hemispherical", 152.0, ensemble=2))
+    assert again["status"] == "succeeded" and again["result"]["residual_velocity"] == r["residual_velocity"]
+    assert api.delete(f"/jobs/{done['id']}").status_code == 204
+    assert all(api.get(f"/jobs/{m}").status_code == 404 for m in members)
+
+
+def test_an_ensemble_of_one_member_is_refused(api):
+    p = assert_problem(api.post("/jobs", json=tiny("hemispherical", 150.0, ensemble=1)), 422)
+    assert any(e["field"] == "ensemble" for e in p["errors"])

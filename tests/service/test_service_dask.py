@@ -14,11 +14,11 @@ distributed = pytest.importorskip("distributed")
 
 
 def queue(store: Store, body: dict) -> str:
-    scene = build_scene(body)
+    scene, _ = build_scene(body)
     jid = new_job_id()
     store.insert({"id": jid, "status": "queued", "scene": scene.model_dump(mode="json"),
                   "scene_hash": scene.scene_hash(), "engine_version": __version__, "preset": scene.preset,
-                  "end_time": scene.numerics.end_time})
+                  "end_time": scene.cap_time})
     return jid
 
 

@@ -1,0 +1,66 @@
+"""The uncertainty of a residual velocity: how far the discretisation that ran may be from the
+converged answer of the same model, from calibrations measured by `pdimpact bench --accuracy`
+(docs/accuracy.md).
+
+A calibration belongs to a discretisation (layers through the 1 mm sheet, horizon in lattice
+spacings, neighbour family, precision), not to a preset name: a preset with another nose or
+speed keeps its calibration; a scene with another dx or horizon has none unless the table lists it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Discretisation error of the velocity drop, measured on the paper's six cases (three noses at
+    100 and 180 m/s) against the m-converged reference at the same horizon."""
+    u_abs: float      # m/s, floor of the standard uncertainty
+    u_rel: float      # of the velocity drop, -
+    source: str       # what it was measured against
+
+    def of(self, drop: float) -> float:
+        return max(self.u_abs, self.u_rel * abs(drop))
+
+
+# key: (layers, horizon_factor rounded to 0.01, family, precision)
+CALIBRATIONS: dict = {}
+
+
+def _key(scene) -> tuple:
+    n = scene.numerics
+    return (scene.layers, round(scene.horizon_factor_used, 2), n.family, n.precision)
+
+
+def _paper_setup(scene) -> bool:
+    """The plate, material and projectile of the calibration runs (any nose and speed)."""
+    from .scene import Material, Plate, Projectile
+
+    p, base = scene.projectile, Projectile()
+    return (scene.plate == Plate() and scene.material == Material()
+            and (p.mass, p.diameter, p.edge_radius) == (base.mass, base.diameter, base.edge_radius)
+            and (p.nose != "conical" or p.cone_angle_deg == base.cone_angle_deg))
+
+
+def calibration(scene) -> Optional[Calibration]:
+    return CALIBRATIONS.get(_key(scene))
+
+
+def undecided_method(what: str = "run") -> str:
+    return f"none: undecided {what} (the residual velocity is the speed at the cap, an upper bound)"
+
+
+def uncertainty(result) -> tuple[Optional[float], str]:
+    """(one standard uncertainty of the residual velocity in m/s or None, how it was obtained)."""
+    if not result.decided:
+        return None, undecided_method()
+    if not result.perforated:
+        return 0.0, "none needed: not perforated, the residual velocity is 0 by definition"
+    cal = calibration(result.scene)
+    if cal is None:
+        return None, ("none: this discretisation is not calibrated (docs/accuracy.md lists those that are); "
+                      "run an ensemble or compare with the fine preset")
+    u = cal.of(result.velocity_drop)
+    where = "" if _paper_setup(result.scene) else "; scene differs from the calibration runs: extrapolated"
+    return u, f"calibrated: {cal.source}{where}"

@@ -1,0 +1,148 @@
+"""Accuracy studies: the velocity drop over discretisation ladders, stored run by run.
+
+Every run is one JSON line in a store (docs/accuracy/runs.jsonl), keyed by the scene hash, so a
+study that is stopped goes on where it was and the report (pdimpact.accuracy_report) is rebuilt
+from what is stored. A stored run is reused only for the same scene hash and engine version.
+"""
+from __future__ import annotations
+
+import json
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from engine import __version__
+
+STORE = Path("docs/accuracy/runs.jsonl")
+DELTA_REF = 3.015 * 0.25e-3  # m: the standard preset's horizon, the model the ladders hold fixed
+PAPER_CASES = tuple((nose, v) for v in (100.0, 180.0) for nose in ("hemispherical", "conical", "blunt"))
+
+
+@dataclass(frozen=True)
+class Run:
+    """One study point: a label (the ladder it belongs to) and scene overrides on a preset, or on
+    the scene defaults (preset None: ladders, which must not move when a preset changes)."""
+    study: str
+    nose: str
+    velocity: float
+    numerics: dict = field(default_factory=dict)
+    material: dict = field(default_factory=dict)
+    projectile: dict = field(default_factory=dict)
+    preset: str | None = None
+
+    def scene(self):
+        from engine import preset
+        from engine.scene import Scene, with_overrides
+
+        proj = {**self.projectile, "nose": self.nose, "impact_velocity": self.velocity}
+        over = {k: dict(v) for k, v in (("numerics", self.numerics), ("material", self.material)) if v}
+        if self.preset is None:
+            return with_overrides(Scene(), {**over, "projectile": proj})
+        return preset(self.preset, projectile=proj, **over)
+
+
+def _fixed_delta(layers: int, family: str = "centre", **numerics) -> dict:
+    return {"dx": 1e-3 / layers, "horizon": DELTA_REF, "family": family, **numerics}
+
+
+def _fixed_m(dx: float, family: str, fixed_g: bool) -> tuple[dict, dict]:
+    mat = {"ultimate_stretch_horizon": DELTA_REF} if fixed_g else {"ultimate_stretch_horizon": None}
+    return {"dx": dx, "horizon": None, "horizon_factor": 3.015, "family": family}, mat
+
+
+def m_ladder(cases=PAPER_CASES, layers=(4, 5, 6), families=("centre", "overlap")) -> list:
+    """Fixed horizon delta = DELTA_REF and s_u: dx = 1 mm / layers."""
+    return [Run("m-ladder", n, v, _fixed_delta(k, fam)) for n, v in cases for fam in families for k in layers]
+
+
+def dx_ladder(families=("centre", "overlap"), fixed_g=(False, True), cases=(("hemispherical", 100.0),)) -> list:
+    """Fixed m = 3.015 (the old accuracy ladder): delta shrinks with dx; with fixed_g the ultimate
+    stretch is scaled so that the fracture energy stays that of DELTA_REF (the delta-ladder at fixed G)."""
+    out = []
+    for n, v in cases:
+        for fam in families:
+            for g in fixed_g:
+                for dx in (1.0e-3, 0.5e-3, 1.0e-3 / 3, 0.25e-3, 0.2e-3):
+                    num, mat = _fixed_m(dx, fam, g)
+                    out.append(Run("delta-ladder, fixed G" if g else "dx-ladder, fixed m and s_u", n, v, num, mat))
+    return out
+
+
+def presets(names=("coarse", "standard", "fine"), cases=PAPER_CASES) -> list:
+    return [Run(f"preset {p}", n, v, preset=p) for p in names for n, v in cases]
+
+
+def precision(cases=PAPER_CASES, preset_name="standard") -> list:
+    return [Run("precision", n, v, {"precision": prec}, preset=preset_name)
+            for n, v in cases for prec in ("float64", "mixed")]
+
+
+def offsets(members: int, dx: float) -> list:
+    """Impact-point offsets (x, y) of ensemble members, m: an R2 low-discrepancy sequence over the
+    quarter cell [0, dx/2)^2 (the lattice is mirror-symmetric about column centres and the cell
+    edges, so that square holds every registration of the axis)."""
+    from engine.ensemble import member_offsets
+
+    return member_offsets(members, dx)
+
+
+# -- the store -------------------------------------------------------------------------------------
+def load(store: Path = STORE) -> dict:
+    """scene_hash -> record (the last one stored for it)."""
+    out = {}
+    if store.exists():
+        for line in store.read_text().splitlines():
+            if line.strip():
+                rec = json.loads(line)
+                out[rec["scene_hash"]] = rec
+    return out
+
+
+def record_of(run: Run, result) -> dict:
+    s = result.summary()
+    h = result.history
+    rec = {"study": run.study, "preset": run.preset, "nose": run.nose, "impact_velocity": run.velocity,
+           "overrides": {"numerics": run.numerics, "material": run.material, "projectile": run.projectile},
+           "date": time.strftime("%Y-%m-%d"), "machine": f"{platform.node()} {platform.machine()}"}
+    for k in ("scene_hash", "engine_version", "outcome", "decided", "residual_velocity", "velocity_drop",
+              "decided_time", "first_contact_time", "last_contact_time", "n_points", "n_bonds", "n_steps", "dt",
+              "simulated_time", "wall_time_s", "energy_balance_error", "energy_balance_error_max", "max_damage",
+              "discretisation"):
+        rec[k] = s[k]
+    rec["setup_time_s"] = result.setup_time_s
+    rec["energies_end"] = {k: float(h[k][-1]) for k in ("ke_projectile", "ke_plate", "elastic", "plastic",
+                                                         "broken", "contact_loss")}
+    return rec
+
+
+def run_all(runs: list, store: Path = STORE, log=sys.stderr) -> list:
+    """Run what the store lacks (same scene hash and engine version); returns the records of runs."""
+    from engine import simulate
+
+    store.parent.mkdir(parents=True, exist_ok=True)
+    have = load(store)
+    out = []
+    for k, run in enumerate(runs):
+        scene = run.scene()
+        h = scene.scene_hash()
+        rec = have.get(h)
+        if rec is None or rec["engine_version"] != __version__:
+            t0 = time.perf_counter()
+            try:
+                result = simulate(scene)
+            except Exception as e:  # a failed point is a finding: store it and go on
+                rec = {"study": run.study, "nose": run.nose, "impact_velocity": run.velocity, "scene_hash": h,
+                       "engine_version": __version__, "error": f"{type(e).__name__}: {e}",
+                       "overrides": {"numerics": run.numerics, "material": run.material}}
+            else:
+                rec = record_of(run, result)
+            with store.open("a") as f:
+                f.write(json.dumps(rec) + "\n")
+            have[h] = rec
+            log.write(f"[{k + 1}/{len(runs)}] {run.study}: {run.nose} {run.velocity:g} m/s {run.numerics} "
+                      f"-> {rec.get('velocity_drop', rec.get('error'))} ({time.perf_counter() - t0:.0f} s)\n")
+            log.flush()
+        out.append(rec)
+    return out

@@ -1,0 +1,67 @@
+"""Ensembles of impact-point offsets on a tiny plate: members, statistics, the folded uncertainty."""
+import math
+
+import numpy as np
+import pytest
+
+from engine import preset, simulate_ensemble
+from engine.ensemble import aggregate, member_offsets, member_scenes
+
+
+@pytest.fixture(scope="module")
+def four(tiny_hemi_150):
+    return simulate_ensemble(tiny_hemi_150.scene, 4)
+
+
+def test_offsets_cover_distinct_registrations_within_a_quarter_cell():
+    dx = 0.5e-3
+    offs = np.array(member_offsets(8, dx))
+    assert offs.shape == (8, 2)
+    assert np.all((offs >= 0) & (offs < dx / 2))
+    # distinct points, none at the lattice-symmetric centre
+    assert len({tuple(o) for o in offs.round(12)}) == 8 and np.all(np.hypot(*offs.T) > 0)
+
+
+def test_members_run_on_the_full_plate_with_their_own_impact_point(four, tiny_hemi_150):
+    summary, results = four
+    assert len(results) == 4
+    for r, (ox, oy) in zip(results, member_offsets(4, tiny_hemi_150.scene.effective_dx)):
+        assert r.symmetry == "full" and r.n_points == 4 * tiny_hemi_150.n_points
+        assert (r.scene.projectile.axis_x, r.scene.projectile.axis_y) == (ox, oy)
+        assert r.decided and r.outcome == "perforated"
+
+
+def test_ensemble_statistics_and_uncertainty(four):
+    summary, results = four
+    e = summary["ensemble"]
+    v = [r.residual_velocity for r in results]
+    assert e["members"] == 4 and e["residual_velocity"] == v
+    assert e["mean"] == pytest.approx(np.mean(v), rel=1e-14) == summary["residual_velocity"]
+    assert e["std"] == pytest.approx(np.std(v, ddof=1), rel=1e-12)
+    assert (e["min"], e["max"]) == (min(v), max(v))
+    assert summary["velocity_drop"] == pytest.approx(150.0 - e["mean"])
+    # the registration really moves the answer (the lattice symmetry is broken), by little
+    assert 0.0 < e["std"] < 0.05 * summary["velocity_drop"] + 0.5
+    # tiny's discretisation is not calibrated: the members' spread is the stated uncertainty
+    assert summary["residual_velocity_uncertainty"] == pytest.approx(e["std"])
+    assert "ensemble of 4" in summary["uncertainty_method"]
+    assert summary["decided"] and summary["outcome"] == "perforated"
+
+
+def test_a_calibrated_discretisation_folds_the_spread_of_the_mean(monkeypatch, four):
+    from engine import uncertainty as U
+
+    summary, results = four
+    scene = results[0].scene.model_copy(update={"projectile": results[0].scene.projectile.model_copy(
+        update={"axis_x": 0.0, "axis_y": 0.0})})
+    monkeypatch.setitem(U.CALIBRATIONS, U._key(scene), U.Calibration(0.3, 0.0, "test"))
+    s = aggregate(scene, [r.summary() for r in results])
+    e = s["ensemble"]
+    assert s["residual_velocity_uncertainty"] == pytest.approx(math.sqrt(0.3**2 + e["std"] ** 2 / 4))
+
+
+def test_ensemble_size_is_bounded():
+    scene = preset("tiny")
+    for n in (1, 65):
+        with pytest.raises(ValueError, match="ensemble"):
+            member_scenes(scene, n)
