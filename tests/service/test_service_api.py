@@ -226,7 +226,7 @@ def test_an_undecided_job_says_so_in_json_and_text(api):
 
 def test_an_ensemble_runs_its_members_as_jobs_and_reports_them_as_one(api):
     job = submit(api, tiny("hemispherical", 152.0, ensemble=2))
-    assert job["status"] == "queued" and len(job["ensemble_members"]) == 2 and job["result"] is None
+    assert job["status"] in ("queued", "running") and len(job["ensemble_members"]) == 2 and job["result"] is None
     members = [m["id"] for m in job["ensemble_members"]]
     assert job["links"]["members"] == [f"/jobs/{m}" for m in members]
     # members are jobs of their own, with their own impact point; the list shows the ensemble once

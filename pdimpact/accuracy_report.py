@@ -1,0 +1,347 @@
+"""docs/accuracy.md, its figures and engine/calibration.json, from the stored study runs.
+
+Every figure here is read from docs/accuracy/runs.jsonl (pdimpact.accuracy): nothing is typed in.
+Errors are stated against the velocity drop v0 - v_r, the quantity a lab compares.
+"""
+from __future__ import annotations
+
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+
+from .accuracy import DELTA_REF, PAPER_CASES, STORE, load
+
+CASE_LABEL = {"hemispherical": "hemi", "conical": "cone", "blunt": "blunt"}
+
+
+def _case(r) -> tuple:
+    return (r["nose"], float(r["impact_velocity"]))
+
+
+def _disc(r) -> tuple:
+    """(layers, horizon mm, m, family, precision, G-fixed?) of a record."""
+    d = r["discretisation"]
+    fixed_g = (r.get("overrides", {}).get("material") or {}).get("ultimate_stretch_horizon") is not None
+    return (d["layers"], round(d["horizon"] * 1e3, 5), round(d["horizon_factor"], 2), d["family"], d["precision"],
+            fixed_g and abs(d["horizon"] - DELTA_REF) > 1e-9)
+
+
+def _disc_label(k: tuple) -> str:
+    layers, h, m, fam, prec, g = k
+    return (f"{layers} layers (dx {1.0 / layers:.3f} mm), delta {h:.3f} mm (m {m:.2f}), {fam}"
+            + ("" if prec == "mixed" else f", {prec}") + (", G fixed" if g else ""))
+
+
+def _ok(r) -> bool:
+    return "error" not in r and r.get("decided")
+
+
+def centred(records) -> list:
+    return [r for r in records if _ok(r) and not (r.get("overrides", {}).get("projectile") or {}).get("axis_x")]
+
+
+def reference(records) -> dict:
+    """case -> the finest centre-family run at DELTA_REF on the m-ladder (the m-converged reference)."""
+    out = {}
+    for r in centred(records):
+        d = r["discretisation"]
+        if r["study"] == "m-ladder" and abs(d["horizon"] - DELTA_REF) < 1e-9 and d["family"] == "centre" \
+                and d["precision"] == "mixed":
+            c = _case(r)
+            if c not in out or d["layers"] > out[c]["discretisation"]["layers"]:
+                out[c] = r
+    return out
+
+
+def by_disc(records, cases=PAPER_CASES, study_prefix=None) -> dict:
+    """discretisation key -> {case: record} over centred, decided runs."""
+    out = defaultdict(dict)
+    for r in centred(records):
+        if study_prefix is not None and not r["study"].startswith(study_prefix):
+            continue
+        if _case(r) in cases:
+            out[_disc(r)][_case(r)] = r
+    return out
+
+
+def registration(records) -> dict:
+    """discretisation key -> (centred drop, [member drops]) of the registration ensembles (hemi 100)."""
+    members = defaultdict(list)
+    for r in records:
+        if _ok(r) and r["study"] == "registration":
+            members[_disc(r)].append(r["velocity_drop"])
+    cen = by_disc(records)
+    return {k: (cen.get(k, {}).get(("hemispherical", 100.0), {}).get("velocity_drop"), v) for k, v in members.items()}
+
+
+def _std(xs) -> float:
+    if len(xs) < 2:
+        return 0.0
+    m = sum(xs) / len(xs)
+    return math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1))
+
+
+def calibrate(records) -> dict:
+    """Calibrations of every discretisation measured on all six paper cases: the standard uncertainty
+    of the drop is sqrt(e^2 + u_ref^2 + s_reg^2): e = max(rms error, max |error| / 2) against the
+    reference (so the reference lies within two uncertainties on every case), u_ref the reference's
+    own step to the next coarser grid halved, s_reg the registration spread where it was measured."""
+    ref = reference(records)
+    if len(ref) < len(PAPER_CASES):
+        return {}
+    u_ref = _reference_uncertainty(records, ref)
+    reg = {k: _std(v) for k, (_, v) in registration(records).items()}
+    out = {}
+    for k, runs in by_disc(records).items():
+        if len(runs) < len(PAPER_CASES) or k[5]:
+            continue
+        errs = [runs[c]["velocity_drop"] - ref[c]["velocity_drop"] for c in PAPER_CASES]
+        is_ref = all(runs[c]["scene_hash"] == ref[c]["scene_hash"] for c in PAPER_CASES)
+        e = 0.0 if is_ref else max(math.sqrt(sum(x * x for x in errs) / len(errs)), max(abs(x) for x in errs) / 2)
+        u = math.sqrt(e**2 + u_ref**2 + reg.get(k, 0.0) ** 2)
+        out[k] = {"layers": k[0], "horizon_factor": k[2], "family": k[3], "precision": k[4], "u_abs": round(u, 3),
+                  "max_error": round(max(abs(x) for x in errs), 3), "registration_std": reg.get(k),
+                  "reference_uncertainty": round(u_ref, 3),
+                  "source": ("m-converged reference itself" if is_ref else
+                             f"max |drop error| {max(abs(x) for x in errs):.2f} m/s over the six paper cases")
+                  + " (docs/accuracy.md)"}
+    return out
+
+
+def _reference_uncertainty(records, ref) -> float:
+    """Half the largest step of the reference's drop from the next coarser grid at DELTA_REF."""
+    cen = by_disc(records)
+    steps = []
+    for c, r in ref.items():
+        lay = r["discretisation"]["layers"]
+        coarser = [runs[c] for k, runs in cen.items() if c in runs and k[0] < lay and abs(k[1] - DELTA_REF * 1e3) < 1e-4
+                   and k[3] == "centre" and k[4] == "mixed" and not k[5]]
+        if coarser:
+            nxt = max(coarser, key=lambda x: x["discretisation"]["layers"])
+            steps.append(abs(r["velocity_drop"] - nxt["velocity_drop"]))
+    return 0.5 * max(steps) if steps else 0.0
+
+
+# -- the report -------------------------------------------------------------------------------------
+def _fmt(x, d=2) -> str:
+    return "-" if x is None else f"{x:.{d}f}"
+
+
+def _table(header: list, rows: list) -> list:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+def write_report(folder: str = "docs", store: Path = STORE, calibration_path: Path | None = None) -> list:
+    """Write docs/accuracy.md, docs/accuracy/*.png and (given a path) the engine's calibration file."""
+    records = list(load(store).values())
+    ref = reference(records)
+    cal = calibrate(records)
+    out = Path(folder)
+    figs = out / "accuracy"
+    figs.mkdir(parents=True, exist_ok=True)
+    lines = ["# Accuracy: the velocity drop against the discretisation", "",
+             "Made by `pdimpact bench --accuracy` from the stored study runs (`docs/accuracy/runs.jsonl`, one JSON line "
+             "per run: scene hash, engine version, date, figures). Errors are stated against the **velocity drop** "
+             "v0 - v_r (m/s), the quantity the paper and a lab compare. The reference of each case is the m-converged "
+             f"run: the finest centre-family lattice at the standard preset's horizon delta = {DELTA_REF * 1e3:.3f} mm "
+             "with s_y and s_u fixed. Wall times are of the time loop on the machine and date the run names.", ""]
+    lines += _digits_section(records, cal)
+    lines += _ladder_section(records, ref, figs)
+    lines += _dx_ladder_section(records, figs)
+    lines += _registration_section(records)
+    lines += _scan_section(records)
+    lines += _precision_section(records)
+    lines += _energy_section(records)
+    lines += _speed_error_figure(records, ref, figs)
+    md = out / "accuracy.md"
+    md.write_text("\n".join(lines) + "\n")
+    written = [md] + sorted(figs.glob("*.png"))
+    if calibration_path is not None:
+        calibration_path.write_text(json.dumps({"calibrations": list(cal.values()),
+                                                "note": "written by pdimpact bench --accuracy"}, indent=1) + "\n")
+        written.append(calibration_path)
+    return written
+
+
+def _preset_of(k: tuple) -> str:
+    from engine import PRESET_NAMES, preset
+
+    for name in PRESET_NAMES:
+        s = preset(name)
+        if (s.layers, round(s.horizon_factor_used, 2), s.numerics.family, s.numerics.precision) == k[:2] + k[3:5] \
+                and abs(s.horizon * 1e3 - k[1]) < 1e-4:
+            return name
+    return ""
+
+
+def _digits_section(records, cal) -> list:
+    lines = ["## Which digits of a quoted residual velocity mean something", "",
+             "One standard uncertainty u of the drop (and so of v_r) per calibrated discretisation, as the engine "
+             "states it (`residual_velocity_uncertainty`). A v_r is worth quoting to the decimal place of u; the "
+             "m-converged reference lies within 2u of every case by construction.", ""]
+    rows = []
+    for k, c in sorted(cal.items()):
+        u = c["u_abs"]
+        place = 10 ** math.floor(math.log10(u)) if u > 0 else 0.01
+        quote = f"{place:g} m/s" if place >= 1 else f"{place:.{max(0, -int(math.floor(math.log10(place))))}f} m/s"
+        rows.append([_preset_of(k) or "-", _disc_label(k), _fmt(c["max_error"]), _fmt(c["registration_std"]),
+                     _fmt(u), quote])
+    if not rows:
+        return lines + ["(no discretisation has all six cases and a reference yet)", ""]
+    return lines + _table(["preset", "discretisation", "max drop error (m/s)", "registration std (m/s)", "u (m/s)",
+                           "quote v_r to"], rows) + [""]
+
+
+def _ladder_section(records, ref, figs) -> list:
+    lines = [f"## m-ladder at fixed horizon (delta = {DELTA_REF * 1e3:.3f} mm, s_u = 0.03)", "",
+             "Drop in m/s (its error against the reference in brackets); wall time of the hemispherical 100 m/s run.", ""]
+    cen = by_disc(records)
+    keys = sorted(k for k in cen if abs(k[1] - DELTA_REF * 1e3) < 1e-4 and not k[5] and k[4] == "mixed")
+    rows = []
+    for k in keys:
+        runs = cen[k]
+        cells = []
+        for c in PAPER_CASES:
+            r = runs.get(c)
+            if r is None:
+                cells.append("-")
+            else:
+                e = r["velocity_drop"] - ref[c]["velocity_drop"] if c in ref else None
+                cells.append(f"{r['velocity_drop']:.2f}" + ("" if e is None or r is ref.get(c) else f" ({e:+.2f})"))
+        h = runs.get(("hemispherical", 100.0))
+        rows.append([_disc_label(k)] + cells + [_fmt(h["wall_time_s"], 0) if h else "-"])
+    lines += _table(["discretisation"] + [f"{CASE_LABEL[n]} {v:g}" for n, v in PAPER_CASES] + ["wall (s)"], rows)
+    lines.append("")
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return lines
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=150)
+    for fam, style in (("centre", "-o"), ("overlap", "--s")):
+        for c in PAPER_CASES:
+            pts = sorted((k[2], cen[k][c]["velocity_drop"]) for k in keys if k[3] == fam and c in cen[k])
+            if len(pts) > 0:
+                ax.plot(*zip(*pts), style, label=f"{CASE_LABEL[c[0]]} {c[1]:g} m/s, {fam}", ms=4)
+    ax.set_xlabel("horizon / lattice spacing m = delta / dx (delta fixed)")
+    ax.set_ylabel("velocity drop v0 - v_r (m/s)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    fig.savefig(figs / "m_ladder.png")
+    plt.close(fig)
+    return lines + ["![m-ladder](accuracy/m_ladder.png)", ""]
+
+
+def _dx_ladder_section(records, figs) -> list:
+    rows = defaultdict(dict)
+    for r in centred(records):
+        if r["study"].startswith(("dx-ladder", "delta-ladder")) and _case(r) == ("hemispherical", 100.0):
+            d = r["discretisation"]
+            rows[d["layers"]][(d["family"], r["study"].startswith("delta"))] = r
+    if not rows:
+        return []
+    cols = [("centre", False), ("centre", True), ("overlap", False), ("overlap", True)]
+    lines = ["## dx-ladder at fixed m = 3.015: fixed s_u against fixed fracture energy G (hemispherical 100 m/s)", "",
+             "At fixed m the horizon shrinks with dx. With s_u fixed, the bond fracture energy "
+             "G = (18 K delta / 5) s_y (s_u - s_y / 2) shrinks with it; with `material.ultimate_stretch_horizon` "
+             f"= {DELTA_REF * 1e3:.3f} mm, s_u is scaled so that G stays that of the standard horizon (the delta-ladder "
+             "at fixed G). Drop in m/s.", ""]
+    body = []
+    for layers in sorted(rows):
+        any_r = next(iter(rows[layers].values()))
+        body.append([str(layers), f"{1.0 / layers:.3f}", f"{any_r['discretisation']['horizon'] * 1e3:.3f}"]
+                    + [_fmt(rows[layers].get(c, {}).get("velocity_drop")) for c in cols])
+    return lines + _table(["layers", "dx (mm)", "delta (mm)", "centre, s_u fixed", "centre, G fixed",
+                           "overlap, s_u fixed", "overlap, G fixed"], body) + [""]
+
+
+def _registration_section(records) -> list:
+    reg = registration(records)
+    if not reg:
+        return []
+    lines = ["## Registration: the impact point moved within a lattice cell (hemispherical 100 m/s)", "",
+             "Members of `--ensemble` move the axis by up to dx/sqrt(2) (full plate). Drop in m/s.", ""]
+    rows = [[_disc_label(k), _fmt(c), ", ".join(f"{x:.2f}" for x in v), _fmt(sum(v) / len(v)), _fmt(_std(v))]
+            for k, (c, v) in sorted(reg.items())]
+    return lines + _table(["discretisation", "centred", "members", "mean", "std"], rows) + [""]
+
+
+def _scan_section(records) -> list:
+    pts = defaultdict(list)
+    for r in centred(records):
+        if r["study"] == "velocity scan" or (r["study"] == "m-ladder" and r["nose"] == "hemispherical"
+                                             and r["impact_velocity"] == 100.0):
+            pts[_disc(r)].append((r["impact_velocity"], r["velocity_drop"]))
+    pts = {k: sorted(v) for k, v in pts.items() if len(v) > 2}
+    if not pts:
+        return []
+    lines = ["## Velocity scan near 100 m/s (hemispherical)", "",
+             "A failure-mode switch would show as a jump of the drop between neighbouring speeds.", ""]
+    rows = [[_disc_label(k), ", ".join(f"{v:g}: {d:.2f}" for v, d in s)] for k, s in pts.items()]
+    return lines + _table(["discretisation", "v0 (m/s): drop (m/s)"], rows) + [""]
+
+
+def _precision_section(records) -> list:
+    pairs = defaultdict(dict)
+    for r in centred(records):
+        if r["study"] == "precision":
+            k = _disc(r)
+            pairs[(k[:4], _case(r))][k[4]] = r["velocity_drop"]
+    rows = [[_disc_label(k + ("mixed", False)), f"{CASE_LABEL[c[0]]} {c[1]:g}", _fmt(p.get("float64"), 4),
+             _fmt(p.get("mixed"), 4), _fmt(p["mixed"] - p["float64"], 4) if len(p) == 2 else "-"]
+            for (k, c), p in sorted(pairs.items())]
+    if not rows:
+        return []
+    return (["## Precision: bond weights in float32 (mixed, the default) against all float64", ""]
+            + _table(["discretisation", "case", "drop float64", "drop mixed", "difference"], rows) + [""])
+
+
+def _energy_section(records) -> list:
+    ok = [r for r in records if "error" not in r]
+    if not ok:
+        return []
+    worst = max(ok, key=lambda r: r["energy_balance_error_max"])
+    failed = [r for r in records if "error" in r]
+    undecided = [r for r in records if "error" not in r and not r["decided"]]
+    lines = ["## Energy balance and stops", "",
+             f"Worst energy balance error over every chunk of {len(ok)} stored runs: "
+             f"{worst['energy_balance_error_max']:.2e} ({worst['nose']} {worst['impact_velocity']:g} m/s, "
+             f"{_disc_label(_disc(worst))}). Runs stopped by a guard: {len(failed)}; undecided at the cap: "
+             f"{len(undecided)}.", ""]
+    return lines
+
+
+def _speed_error_figure(records, ref, figs) -> list:
+    cen = by_disc(records)
+    pts = []
+    for k, runs in cen.items():
+        if len(runs) == len(PAPER_CASES) and all(c in ref for c in PAPER_CASES):
+            errs = [abs(runs[c]["velocity_drop"] - ref[c]["velocity_drop"]) for c in PAPER_CASES]
+            if max(errs) == 0.0:
+                continue
+            wall = sum(runs[c]["wall_time_s"] for c in PAPER_CASES) / len(PAPER_CASES)
+            pts.append((wall, max(errs), _disc_label(k)))
+    if not pts:
+        return []
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return []
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=150)
+    for w, e, lab in pts:
+        ax.loglog([w], [e], "o")
+        ax.annotate(lab, (w, e), fontsize=6, textcoords="offset points", xytext=(4, 3))
+    ax.set_xlabel("mean wall time of a paper case (s)")
+    ax.set_ylabel("worst |drop error| over the six cases (m/s)")
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(figs / "speed_error.png")
+    plt.close(fig)
+    rows = [[lab, _fmt(w, 0), _fmt(e)] for w, e, lab in sorted(pts)]
+    return (["## Speed against error", ""] + _table(["discretisation", "mean wall (s)", "worst |drop error| (m/s)"], rows)
+            + ["", "![speed against error](accuracy/speed_error.png)", ""])
