@@ -1,10 +1,10 @@
 """Ensembles: the same impact at N registrations of the projectile's axis on the lattice.
 
 A regular lattice has symmetries a real sheet does not: a centred axis sits between four point
-columns, mirror planes run through it, and a slender nose threads between columns. Members move
-the impact point by a small in-plane offset (at most dx/sqrt(2), far below any length of the
-physics: the projectile's radius is 26 lattice spacings on the standard plate), so their spread
-measures how much the answer owes to the registration. Members run on the full plate.
+columns, mirror planes run through it, and a slender nose threads between columns. Members shift
+the lattice under the impact axis (numerics.registration, at most dx/sqrt(2), far below any length
+of the physics: the projectile's radius is 26 lattice spacings on the standard plate), so their
+spread measures how much the answer owes to the registration. Members run on the full plate.
 
 `aggregate` works on member summaries (plain dicts), so that the CLI and the service, which holds
 members as jobs of their own, report an ensemble the same way.
@@ -20,24 +20,27 @@ MAX_MEMBERS = 64
 _PLASTIC = 1.32471795724474602596  # plastic number: the R2 sequence (Roberts 2018)
 
 
-def member_offsets(members: int, dx: float) -> list:
-    """(x, y) offsets of the impact point, m: the R2 low-discrepancy sequence over [0, dx/2)^2 (the
-    lattice is mirror-symmetric about its cell edges and column centres, so this square holds every
-    registration)."""
+def member_registrations(members: int) -> list:
+    """Lattice registrations (x, y) of the members, in lattice spacings: the R2 low-discrepancy
+    sequence over [0, 1/2)^2 (the lattice is mirror-symmetric about its cell edges and column
+    centres, so that square holds every registration of the axis)."""
     a1, a2 = 1.0 / _PLASTIC, 1.0 / _PLASTIC**2
-    return [(0.5 * dx * ((0.5 + a1 * (k + 1)) % 1.0), 0.5 * dx * ((0.5 + a2 * (k + 1)) % 1.0))
-            for k in range(members)]
+    return [(0.5 * ((0.5 + a1 * (k + 1)) % 1.0), 0.5 * ((0.5 + a2 * (k + 1)) % 1.0)) for k in range(members)]
+
+
+def member_offsets(members: int, dx: float) -> list:
+    """The members' registrations as offsets of the axis from the symmetric position, m."""
+    return [(rx * dx, ry * dx) for rx, ry in member_registrations(members)]
 
 
 def member_scenes(scene: Scene, members: int) -> list:
-    """The members' scenes: the base scene with its impact point moved (full model)."""
+    """The members' scenes: the base scene on the lattice registrations of member_registrations
+    (full model; the base scene's own registration is replaced)."""
     if not 2 <= members <= MAX_MEMBERS:
         raise ValueError(f"ensemble: {members} members (allowed: 2 to {MAX_MEMBERS})")
-    num = {"symmetry": "auto"} if scene.numerics.symmetry == "quarter" else {}
-    p = scene.projectile
-    return [with_overrides(scene, {"projectile": {"axis_x": p.axis_x + ox, "axis_y": p.axis_y + oy},
-                                   **({"numerics": num} if num else {})})
-            for ox, oy in member_offsets(members, scene.effective_dx)]
+    sym = {"symmetry": "auto"} if scene.numerics.symmetry == "quarter" else {}
+    return [with_overrides(scene, {"numerics": {"registration": reg, **sym}})
+            for reg in member_registrations(members)]
 
 
 def _mean(xs: list) -> float:
@@ -70,11 +73,11 @@ def aggregate(scene: Scene, summaries: list) -> dict:
         u, method = None, undecided_method(f"{sum(not s['decided'] for s in summaries)} of {n} members")
     elif cal is None:
         u = std
-        method = (f"ensemble of {n} impact-point offsets: spread of the members (discretisation not "
+        method = (f"ensemble of {n} lattice registrations: spread of the members (discretisation not "
                   f"calibrated, docs/accuracy.md)")
     else:
         u = math.sqrt(cal.of(v0 - mean) ** 2 + std**2 / n)
-        method = f"ensemble of {n} impact-point offsets: std/sqrt(n) with the calibration ({cal.source})"
+        method = f"ensemble of {n} lattice registrations: std/sqrt(n) with the calibration ({cal.source})"
     first = [s["first_contact_time"] for s in summaries if s["first_contact_time"] is not None]
     last = [s["last_contact_time"] for s in summaries if s["last_contact_time"] is not None]
     warnings = sorted({w for s in summaries for w in s["warnings"]})
@@ -100,7 +103,7 @@ def aggregate(scene: Scene, summaries: list) -> dict:
         "warnings": warnings, "engine_version": head["engine_version"], "scene_hash": scene.scene_hash(),
         "ensemble": {"members": n, "residual_velocity": v, "mean": mean, "std": std, "min": min(v), "max": max(v),
                      "outcomes": [s["outcome"] for s in summaries],
-                     "offsets": [[s2.projectile.axis_x, s2.projectile.axis_y] for s2 in member_scenes(scene, n)],
+                     "registrations": [list(s2.numerics.registration) for s2 in member_scenes(scene, n)],
                      "member_scene_hashes": [s["scene_hash"] for s in summaries]},
     }
 

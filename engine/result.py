@@ -144,7 +144,7 @@ def discretisation(scene: Scene, symmetry: str, ultimate_stretch: Optional[float
     out = {
         "dx": scene.effective_dx, "layers": scene.layers, "horizon": scene.horizon,
         "horizon_factor": scene.horizon_factor_used, "family": n.family, "precision": n.precision,
-        "symmetry": symmetry, "bond_law": scene.material.bond_law,
+        "registration": list(n.registration), "symmetry": symmetry, "bond_law": scene.material.bond_law,
     }
     if ultimate_stretch is not None:
         out["ultimate_stretch"] = ultimate_stretch

@@ -122,6 +122,10 @@ class Numerics(_Frozen):
         "mixed", description="bond arithmetic and state: mixed = float64 with the bond weights stored in "
                              "float32; float64 = all double; float32 = bond arithmetic and state single. "
                              "Positions, velocities and the ledger stay float64")
+    registration: tuple[float, float] = Field(
+        (0.0, 0.0), description="where the lattice sits under the impact axis: its offset from the symmetric "
+                                "position (the axis between four point columns), in lattice spacings, each in "
+                                "[0, 0.5]; non-zero: full model (breaks the lattice's mirror symmetry)")
     volume_correction: bool = True
     surface_correction: bool = True
     max_energy_error: float = Field(0.05, gt=0.0, le=10.0,
@@ -137,6 +141,9 @@ class Scene(_Frozen):
 
     @model_validator(mode="after")
     def _check(self) -> "Scene":
+        if not all(0.0 <= r <= 0.5 for r in self.numerics.registration):
+            raise ValueError(f"numerics.registration {list(self.numerics.registration)}: each in [0, 0.5] lattice "
+                             f"spacings (the lattice is mirror-symmetric about its cell edges and columns)")
         dx, t = self.numerics.dx, self.plate.thickness
         layers = max(1, round(t / dx))
         if abs(layers * dx - t) > 0.05 * dx:
@@ -157,9 +164,9 @@ class Scene(_Frozen):
                 f"material.ultimate_stretch_horizon: at the horizon {self.horizon:.4g} m the fixed fracture energy "
                 f"needs s_u = {self.ultimate_stretch:.4g}, not above material.yield_stretch "
                 f"({self.material.yield_stretch}): use a smaller numerics.horizon")
-        if abs(self.projectile.axis_x) + abs(self.projectile.axis_y) > 0 and self.numerics.symmetry == "quarter":
-            raise ValueError("numerics.symmetry: an offset impact point (projectile.axis_x/axis_y) is not "
-                             "mirror-symmetric; use 'full' or 'auto'")
+        if not self.centred and self.numerics.symmetry == "quarter":
+            raise ValueError("numerics.symmetry: an offset impact point (projectile.axis_x/axis_y) or lattice "
+                             "(numerics.registration) is not mirror-symmetric; use 'full' or 'auto'")
         n = estimated_points(self)
         if n > MAX_POINTS:
             raise ValueError(
@@ -227,8 +234,15 @@ class Scene(_Frozen):
         return n.end_time if n.end_time is not None else n.max_time
 
     @property
+    def model_axis(self) -> tuple[float, float]:
+        """The impact axis in the lattice's frame, m: the impact point plus the lattice registration."""
+        rx, ry = self.numerics.registration
+        return self.projectile.axis_x + rx * self.effective_dx, self.projectile.axis_y + ry * self.effective_dx
+
+    @property
     def centred(self) -> bool:
-        return self.projectile.axis_x == 0.0 and self.projectile.axis_y == 0.0
+        """The axis sits on the lattice's mirror planes (quarter model allowed)."""
+        return self.model_axis == (0.0, 0.0)
 
 
 def estimated_points(scene: Scene) -> int:

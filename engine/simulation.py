@@ -47,12 +47,11 @@ class _State:
         self.a_cand = np.zeros((3, n))  # accelerations of the contact candidates
         self.movable = model.points.movable  # derived once, read every step
         self.ghosts_before = ghosts_before(model.points.kind)
-        proj = model.scene.projectile
         self.proj = np.zeros(K.PROJ_SIZE)  # indexed by kernels.P_*
         self.proj[K.P_Z] = model.scene.plate.thickness  # the tip starts at the top face
-        self.proj[K.P_VZ] = -proj.impact_velocity  # -z is the flight direction
+        self.proj[K.P_VZ] = -model.scene.projectile.impact_velocity  # -z is the flight direction
         self.proj[K.P_T_FIRST] = self.proj[K.P_T_LAST] = -1.0
-        self.proj[K.P_AXIS_X], self.proj[K.P_AXIS_Y] = proj.axis_x, proj.axis_y
+        self.proj[K.P_AXIS_X], self.proj[K.P_AXIS_Y] = model.scene.model_axis
 
     @property
     def speed(self) -> float:

@@ -3,12 +3,14 @@ converged answer of the same model, from calibrations measured by `pdimpact benc
 (docs/accuracy.md).
 
 A calibration belongs to a discretisation (layers through the 1 mm sheet, horizon in lattice
-spacings, neighbour family, precision), not to a preset name: a preset with another nose or
+spacings, neighbour family, precision, and the ultimate stretch used there), not to a preset name: a preset with another nose or
 speed keeps its calibration; a scene with another dx or horizon has none unless the table lists it.
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Optional
 
 
@@ -24,13 +26,26 @@ class Calibration:
         return max(self.u_abs, self.u_rel * abs(drop))
 
 
-# key: (layers, horizon_factor rounded to 0.01, family, precision)
-CALIBRATIONS: dict = {}
+CALIBRATION_FILE = Path(__file__).with_name("calibration.json")  # written by `pdimpact bench --accuracy`
+
+
+def _load(path: Path = CALIBRATION_FILE) -> dict:
+    """key -> Calibration, key = (layers, horizon_factor, family, precision, ultimate stretch used)."""
+    if not path.exists():
+        return {}
+    out = {}
+    for c in json.loads(path.read_text())["calibrations"]:
+        key = (c["layers"], round(c["horizon_factor"], 2), c["family"], c["precision"], round(c["ultimate_stretch"], 5))
+        out[key] = Calibration(float(c["u_abs"]), float(c.get("u_rel", 0.0)), c["source"])
+    return out
+
+
+CALIBRATIONS: dict = _load()
 
 
 def _key(scene) -> tuple:
     n = scene.numerics
-    return (scene.layers, round(scene.horizon_factor_used, 2), n.family, n.precision)
+    return (scene.layers, round(scene.horizon_factor_used, 2), n.family, n.precision, round(scene.ultimate_stretch, 5))
 
 
 def _paper_setup(scene) -> bool:

@@ -20,25 +20,34 @@ def _case(r) -> tuple:
 
 
 def _disc(r) -> tuple:
-    """(layers, horizon mm, m, family, precision, G-fixed?) of a record."""
+    """(layers, horizon mm, m, family, precision, s_u scaled from 0.03 (G fixed)?, s_u, registration)
+    of a record (registration: the lattice's, in lattice spacings; an ensemble member's is its own)."""
     d = r["discretisation"]
-    fixed_g = (r.get("overrides", {}).get("material") or {}).get("ultimate_stretch_horizon") is not None
+    s_u = round(d["ultimate_stretch"], 5)
+    reg = tuple(round(x, 4) for x in d.get("registration", (0.0, 0.0)))
     return (d["layers"], round(d["horizon"] * 1e3, 5), round(d["horizon_factor"], 2), d["family"], d["precision"],
-            fixed_g and abs(d["horizon"] - DELTA_REF) > 1e-9)
+            abs(s_u - 0.03) > 1e-9, s_u, reg)
 
 
 def _disc_label(k: tuple) -> str:
-    layers, h, m, fam, prec, g = k
+    layers, h, m, fam, prec, g, s_u, reg = k
     return (f"{layers} layers (dx {1.0 / layers:.3f} mm), delta {h:.3f} mm (m {m:.2f}), {fam}"
-            + ("" if prec == "mixed" else f", {prec}") + (", G fixed" if g else ""))
+            + ("" if prec == "mixed" else f", {prec}") + (f", G fixed (s_u {s_u:.4f})" if g else "")
+            + (f", registration ({reg[0]:.2f}, {reg[1]:.2f}) dx" if any(reg) else ""))
 
 
 def _ok(r) -> bool:
     return "error" not in r and r.get("decided")
 
 
+def _member(r) -> bool:
+    """A registration-study member (not a discretisation's canonical run)."""
+    return r["study"].startswith("registration")
+
+
 def centred(records) -> list:
-    return [r for r in records if _ok(r) and not (r.get("overrides", {}).get("projectile") or {}).get("axis_x")]
+    """The canonical runs: decided, not registration-study members."""
+    return [r for r in records if _ok(r) and not _member(r)]
 
 
 def reference(records) -> dict:
@@ -69,8 +78,8 @@ def registration(records) -> dict:
     """discretisation key -> (centred drop, [member drops]) of the registration ensembles (hemi 100)."""
     members = defaultdict(list)
     for r in records:
-        if _ok(r) and r["study"] == "registration":
-            members[_disc(r)].append(r["velocity_drop"])
+        if _ok(r) and r["study"] == "registration" and _case(r) == ("hemispherical", 100.0):
+            members[_disc(r)[:7] + ((0.0, 0.0),)].append(r["velocity_drop"])
     cen = by_disc(records)
     return {k: (cen.get(k, {}).get(("hemispherical", 100.0), {}).get("velocity_drop"), v) for k, v in members.items()}
 
@@ -91,17 +100,19 @@ def calibrate(records) -> dict:
     if len(ref) < len(PAPER_CASES):
         return {}
     u_ref = _reference_uncertainty(records, ref)
-    reg = {k: _std(v) for k, (_, v) in registration(records).items()}
+    reg = {k[:7]: _std(v) for k, (_, v) in registration(records).items()}  # any registration of the lattice
     out = {}
     for k, runs in by_disc(records).items():
-        if len(runs) < len(PAPER_CASES) or k[5]:
+        if len(runs) < len(PAPER_CASES):
             continue
         errs = [runs[c]["velocity_drop"] - ref[c]["velocity_drop"] for c in PAPER_CASES]
         is_ref = all(runs[c]["scene_hash"] == ref[c]["scene_hash"] for c in PAPER_CASES)
         e = 0.0 if is_ref else max(math.sqrt(sum(x * x for x in errs) / len(errs)), max(abs(x) for x in errs) / 2)
-        u = math.sqrt(e**2 + u_ref**2 + reg.get(k, 0.0) ** 2)
-        out[k] = {"layers": k[0], "horizon_factor": k[2], "family": k[3], "precision": k[4], "u_abs": round(u, 3),
-                  "max_error": round(max(abs(x) for x in errs), 3), "registration_std": reg.get(k),
+        u = math.sqrt(e**2 + u_ref**2 + reg.get(k[:7], 0.0) ** 2)
+        out[k] = {"layers": k[0], "horizon_factor": k[2], "family": k[3], "precision": k[4], "ultimate_stretch": k[6],
+                  "u_abs": round(u, 3),
+                  "max_error": round(max(abs(x) for x in errs), 3), "registration_std": reg.get(k[:7]),
+                  "registration": list(k[7]),
                   "reference_uncertainty": round(u_ref, 3),
                   "source": ("m-converged reference itself" if is_ref else
                              f"max |drop error| {max(abs(x) for x in errs):.2f} m/s over the six paper cases")
@@ -116,7 +127,7 @@ def _reference_uncertainty(records, ref) -> float:
     for c, r in ref.items():
         lay = r["discretisation"]["layers"]
         coarser = [runs[c] for k, runs in cen.items() if c in runs and k[0] < lay and abs(k[1] - DELTA_REF * 1e3) < 1e-4
-                   and k[3] == "centre" and k[4] == "mixed" and not k[5]]
+                   and k[3] == "centre" and k[4] == "mixed" and not k[5] and not any(k[7])]
         if coarser:
             nxt = max(coarser, key=lambda x: x["discretisation"]["layers"])
             steps.append(abs(r["velocity_drop"] - nxt["velocity_drop"]))
@@ -169,8 +180,9 @@ def _preset_of(k: tuple) -> str:
 
     for name in PRESET_NAMES:
         s = preset(name)
-        if (s.layers, round(s.horizon_factor_used, 2), s.numerics.family, s.numerics.precision) == k[:2] + k[3:5] \
-                and abs(s.horizon * 1e3 - k[1]) < 1e-4:
+        if (s.layers, round(s.horizon_factor_used, 2), s.numerics.family, s.numerics.precision,
+                round(s.ultimate_stretch, 5), tuple(round(x, 4) for x in s.numerics.registration)) == \
+                (k[0], k[2], k[3], k[4], k[6], k[7]) and abs(s.horizon * 1e3 - k[1]) < 1e-4:
             return name
     return ""
 
@@ -197,7 +209,7 @@ def _ladder_section(records, ref, figs) -> list:
     lines = [f"## m-ladder at fixed horizon (delta = {DELTA_REF * 1e3:.3f} mm, s_u = 0.03)", "",
              "Drop in m/s (its error against the reference in brackets); wall time of the hemispherical 100 m/s run.", ""]
     cen = by_disc(records)
-    keys = sorted(k for k in cen if abs(k[1] - DELTA_REF * 1e3) < 1e-4 and not k[5] and k[4] == "mixed")
+    keys = sorted(k for k in cen if abs(k[1] - DELTA_REF * 1e3) < 1e-4 and not k[5] and k[4] == "mixed")  # any registration
     rows = []
     for k in keys:
         runs = cen[k]
@@ -262,8 +274,9 @@ def _registration_section(records) -> list:
     reg = registration(records)
     if not reg:
         return []
-    lines = ["## Registration: the impact point moved within a lattice cell (hemispherical 100 m/s)", "",
-             "Members of `--ensemble` move the axis by up to dx/sqrt(2) (full plate). Drop in m/s.", ""]
+    lines = ["## Registration: the lattice shifted under the impact axis (hemispherical 100 m/s)", "",
+             "Members of `--ensemble` shift the lattice by up to dx/sqrt(2) under the axis (full plate). "
+             "Drop in m/s.", ""]
     rows = [[_disc_label(k), _fmt(c), ", ".join(f"{x:.2f}" for x in v), _fmt(sum(v) / len(v)), _fmt(_std(v))]
             for k, (c, v) in sorted(reg.items())]
     return lines + _table(["discretisation", "centred", "members", "mean", "std"], rows) + [""]
@@ -289,8 +302,8 @@ def _precision_section(records) -> list:
     for r in centred(records):
         if r["study"] == "precision":
             k = _disc(r)
-            pairs[(k[:4], _case(r))][k[4]] = r["velocity_drop"]
-    rows = [[_disc_label(k + ("mixed", False)), f"{CASE_LABEL[c[0]]} {c[1]:g}", _fmt(p.get("float64"), 4),
+            pairs[(k[:4] + k[5:], _case(r))][k[4]] = r["velocity_drop"]
+    rows = [[_disc_label(k[:4] + ("mixed",) + k[4:]), f"{CASE_LABEL[c[0]]} {c[1]:g}", _fmt(p.get("float64"), 4),
              _fmt(p.get("mixed"), 4), _fmt(p["mixed"] - p["float64"], 4) if len(p) == 2 else "-"]
             for (k, c), p in sorted(pairs.items())]
     if not rows:

@@ -147,104 +147,87 @@ def run_speed(args) -> dict:
     return out
 
 
-# --- speed against error -------------------------------------------------------------------------
+# --- accuracy studies and costs ------------------------------------------------------------------
 
-LADDER = (1.0e-3, 0.5e-3, 1.0e-3 / 3, 0.25e-3, 0.2e-3)
+def study_runs(names: list) -> list:
+    """The study points, in the order they are worth running (cheap and decisive first)."""
+    from engine.ensemble import member_offsets
+    from pdimpact import accuracy as A
 
-
-def richardson(h: np.ndarray, v: np.ndarray) -> dict:
-    """Extrapolate v(h) = v* + C h^p from the three finest runs (unequal ratios allowed: p from a
-    1-D root find). Returns v*, p, or a reason why the sequence does not allow it."""
-    h3, v3 = h[-3:], v[-3:]
-    d1, d2 = v3[1] - v3[0], v3[2] - v3[1]
-    if d1 == 0 or d2 == 0 or np.sign(d1) != np.sign(d2):
-        return {"ok": False, "reason": "differences of the three finest runs change sign (not monotone): "
-                                       "not in the asymptotic range, no extrapolation"}
-
-    def g(p):  # (v1 - v0)/(v2 - v1) = (h0^p - h1^p)/(h1^p - h2^p)
-        return (h3[0] ** p - h3[1] ** p) / (h3[1] ** p - h3[2] ** p) - d1 / d2
-
-    lo, hi = 0.2, 8.0
-    if g(lo) * g(hi) > 0:
-        return {"ok": False, "reason": f"no order p in [{lo}, {hi}] fits the three finest runs"}
-    for _ in range(100):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if g(lo) * g(mid) > 0 else (lo, mid)
-    p = 0.5 * (lo + hi)
-    C = d2 / (h3[2] ** p - h3[1] ** p)
-    return {"ok": True, "order": p, "v_star": v3[2] - C * h3[2] ** p}
-
-
-def run_accuracy(args) -> dict:
-    from engine import preset, simulate
-
-    rows = []
-    for dx in LADDER:
-        scene = preset(args.preset, nose="hemispherical", impact_velocity=100.0, numerics={"dx": dx})
-        r = simulate(scene)
-        rows.append({"dx": scene.effective_dx, "residual_velocity": r.residual_velocity, "outcome": r.outcome,
-                     "wall_time_s": r.wall_time_s + r.setup_time_s, "n_points": r.n_points, "n_bonds": r.n_bonds,
-                     "n_steps": r.n_steps, "symmetry": r.symmetry, "energy_balance_error": r.energy_balance_error})
-        sys.stderr.write(f"dx = {dx * 1e3:.3f} mm: {r.residual_velocity:.3f} m/s in {rows[-1]['wall_time_s']:.1f} s\n")
-    h = np.array([r["dx"] for r in rows])
-    v = np.array([r["residual_velocity"] for r in rows])
-    ext = richardson(h, v)
-    ref = ext["v_star"] if ext["ok"] else v[-1]
-    for r in rows:
-        r["error"] = abs(r["residual_velocity"] - ref) / ref
-    return {"scene": "hemispherical, 100 m/s, preset " + args.preset, "rows": rows, "richardson": ext,
-            "reference_velocity": ref,
-            "reference": "Richardson extrapolation" if ext["ok"] else "finest run (no extrapolation)"}
+    H = [("hemispherical", 100.0)]
+    studies = {
+        "presets": lambda: A.presets(("coarse", "standard")),
+        "m-ladder": lambda: (A.m_ladder(layers=(4,), families=("centre", "overlap"))
+                             + A.m_ladder(layers=(5, 6), families=("centre",))),
+        "registration": lambda: [A.Run("registration", n, v, A._fixed_delta(k), projectile={"axis_x": ox, "axis_y": oy})
+                                 for k, members in ((4, 4), (5, 2)) for n, v in H
+                                 for ox, oy in member_offsets(members, 1e-3 / k)],
+        "velocity-scan": lambda: [A.Run("velocity scan", "hemispherical", v, A._fixed_delta(4))
+                                  for v in (90.0, 95.0, 105.0, 110.0)],
+        "dx-ladder": lambda: A.dx_ladder(),
+        "precision": lambda: A.precision(),
+        "fine-grid": lambda: A.m_ladder(cases=H, layers=(8,), families=("centre",)),
+    }
+    unknown = [n for n in names if n not in studies]
+    if unknown:
+        raise SystemExit(f"pdimpact: error: --study: unknown {', '.join(unknown)} (allowed: {', '.join(studies)})")
+    out = []
+    for n in names or list(studies):
+        out += studies[n]()
+    return out
 
 
-def write_accuracy(result: dict, folder: str) -> tuple[Path, Path]:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def run_accuracy(args) -> list:
+    """Run what the store lacks of the chosen studies, then rebuild docs/accuracy.md, its figures and
+    the engine's calibration. The whole set takes hours on 2 cores: each run is stored as it ends."""
+    from pdimpact import accuracy as A
+    from pdimpact.accuracy_report import write_report
 
-    out = Path(folder)
-    out.mkdir(parents=True, exist_ok=True)
-    ext = result["richardson"]
-    lines = [
-        "# Speed against error: residual velocity over a grid-spacing ladder", "",
-        f"Scene: {result['scene']}; reference {result['reference']} = {result['reference_velocity']:.3f} m/s"
-        + (f" (observed order p = {ext['order']:.2f})." if ext["ok"] else f". {ext['reason']}."), "",
-        "Made by `pdimpact bench --accuracy` on the project's 2-core machine.", "",
-        "| dx (mm) | points | bonds | steps | symmetry | residual (m/s) | error vs reference | wall (s) | energy error |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in result["rows"]:
-        lines.append(f"| {r['dx'] * 1e3:.3f} | {r['n_points']:,} | {r['n_bonds']:,} | {r['n_steps']:,} | {r['symmetry']} | "
-                     f"{r['residual_velocity']:.3f} | {100 * r['error']:.2f} % | {r['wall_time_s']:.1f} | "
-                     f"{r['energy_balance_error']:.1e} |")
-    md = out / "accuracy.md"
-    md.write_text("\n".join(lines) + "\n")
-    fig, ax = plt.subplots(figsize=(6, 4.5), dpi=100)
-    rows = [r for r in result["rows"] if r["error"] > 0]
-    ax.loglog([r["wall_time_s"] for r in rows], [100 * r["error"] for r in rows], "o-")
-    for r in rows:
-        ax.annotate(f"dx={r['dx'] * 1e3:.2f} mm", (r["wall_time_s"], 100 * r["error"]), fontsize=8,
-                    textcoords="offset points", xytext=(4, 4))
-    ax.set_xlabel("wall time (s)")
-    ax.set_ylabel("residual-velocity error (%)")
-    ax.set_title(f"{result['scene']}\nreference: {result['reference']}", fontsize=9)
-    ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    png = out / "accuracy.png"
-    fig.savefig(png)
-    plt.close(fig)
-    return md, png
+    if not args.report_only:
+        A.run_all(study_runs(args.study or []))
+    cal = Path(__file__).resolve().parent.parent / "engine" / "calibration.json"
+    return write_report(args.out, calibration_path=cal)
+
+
+def run_costs() -> dict:
+    """What an 8-member ensemble on the standard preset and the dx = 0.125 mm hemispherical 100 m/s
+    run take here: a timed block of the real loop on each model times the steps such a run needs
+    (from the stored study run where there is one, else the run's expected duration)."""
+    from engine.ensemble import member_scenes
+    from engine.outcome import expected_duration
+    from engine.physics.nose import nose_length
+    from engine.presets import preset
+    from pdimpact import accuracy as A
+
+    stored = A.load()
+    out = {}
+    base = preset("standard", nose="hemispherical", impact_velocity=100.0)
+    cases = {"ensemble8_standard": (member_scenes(base, 8)[0], 8),
+             "dx_0125mm_hemispherical_100": (A.Run("m-ladder", "hemispherical", 100.0, A._fixed_delta(8)).scene(), 1)}
+    for name, (scene, runs) in cases.items():
+        timer = StepTimer(scene, 20)
+        per_step = min(timer.once() for _ in range(2)) / 20
+        rec = stored.get(scene.scene_hash())
+        p = scene.projectile
+        steps = rec["n_steps"] if rec else int(expected_duration(
+            p.impact_velocity, nose_length(p.nose, 0.5 * p.diameter, p.cone_angle_deg), scene.plate.thickness,
+            scene.cap_time) / timer.model.dt)
+        out[name] = {"runs": runs, "n_points": len(timer.model.points.material), "n_bonds": timer.model.n_bonds,
+                     "ms_per_step": 1e3 * per_step, "steps_per_run": steps,
+                     "steps_from": "stored run" if rec else "expected duration",
+                     "projected_s": runs * per_step * steps,
+                     "measured_s": rec["wall_time_s"] * runs if rec else None}
+    return out
 
 
 def main(args) -> int:
-    if args.accuracy:
-        res = run_accuracy(args)
-        md, png = write_accuracy(res, args.out)
-        if args.json:
-            print(json.dumps(res))
-        else:
-            print(md.read_text())
-            print(f"wrote {md} and {png}")
+    if args.accuracy or args.report_only:
+        for path in run_accuracy(args):
+            print(f"wrote {path}")
+        return 0
+    if args.costs:
+        res = run_costs()
+        print(json.dumps(res) if args.json else "\n".join(f"{k:28s} {v}" for k, v in res.items()))
         return 0
     res = run_speed(args)
     if args.json:

@@ -155,7 +155,7 @@ def _simulate_ensemble(scene, args) -> int:
     else:
         e = summary["ensemble"]
         print(describe(summary))
-        print(f"ensemble of {e['members']} impact-point offsets: residual velocity mean {e['mean']:.2f} m/s, "
+        print(f"ensemble of {e['members']} lattice registrations: residual velocity mean {e['mean']:.2f} m/s, "
               f"std {e['std']:.2f}, range {e['min']:.2f} to {e['max']:.2f} m/s; {summary['wall_time_s']:.1f} s wall")
         for w in summary["warnings"]:
             print(f"warning: {w}")
@@ -220,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", metavar="FILE.h5", help="write history and snapshots to HDF5 (+ .xdmf)")
     s.add_argument("--json", action="store_true", help="print the result summary as one JSON object")
     s.add_argument("--ensemble", type=int, metavar="N",
-                   help="run N members with the impact point moved within a lattice cell (full plate) and report "
+                   help="run N members with the lattice shifted under the impact axis (full plate) and report "
                         "their mean, spread and the uncertainty with it (2 to 64)")
     s.set_defaults(func=cmd_simulate)
     sc = sub.add_parser("scene", help="print the fully resolved scene as JSON")
@@ -234,7 +234,17 @@ def build_parser() -> argparse.ArgumentParser:
     sv.set_defaults(func=cmd_serve)
     b = sub.add_parser("bench", help="kernel speed and speed-against-error benchmarks")
     b.add_argument("--json", action="store_true")
-    b.add_argument("--accuracy", action="store_true", help="grid-spacing ladder: residual velocity against wall time")
+    b.add_argument("--accuracy", action="store_true",
+                   help="run the accuracy studies the store (docs/accuracy/runs.jsonl) lacks (hours on 2 cores; "
+                        "each run is stored as it ends), then write docs/accuracy.md, its figures and "
+                        "engine/calibration.json")
+    b.add_argument("--study", action="append", metavar="NAME",
+                   help="with --accuracy: only these studies (presets, m-ladder, registration, velocity-scan, "
+                        "dx-ladder, precision, fine-grid)")
+    b.add_argument("--report-only", action="store_true", help="rebuild the accuracy report from the store, run nothing")
+    b.add_argument("--costs", action="store_true",
+                   help="time the models of an 8-member standard ensemble and of the dx = 0.125 mm run and "
+                        "project what they take here")
     b.add_argument("--threads", type=int)
     b.add_argument("--steps", type=int, default=200, help="time steps to time (speed benchmark)")
     b.add_argument("--repeats", type=int, default=3,

@@ -36,8 +36,8 @@ class JobRequest(BaseModel):
     projectile: dict[str, Any] = Field(default_factory=dict, description="overrides of projectile fields")
     numerics: dict[str, Any] = Field(default_factory=dict, description="overrides of numerics fields")
     ensemble: Optional[int] = Field(None, ge=2, le=MAX_MEMBERS,
-                                    description="run this many members with the impact point moved within a "
-                                                "lattice cell (full plate, each a job of its own) and report "
+                                    description="run this many members with the lattice shifted under the "
+                                                "impact axis (full plate, each a job of its own) and report "
                                                 "them as one job: mean, spread and uncertainty")
 
 

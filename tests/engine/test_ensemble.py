@@ -1,4 +1,4 @@
-"""Ensembles of impact-point offsets on a tiny plate: members, statistics, the folded uncertainty."""
+"""Ensembles of lattice registrations on a tiny plate: members, statistics, the folded uncertainty."""
 import math
 
 import numpy as np
@@ -27,7 +27,9 @@ def test_members_run_on_the_full_plate_with_their_own_impact_point(four, tiny_he
     assert len(results) == 4
     for r, (ox, oy) in zip(results, member_offsets(4, tiny_hemi_150.scene.effective_dx)):
         assert r.symmetry == "full" and r.n_points == 4 * tiny_hemi_150.n_points
-        assert (r.scene.projectile.axis_x, r.scene.projectile.axis_y) == (ox, oy)
+        # the impact point stays where it was; the lattice moves under it
+        assert (r.scene.projectile.axis_x, r.scene.projectile.axis_y) == (0.0, 0.0)
+        assert r.scene.model_axis == pytest.approx((ox, oy), rel=1e-15)
         assert r.decided and r.outcome == "perforated"
 
 
@@ -52,8 +54,8 @@ def test_a_calibrated_discretisation_folds_the_spread_of_the_mean(monkeypatch, f
     from engine import uncertainty as U
 
     summary, results = four
-    scene = results[0].scene.model_copy(update={"projectile": results[0].scene.projectile.model_copy(
-        update={"axis_x": 0.0, "axis_y": 0.0})})
+    scene = results[0].scene.model_copy(update={"numerics": results[0].scene.numerics.model_copy(
+        update={"registration": (0.0, 0.0)})})
     monkeypatch.setitem(U.CALIBRATIONS, U._key(scene), U.Calibration(0.3, 0.0, "test"))
     s = aggregate(scene, [r.summary() for r in results])
     e = s["ensemble"]

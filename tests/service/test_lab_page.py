@@ -52,6 +52,10 @@ def test_submit_from_the_page_and_see_the_results(live, page):
     job_id = page.inner_text("#job-id").strip()
     expected = server.client.get(f"/jobs/{job_id}").json()["result"]["residual_velocity"]
     assert f"{expected:.2f} m/s" in summary  # the page shows what the API holds
+    result = server.client.get(f"/jobs/{job_id}").json()["result"]
+    head = page.inner_text("#headline")
+    assert result["outcome"] in head and f"{expected:.2f}" in head
+    assert "decided at" in summary and "velocity drop" in summary and result["uncertainty_method"] in summary
     assert image_width(page, "#velocity-png") == 900
     assert image_width(page, "#snapshot-png") == 1200
     assert page.locator("#snapshot-buttons button").count() >= 1
@@ -68,3 +72,16 @@ def test_a_bad_velocity_shows_the_problem(live, page):
     page.wait_for_selector("#form-error:not([hidden])")
     text = page.inner_text("#form-error")
     assert "422" in text and "impact_velocity" in text
+
+
+def test_an_undecided_job_is_shown_as_undecided(live, page):
+    server = live(workers=1)
+    page.goto(server.url + "/")
+    page.select_option("select[name=nose]", "hemispherical")
+    page.fill("input[name=impact_velocity]", "150")
+    page.select_option("select[name=preset]", "tiny")
+    page.fill("textarea[name=overrides]", '{"numerics": {"max_time": 2e-5}}')
+    page.click("button[type=submit]")
+    page.wait_for_selector("#result:not([hidden])")
+    assert "UNDECIDED" in page.inner_text("#headline")
+    assert "undecided" in page.inner_text("#warnings") and "UNDECIDED" in page.inner_text("#summary")

@@ -240,7 +240,7 @@ def test_an_ensemble_runs_its_members_as_jobs_and_reports_them_as_one(api):
     singles = [api.get(f"/jobs/{m}").json() for m in members]
     v = [s["result"]["residual_velocity"] for s in singles]
     assert e["members"] == 2 and e["residual_velocity"] == v and r["residual_velocity"] == pytest.approx(sum(v) / 2)
-    assert [s["scene"]["projectile"]["axis_x"] for s in singles] == [o[0] for o in e["offsets"]]
+    assert [s["scene"]["numerics"]["registration"] for s in singles] == e["registrations"]
     assert all(s["scene"]["numerics"]["symmetry"] == "auto" and s["result"]["discretisation"]["symmetry"] == "full"
                for s in singles)
     assert r["residual_velocity_uncertainty"] == pytest.approx(e["std"])  # tiny is not calibrated
