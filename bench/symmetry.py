@@ -11,7 +11,7 @@ def main() -> None:
     name = sys.argv[1] if len(sys.argv) > 1 else "standard"
     nose = sys.argv[2] if len(sys.argv) > 2 else "hemispherical"
     v = float(sys.argv[3]) if len(sys.argv) > 3 else 100.0
-    scene = preset(name, nose=nose, impact_velocity=v)
+    scene = preset(name, nose=nose, impact_velocity=v, numerics={"registration": (0.0, 0.0)})  # mirror-symmetric
     out = {}
     for sym in ("quarter", "full"):
         model = build_model(scene, sym)

@@ -3,18 +3,28 @@ from __future__ import annotations
 
 from .scene import Numerics, Plate, Projectile, Scene, with_overrides
 
-# name -> (numerics, plate) overrides of the paper's defaults (1 mm steel, 40 mm clamped disc)
+# The model the presets share: the paper's plate, bonds and s_u = 0.03 at the horizon
+# delta = 3.015 x 0.25 mm (the standard lattice's). Presets give delta absolutely, so a dx changed on
+# one of them refines the lattice under the same model (m-convergence) instead of changing it.
+DELTA = 3.015 * 0.25e-3  # m
+# Where the standard lattice sits under the impact axis, in lattice spacings: the point of the cell
+# farthest from every mirror line of the lattice (the incentre of its symmetry triangle). On the
+# mirror-symmetric registration a 4-layer sheet cannot take the asymmetric fracture path every
+# shifted lattice takes (hemispherical 100 m/s: drop 9.8 m/s against 13.7-13.9 at four shifts and
+# 14.4 m/s m-converged; docs/convergence.md).
+REGISTRATION = (2**0.5 / 4, 0.5 - 2**0.5 / 4)
+
 _PRESETS: dict[str, Scene] = {
     # A small plate for tests: seconds per run once compiled.
     "tiny": Scene(plate=Plate(span_diameter=0.02),
                   numerics=Numerics(dx=0.5e-3, max_time=1e-3, snapshots=3, history_points=150),
                   preset="tiny"),
-    # The paper's plate at 2 points through the thickness: quick studies.
-    "coarse": Scene(numerics=Numerics(dx=0.5e-3), preset="coarse"),
-    # 4 points through the thickness (86.6 k points, 7.4 M directed bonds on the full plate).
-    "standard": Scene(numerics=Numerics(dx=0.25e-3), preset="standard"),
-    # 5 points through the thickness.
-    "fine": Scene(numerics=Numerics(dx=0.2e-3), preset="fine"),
+    # The paper's plate at 2 points through the thickness, horizon 2 delta: quick looks (quarter model).
+    "coarse": Scene(numerics=Numerics(dx=0.5e-3, horizon=2 * DELTA), preset="coarse"),
+    # 4 points through the thickness on a shifted lattice (full plate: 86.6 k points, 7.4 M directed bonds).
+    "standard": Scene(numerics=Numerics(dx=0.25e-3, horizon=DELTA, registration=REGISTRATION), preset="standard"),
+    # 6 points through the thickness, delta = 4.5 dx: the m-converged reference (quarter model).
+    "fine": Scene(numerics=Numerics(dx=1e-3 / 6, horizon=DELTA), preset="fine"),
 }
 
 PRESET_NAMES = tuple(_PRESETS)

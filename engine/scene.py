@@ -128,8 +128,11 @@ class Numerics(_Frozen):
                                 "[0, 0.5]; non-zero: full model (breaks the lattice's mirror symmetry)")
     volume_correction: bool = True
     surface_correction: bool = True
-    max_energy_error: float = Field(0.05, gt=0.0, le=10.0,
-                                    description="stop with an error when the ledger error exceeds this, -")
+    # 1 % of the impact energy is ~4 % of what the sheet absorbs at 100 m/s (~0.5 m/s of the drop);
+    # the worst error measured on the accuracy studies is 1.9e-3 (docs/accuracy.md)
+    max_energy_error: float = Field(0.01, gt=0.0, le=10.0,
+                                    description="stop with an error when the ledger error |E0 - sum| / E0 "
+                                                "exceeds this, -")
 
 
 class Scene(_Frozen):
@@ -254,8 +257,8 @@ def estimated_points(scene: Scene) -> int:
 
 
 def estimated_bonds(scene: Scene) -> int:
-    """Directed bonds of the model that runs: points times the lattice nodes of a full family, cut
-    by the sheet's faces (an upper bound within a few per cent)."""
+    """Directed bonds of the model that runs: points times the family's volume in lattice nodes, cut
+    by the sheet's faces (within 10 % of the count; for the size limit)."""
     dx, m = scene.effective_dx, scene.family_reach / scene.effective_dx
     r = int(math.ceil(m))
     t = scene.layers

@@ -1,8 +1,9 @@
 """Accuracy studies: the velocity drop over discretisation ladders, stored run by run.
 
-Every run is one JSON line in a store (docs/accuracy/runs.jsonl), keyed by the scene hash, so a
-study that is stopped goes on where it was and the report (pdimpact.accuracy_report) is rebuilt
-from what is stored. A stored run is reused only for the same scene hash and engine version.
+Every run is one JSON line in a store (docs/accuracy/runs.jsonl), keyed by the hash of its scene's
+physics (physics_hash), so a study that is stopped goes on where it was and the report
+(pdimpact.accuracy_report) is rebuilt from what is stored. A stored run is reused only for the
+same physics and engine version.
 """
 from __future__ import annotations
 
@@ -89,14 +90,44 @@ def offsets(members: int, dx: float) -> list:
 
 
 # -- the store -------------------------------------------------------------------------------------
+# fields that cannot change a result: the thread count (results are identical for a given count,
+# and the studies run on all cores), how many snapshots are kept, the guard's tolerance (a stored
+# run passed it), and a zero registration (the field's default, added after the first runs)
+_NOT_PHYSICS = ("threads", "snapshots", "max_energy_error")
+
+
+def physics_hash(scene) -> str:
+    """Hash of the canonical scene without the fields that cannot change its answer."""
+    import hashlib
+
+    data = json.loads(scene.canonical_json())
+    for k in _NOT_PHYSICS:
+        data["numerics"].pop(k, None)
+    if tuple(data["numerics"].get("registration", (0.0, 0.0))) == (0.0, 0.0):
+        data["numerics"].pop("registration", None)
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _run_of(rec: dict) -> Run:
+    o = rec.get("overrides") or {}
+    return Run(rec["study"], rec["nose"], float(rec["impact_velocity"]), o.get("numerics") or {},
+               o.get("material") or {}, o.get("projectile") or {}, rec.get("preset"))
+
+
 def load(store: Path = STORE) -> dict:
-    """scene_hash -> record (the last one stored for it)."""
+    """physics hash -> record (the last one stored for it). Records from before the physics hash
+    get it from their run's scene as the code builds it now."""
     out = {}
     if store.exists():
         for line in store.read_text().splitlines():
             if line.strip():
                 rec = json.loads(line)
-                out[rec["scene_hash"]] = rec
+                if "physics_hash" not in rec:
+                    try:
+                        rec["physics_hash"] = physics_hash(_run_of(rec).scene())
+                    except Exception:  # a run the current code no longer accepts: keep it apart
+                        rec["physics_hash"] = "old-" + rec["scene_hash"]
+                out[rec["physics_hash"]] = rec
     return out
 
 
@@ -104,6 +135,7 @@ def record_of(run: Run, result) -> dict:
     s = result.summary()
     h = result.history
     rec = {"study": run.study, "preset": run.preset, "nose": run.nose, "impact_velocity": run.velocity,
+           "physics_hash": physics_hash(result.scene),
            "overrides": {"numerics": run.numerics, "material": run.material, "projectile": run.projectile},
            "date": time.strftime("%Y-%m-%d"), "machine": f"{platform.node()} {platform.machine()}"}
     for k in ("scene_hash", "engine_version", "outcome", "decided", "residual_velocity", "velocity_drop",
@@ -126,16 +158,17 @@ def run_all(runs: list, store: Path = STORE, log=sys.stderr) -> list:
     out = []
     for k, run in enumerate(runs):
         scene = run.scene()
-        h = scene.scene_hash()
+        h = physics_hash(scene)
         rec = have.get(h)
         if rec is None or rec["engine_version"] != __version__:
             t0 = time.perf_counter()
             try:
                 result = simulate(scene)
             except Exception as e:  # a failed point is a finding: store it and go on
-                rec = {"study": run.study, "nose": run.nose, "impact_velocity": run.velocity, "scene_hash": h,
-                       "engine_version": __version__, "error": f"{type(e).__name__}: {e}",
-                       "overrides": {"numerics": run.numerics, "material": run.material}}
+                rec = {"study": run.study, "nose": run.nose, "impact_velocity": run.velocity, "preset": run.preset,
+                       "scene_hash": scene.scene_hash(), "physics_hash": h, "engine_version": __version__,
+                       "error": f"{type(e).__name__}: {e}",
+                       "overrides": {"numerics": run.numerics, "material": run.material, "projectile": run.projectile}}
             else:
                 rec = record_of(run, result)
             with store.open("a") as f:

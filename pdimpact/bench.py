@@ -115,9 +115,10 @@ def run_speed(args) -> dict:
     if threads:
         import numba
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-    scene = preset(args.preset, nose="hemispherical", impact_velocity=100.0,
-                   numerics={"symmetry": args.symmetry, **({"precision": args.precision} if args.precision else {}),
-                             **({"threads": threads} if threads else {})})
+    # a quarter model needs the lattice on the mirror planes (registration 0)
+    num = {"symmetry": args.symmetry, **({"registration": (0.0, 0.0)} if args.symmetry == "quarter" else {}),
+           **({"precision": args.precision} if args.precision else {}), **({"threads": threads} if threads else {})}
+    scene = preset(args.preset, nose="hemispherical", impact_velocity=100.0, numerics=num)
     compile_s, cached_s = startup_times()
     timer = StepTimer(scene, args.steps)
     import numba
@@ -207,7 +208,7 @@ def run_costs() -> dict:
     for name, (scene, runs) in cases.items():
         timer = StepTimer(scene, 20)
         per_step = min(timer.once() for _ in range(2)) / 20
-        rec = stored.get(scene.scene_hash())
+        rec = stored.get(A.physics_hash(scene))
         p = scene.projectile
         steps = rec["n_steps"] if rec else int(expected_duration(
             p.impact_velocity, nose_length(p.nose, 0.5 * p.diameter, p.cone_angle_deg), scene.plate.thickness,

@@ -253,13 +253,13 @@ def create_app(settings: Settings, start_pool: bool = True) -> FastAPI:
                            "max_body_bytes": settings.max_body_bytes}}
 
     # -- jobs -----------------------------------------------------------------------------------
-    def new_record(scene, body, key: Optional[str] = None) -> dict:
-        """A queued job record for the scene, or a succeeded one sharing a cached result."""
+    def new_record(scene, body, key: Optional[str] = None, cache: bool = True) -> dict:
+        """A queued job record for the scene, or (cache) a succeeded one sharing a cached result."""
         h, version = scene.scene_hash(), engine.__version__
         record = {"id": new_job_id(), "status": "queued", "scene": scene.model_dump(mode="json"),
                   "scene_hash": h, "engine_version": version, "preset": scene.preset,
                   "request": body, "idempotency_key": key, "end_time": scene.cap_time}
-        hit = store.find_succeeded(h, version)
+        hit = store.find_succeeded(h, version) if cache else None
         if hit is not None and os.path.exists(hit["result_path"]):
             try:
                 path = link_cached(Path(hit["result_path"]), settings.results_dir, record["id"])
@@ -291,13 +291,10 @@ def create_app(settings: Settings, start_pool: bool = True) -> FastAPI:
                     raise ProblemError(422, "idempotency-key-reused", "Idempotency-Key reused",
                                        "this Idempotency-Key was used for a different scene; use a new key")
                 return prior, True
-        record = new_record(scene, body, key)
+        record = new_record(scene, body, key, cache=not members)
         member_records = [new_record(sc, None) for sc in members]
         if members:  # the parent runs nothing: a record of its own kind, never claimed
-            record.update(kind="ensemble", scene_hash=h, members=[m["id"] for m in member_records],
-                          status="queued", cached=0, result=None, result_path=None, progress=0.0)
-            for k in ("cached_from", "started_at", "finished_at"):
-                record.pop(k, None)
+            record.update(kind="ensemble", scene_hash=h, members=[m["id"] for m in member_records])
         job, created = store.insert(record, member_records)
         if not created:  # a concurrent retry with the same key won the race
             for r in [record, *member_records]:

@@ -67,3 +67,15 @@ def test_ensemble_size_is_bounded():
     for n in (1, 65):
         with pytest.raises(ValueError, match="ensemble"):
             member_scenes(scene, n)
+
+
+def test_a_registered_lattice_runs_the_full_model_and_refuses_the_quarter():
+    from engine.model import build_model
+
+    scene = preset("tiny", nose="hemispherical", impact_velocity=150.0, numerics={"registration": [0.3, 0.1]})
+    assert not scene.centred and scene.model_axis == pytest.approx((0.15e-3, 0.05e-3))
+    assert build_model(scene).symmetry == "full"
+    with pytest.raises(ValueError, match="numerics.symmetry"):
+        preset("tiny", numerics={"registration": [0.3, 0.1], "symmetry": "quarter"})
+    with pytest.raises(ValueError, match="numerics.registration"):
+        preset("tiny", numerics={"registration": [0.6, 0.0]})

@@ -65,7 +65,8 @@ def test_every_block_lands_in_exactly_one_part(impacted):
 
 
 def test_the_split_balances_work_on_a_quarter_plate():
-    m = build_model(preset("standard", nose="hemispherical", impact_velocity=100.0))
+    m = build_model(preset("standard", nose="hemispherical", impact_velocity=100.0,
+                                numerics={"registration": (0.0, 0.0)}))
     assert m.symmetry == "quarter"
     b = m.bonds
     n_slots = len(b.stencil_weight)
@@ -110,7 +111,8 @@ def test_elastic_runs_and_dead_runs_take_shortcuts_without_changing_anything(imp
 
 
 def test_a_run_starts_dead_exactly_when_it_holds_no_bond():
-    m = build_model(preset("standard", nose="hemispherical", impact_velocity=100.0))
+    m = build_model(preset("standard", nose="hemispherical", impact_velocity=100.0,
+                                numerics={"registration": (0.0, 0.0)}))
     b, runs = m.bonds, run_states(m.bonds)
     dead = 0
     for r in range(len(b.row_node)):

@@ -41,8 +41,23 @@ def test_projectile_wider_than_span_is_refused():
 
 def test_too_many_points_is_refused():
     with pytest.raises(ValidationError) as e:
-        preset("standard", numerics={"dx": 5e-5})
+        preset("standard", numerics={"dx": 5e-5, "horizon": None})
     assert "over the limit" in describe_error(e.value)
+
+
+def test_a_horizon_out_of_range_in_lattice_spacings_is_refused():
+    # the standard preset holds delta = 0.754 mm: dx = 0.05 mm would make it 15 spacings
+    with pytest.raises(ValidationError) as e:
+        preset("standard", numerics={"dx": 5e-5})
+    msg = describe_error(e.value)
+    assert "numerics.horizon" in msg and "1.5 to 8" in msg
+
+
+def test_presets_refine_under_a_fixed_horizon():
+    std = preset("standard")
+    finer = preset("standard", numerics={"dx": 0.2e-3})
+    assert finer.horizon == std.horizon and finer.horizon_factor_used == pytest.approx(3.77, abs=0.01)
+    assert preset("fine").horizon == std.horizon and preset("fine").layers == 6
 
 
 def test_dt_above_stable_bound_is_refused():

@@ -77,7 +77,7 @@ def test_service_limits_are_422_with_the_limit(bare):
     p = assert_problem(post(bare, tiny(numerics={"end_time": 0.003})), 422)
     assert p["limit"] == {"max_end_time": 0.002} and "numerics.end_time" in p["detail"]
     # the engine's own hard limit (2 M points) is reported as an invalid scene with the field
-    p = assert_problem(post(bare, {"preset": "standard", "numerics": {"dx": 5e-5}}), 422)
+    p = assert_problem(post(bare, {"preset": "standard", "numerics": {"dx": 5e-5, "horizon": None}}), 422)
     assert p["errors"][0]["field"] == "numerics.dx" and "2,000,000" in p["detail"]
 
 
