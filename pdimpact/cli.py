@@ -36,15 +36,16 @@ class Progress:
         self.last = now
         left = now * (1.0 - fraction) / max(fraction, 1e-9)
         bar = "#" * int(30 * fraction)
-        line = (f"[{bar:<30}] {100 * fraction:5.1f}%  t = {sim_time * 1e6:7.1f} us  "
-                f"{sim_time * 1e6 / max(now, 1e-9):8.2f} us/s  ~{left:5.0f} s left")
+        line = f"[{bar:<30}] {100 * fraction:5.1f}%  t = {sim_time * 1e6:7.1f} us  ~{left:5.0f} s left"
         self.stream.write(("\r" + line) if self.tty else (line + "\n"))
         self.stream.flush()
         self.shown = True
 
     def close(self) -> None:
+        """Ends the bar's line (once)."""
         if self.shown and self.tty:
             self.stream.write("\n")
+        self.shown = False
 
 
 def _scene_from_args(args):
@@ -77,8 +78,28 @@ def _scene_from_args(args):
         _fail(describe_error(e))
 
 
+def _guarded(run):
+    """run(progress bar) -> (its value, None), or (None, exit code) when a guard stopped the
+    simulation (1) or the user interrupted it (130)."""
+    from engine import SimulationError
+
+    bar = Progress()
+    try:
+        return run(bar), None
+    except SimulationError as e:
+        bar.close()
+        sys.stderr.write(f"pdimpact: simulation stopped: {e}\n")
+        return None, 1
+    except KeyboardInterrupt:
+        bar.close()
+        sys.stderr.write("pdimpact: interrupted\n")
+        return None, 130
+    finally:
+        bar.close()
+
+
 def cmd_simulate(args) -> int:
-    from engine import SceneError, SimulationError, simulate
+    from engine import SceneError, simulate
     from engine.io.hdf5 import write_result
     from engine.model import build_model
 
@@ -89,18 +110,9 @@ def cmd_simulate(args) -> int:
         model = build_model(scene)
     except SceneError as e:
         _fail(str(e))
-    bar = Progress()
-    try:
-        result = simulate(scene, progress=bar, model=model)
-    except SimulationError as e:
-        bar.close()
-        sys.stderr.write(f"pdimpact: simulation stopped: {e}\n")
-        return 1
-    except KeyboardInterrupt:
-        bar.close()
-        sys.stderr.write("pdimpact: interrupted\n")
-        return 130
-    bar.close()
+    result, rc = _guarded(lambda bar: simulate(scene, progress=bar, model=model))
+    if rc is not None:
+        return rc
     if args.out:
         write_result(result, args.out)
     summary = result.summary()
@@ -121,7 +133,7 @@ def cmd_simulate(args) -> int:
 
 
 def _simulate_ensemble(scene, args) -> int:
-    from engine import SceneError, SimulationError
+    from engine import SceneError
     from engine.ensemble import member_scenes, simulate_ensemble
     from engine.io.hdf5 import write_result
     from engine.model import check_time_step, stable_dt_bound
@@ -134,18 +146,10 @@ def _simulate_ensemble(scene, args) -> int:
         check_time_step(scene, stable_dt_bound(scene))
     except SceneError as e:
         _fail(str(e))
-    bar = Progress()
-    try:
-        summary, results = simulate_ensemble(scene, args.ensemble, progress=bar)
-    except SimulationError as e:
-        bar.close()
-        sys.stderr.write(f"pdimpact: simulation stopped: {e}\n")
-        return 1
-    except KeyboardInterrupt:
-        bar.close()
-        sys.stderr.write("pdimpact: interrupted\n")
-        return 130
-    bar.close()
+    out, rc = _guarded(lambda bar: simulate_ensemble(scene, args.ensemble, progress=bar))
+    if rc is not None:
+        return rc
+    summary, results = out
     if args.out:  # member k goes to FILE-k.h5
         stem = args.out[:-3] if args.out.endswith(".h5") else args.out
         for k, r in enumerate(results):
