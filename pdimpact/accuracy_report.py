@@ -77,9 +77,11 @@ def by_disc(records, cases=PAPER_CASES, study_prefix=None) -> dict:
 def registration(records) -> dict:
     """discretisation key -> (centred drop, [member drops]) of the registration ensembles (hemi 100)."""
     members = defaultdict(list)
-    for r in records:
-        if _ok(r) and r["study"] == "registration" and _case(r) == ("hemispherical", 100.0):
-            members[_disc(r)[:7] + ((0.0, 0.0),)].append(r["velocity_drop"])
+    for r in records:  # the study's members and every canonical run on a shifted lattice
+        k = _disc(r)
+        if _ok(r) and _case(r) == ("hemispherical", 100.0) and (r["study"] == "registration" or
+                                                                 (not _member(r) and any(k[7]))):
+            members[k[:7] + ((0.0, 0.0),)].append(r["velocity_drop"])
     cen = by_disc(records)
     return {k: (cen.get(k, {}).get(("hemispherical", 100.0), {}).get("velocity_drop"), v) for k, v in members.items()}
 
@@ -176,10 +178,12 @@ def write_report(folder: str = "docs", store: Path = STORE, calibration_path: Pa
 
 
 def _preset_of(k: tuple) -> str:
-    from engine import PRESET_NAMES, preset
+    from engine import PRESET_NAMES, Plate, preset
 
     for name in PRESET_NAMES:
         s = preset(name)
+        if s.plate != Plate():  # the studies run on the paper's plate (tiny is a smaller one)
+            continue
         if (s.layers, round(s.horizon_factor_used, 2), s.numerics.family, s.numerics.precision,
                 round(s.ultimate_stretch, 5), tuple(round(x, 4) for x in s.numerics.registration)) == \
                 (k[0], k[2], k[3], k[4], k[6], k[7]) and abs(s.horizon * 1e3 - k[1]) < 1e-4:

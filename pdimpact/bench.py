@@ -203,19 +203,27 @@ def run_costs() -> dict:
     stored = A.load()
     out = {}
     base = preset("standard", nose="hemispherical", impact_velocity=100.0)
-    cases = {"ensemble8_standard": (member_scenes(base, 8)[0], 8),
-             "dx_0125mm_hemispherical_100": (A.Run("m-ladder", "hemispherical", 100.0, A._fixed_delta(8)).scene(), 1)}
-    for name, (scene, runs) in cases.items():
+    fine = preset("fine", nose="hemispherical", impact_velocity=100.0)
+    cases = {"ensemble8_standard": (member_scenes(base, 8)[0], 8, base),
+             "dx_0125mm_hemispherical_100": (A.Run("m-ladder", "hemispherical", 100.0, A._fixed_delta(8)).scene(), 1,
+                                             fine)}
+    for name, (scene, runs, like) in cases.items():
         timer = StepTimer(scene, 20)
         per_step = min(timer.once() for _ in range(2)) / 20
         rec = stored.get(A.physics_hash(scene))
+        near = stored.get(A.physics_hash(like))  # the same impact on a stored grid: how long it lasts
         p = scene.projectile
-        steps = rec["n_steps"] if rec else int(expected_duration(
-            p.impact_velocity, nose_length(p.nose, 0.5 * p.diameter, p.cone_angle_deg), scene.plate.thickness,
-            scene.cap_time) / timer.model.dt)
+        if rec:
+            steps, source = rec["n_steps"], "stored run"
+        elif near:
+            steps, source = int(near["simulated_time"] / timer.model.dt), f"simulated time of the stored {like.preset} run"
+        else:
+            steps, source = int(expected_duration(p.impact_velocity, nose_length(p.nose, 0.5 * p.diameter,
+                                                                                 p.cone_angle_deg),
+                                                  scene.plate.thickness, scene.cap_time) / timer.model.dt), \
+                "expected duration"
         out[name] = {"runs": runs, "n_points": len(timer.model.points.material), "n_bonds": timer.model.n_bonds,
-                     "ms_per_step": 1e3 * per_step, "steps_per_run": steps,
-                     "steps_from": "stored run" if rec else "expected duration",
+                     "ms_per_step": 1e3 * per_step, "steps_per_run": steps, "steps_from": source,
                      "projected_s": runs * per_step * steps,
                      "measured_s": rec["wall_time_s"] * runs if rec else None}
     return out

@@ -124,3 +124,14 @@ def test_history_rows_merge_keeping_the_impulse():
     # each row's force is the mean over the interval since the row before, so sum(F dt) is the impulse
     t = h["time"]
     assert np.sum(h["contact_force"][1:] * np.diff(t)) == pytest.approx(impulse, rel=1e-12)
+
+
+def test_a_near_limit_run_on_the_coarse_plate_is_not_cut_off_in_contact():
+    # the case: 39 m/s on `coarse` used to stop at the old fixed 400 us end while the nose was
+    # still in contact (at 393 us) and report a final answer
+    r = simulate(preset("coarse", nose="hemispherical", impact_velocity=39.0))
+    assert r.decided and r.outcome in ("perforated", "embedded", "rebounded")
+    assert r.last_contact_time > 393e-6  # it was really still in contact then
+    assert r.decided_time - r.last_contact_time >= QUIET_WINDOW
+    if r.perforated:
+        assert 0.0 < r.residual_velocity < 39.0 and r.summary()["velocity_drop"] == pytest.approx(39.0 - r.residual_velocity)
