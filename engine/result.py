@@ -72,6 +72,7 @@ class Result:
     mechanical_balance_error: float  # relative, without the contact term
     max_damage: float
     ultimate_stretch: Optional[float]  # s_u the ductile bonds broke at (scaled when G is held fixed)
+    detached_mass: float          # kg of the sheet no longer joined to the clamp at the end (plug, fragments)
     engine_version: str
 
     @property

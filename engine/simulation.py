@@ -294,6 +294,8 @@ def simulate(scene: Scene, progress: Optional[ProgressFn] = None,
     else:
         v_r = 0.0
     t_first, t_last = (float(st.proj[k]) for k in (K.P_T_FIRST, K.P_T_LAST))
+    free = model.points.kind == FREE
+    detached = int(np.count_nonzero(free & ~_attached_to_clamp(model, st)))
     return Result(
         scene=scene, symmetry=model.symmetry, outcome=verdict.outcome, decided=verdict.decided,
         decided_time=verdict.time, residual_velocity=float(v_r),
@@ -308,5 +310,6 @@ def simulate(scene: Scene, progress: Optional[ProgressFn] = None,
         mechanical_balance_error=float(energy["mechanical_error"]),
         max_damage=float(max(np.max(s.damage) for s in snapshots)) if snapshots else 0.0,
         ultimate_stretch=model.constants.break_stretch if model.constants.law == DUCTILE else None,
+        detached_mass=detached * scene.material.density * model.points.volume / model.share,
         engine_version=__version__,
     )

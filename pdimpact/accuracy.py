@@ -144,6 +144,7 @@ def record_of(run: Run, result) -> dict:
               "discretisation"):
         rec[k] = s[k]
     rec["setup_time_s"] = result.setup_time_s
+    rec["detached_mass"] = result.detached_mass
     rec["energies_end"] = {k: float(h[k][-1]) for k in ("ke_projectile", "ke_plate", "elastic", "plastic",
                                                          "broken", "contact_loss")}
     return rec

@@ -160,6 +160,7 @@ def write_report(folder: str = "docs", store: Path = STORE, calibration_path: Pa
              f"run: the finest centre-family lattice at the standard preset's horizon delta = {DELTA_REF * 1e3:.3f} mm "
              "with s_y and s_u fixed. Wall times are of the time loop on the machine and date the run names.", ""]
     lines += _digits_section(records, cal)
+    lines += _findings_section(records, cal, ref)
     lines += _ladder_section(records, ref, figs)
     lines += _dx_ladder_section(records, figs)
     lines += _registration_section(records)
@@ -207,6 +208,61 @@ def _digits_section(records, cal) -> list:
         return lines + ["(no discretisation has all six cases and a reference yet)", ""]
     return lines + _table(["preset", "discretisation", "max drop error (m/s)", "registration std (m/s)", "u (m/s)",
                            "quote v_r to"], rows) + [""]
+
+
+FOOTPRINT_MASS = math.pi * 0.0065**2 * 1e-3 * 7850.0  # kg: the sheet under the projectile's section
+
+
+def _findings_section(records, cal, ref) -> list:
+    """The paper's findings on each preset that has all six cases, and on the reference."""
+    sets = []
+    for k, runs in sorted(by_disc(records).items()):
+        name = _preset_of(k)
+        if name and len(runs) == len(PAPER_CASES):
+            sets.append((f"`{name}`", runs, (cal.get(k) or {}).get("u_abs")))
+    if len(ref) == len(PAPER_CASES):
+        sets.append(("m-converged reference", ref, _reference_uncertainty(records, ref) or None))
+    if not sets:
+        return []
+    lines = ["## The paper's findings", "",
+             "Kazemi & Shakouri (2023) report, after the tests of Kpenyigba et al. (2013): (1) the slowdown is "
+             "fastest for the blunt nose and slowest for the conical one; (2) at 100 m/s the drop is clearly "
+             "largest for the hemispherical nose; (3) at 180 m/s the drops of the three noses are nearly equal; "
+             "(4) petals form for pointed noses, a plug for the blunt one. Measured here: (1) as the mean "
+             "deceleration, drop / contact time (first to last axial contact); (2) and (3) against the stated "
+             "uncertainty u of each drop (a difference counts when it exceeds 2 u sqrt(2)); (4) as the mass "
+             f"no longer joined to the clamp at the end against the footprint mass pi r^2 t rho = "
+             f"{FOOTPRINT_MASS * 1e3:.2f} g.", ""]
+    rows = []
+    for label, runs, u in sets:
+        d = {c: runs[c]["velocity_drop"] for c in PAPER_CASES}
+        rate = {c: d[c] / max(runs[c]["last_contact_time"] - runs[c]["first_contact_time"], 1e-12) * 1e-6
+                for c in PAPER_CASES}
+        f1 = all(rate[("blunt", v)] > rate[(n, v)] > rate[("conical", v)] for v in (100.0, 180.0)
+                 for n in ("hemispherical",))
+        sig = 2 * (u or 0.0) * math.sqrt(2)
+        hemi = d[("hemispherical", 100.0)]
+        others = max(d[("conical", 100.0)], d[("blunt", 100.0)])
+        f2 = "holds" if hemi - others > sig else ("no: within the uncertainty" if abs(hemi - others) <= sig
+                                                  else "no: smaller")
+        at180 = [d[(n, 180.0)] for n in ("hemispherical", "conical", "blunt")]
+        spread = max(at180) - min(at180)
+        f3 = "holds" if spread <= sig else f"no: spread {spread:.2f} m/s > {sig:.2f}"
+        masses = {c: runs[c].get("detached_mass") for c in PAPER_CASES}
+        if all(m is not None for m in masses.values()):
+            plug = all(masses[("blunt", v)] > 0.5 * FOOTPRINT_MASS for v in (100.0, 180.0))
+            petals = all(masses[(n, v)] < 0.5 * FOOTPRINT_MASS for n in ("hemispherical", "conical")
+                         for v in (100.0, 180.0))
+            f4 = ("holds" if plug and petals else "no") + " (detached g: " + ", ".join(
+                f"{CASE_LABEL[c[0]]} {c[1]:g}: {masses[c] * 1e3:.2f}" for c in PAPER_CASES) + ")"
+        else:
+            f4 = "not measured (runs from before the detached mass was recorded)"
+        rows.append([label, _fmt(u), ("holds" if f1 else "no") + " (m/s per us: " + ", ".join(
+            f"{CASE_LABEL[c[0]]} {c[1]:g}: {rate[c]:.3f}" for c in PAPER_CASES) + ")",
+                     f"{f2} (hemi {hemi:.2f}, next {others:.2f})",
+                     f"{f3} ({', '.join(f'{x:.2f}' for x in at180)})", f4])
+    return lines + _table(["runs", "u (m/s)", "(1) slowdown blunt > hemi > cone", "(2) hemi largest at 100",
+                           "(3) equal at 180", "(4) plug for blunt only"], rows) + [""]
 
 
 def _ladder_section(records, ref, figs) -> list:
