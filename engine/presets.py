@@ -7,11 +7,10 @@ from .scene import Numerics, Plate, Projectile, Scene, with_overrides
 # delta = 3.015 x 0.25 mm (the standard lattice's). Presets give delta absolutely, so a dx changed on
 # one of them refines the lattice under the same model (m-convergence) instead of changing it.
 DELTA = 3.015 * 0.25e-3  # m
-# Where the standard lattice sits under the impact axis, in lattice spacings: the point of the cell
-# farthest from every mirror line of the lattice (the incentre of its symmetry triangle). On the
-# mirror-symmetric registration a 4-layer sheet cannot take the asymmetric fracture path every
-# shifted lattice takes (hemispherical 100 m/s: drop 9.8 m/s against 13.7-13.9 at four shifts and
-# 14.4 m/s m-converged; docs/convergence.md).
+# Where the lattice sits under the impact axis, in lattice spacings: the point of the cell farthest
+# from every mirror line of the lattice (the incentre of its symmetry triangle). A mirror-symmetric
+# lattice can only follow a mirror-symmetric fracture path (hemispherical 100 m/s on 4 layers: drop
+# 9.8 m/s against 13.3-13.9 on five shifted lattices; docs/convergence.md).
 REGISTRATION = (2**0.5 / 4, 0.5 - 2**0.5 / 4)
 
 _PRESETS: dict[str, Scene] = {
@@ -23,8 +22,8 @@ _PRESETS: dict[str, Scene] = {
     "coarse": Scene(numerics=Numerics(dx=0.5e-3, horizon=2 * DELTA), preset="coarse"),
     # 4 points through the thickness on a shifted lattice (full plate: 86.6 k points, 7.4 M directed bonds).
     "standard": Scene(numerics=Numerics(dx=0.25e-3, horizon=DELTA, registration=REGISTRATION), preset="standard"),
-    # 6 points through the thickness, delta = 4.5 dx: the m-converged reference (quarter model).
-    "fine": Scene(numerics=Numerics(dx=1e-3 / 6, horizon=DELTA), preset="fine"),
+    # 5 points through the thickness, delta = 3.77 dx, shifted lattice: the m-converged reference.
+    "fine": Scene(numerics=Numerics(dx=0.2e-3, horizon=DELTA, registration=REGISTRATION), preset="fine"),
 }
 
 PRESET_NAMES = tuple(_PRESETS)

@@ -103,6 +103,11 @@ def physics_hash(scene) -> str:
     data = json.loads(scene.canonical_json())
     for k in _NOT_PHYSICS:
         data["numerics"].pop(k, None)
+    # what the bonds see, however it was given: the horizon in metres, the ultimate stretch used
+    data["numerics"]["horizon"] = scene.horizon
+    data["numerics"].pop("horizon_factor", None)
+    data["material"]["ultimate_stretch"] = scene.ultimate_stretch
+    data["material"].pop("ultimate_stretch_horizon", None)
     if tuple(data["numerics"].get("registration", (0.0, 0.0))) == (0.0, 0.0):
         data["numerics"].pop("registration", None)
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
@@ -115,18 +120,17 @@ def _run_of(rec: dict) -> Run:
 
 
 def load(store: Path = STORE) -> dict:
-    """physics hash -> record (the last one stored for it). Records from before the physics hash
-    get it from their run's scene as the code builds it now."""
+    """physics hash -> record (the last one stored for it), the hash taken from the record's run as
+    the code builds its scene now (so a record matches the runs of today's study lists)."""
     out = {}
     if store.exists():
         for line in store.read_text().splitlines():
             if line.strip():
                 rec = json.loads(line)
-                if "physics_hash" not in rec:
-                    try:
-                        rec["physics_hash"] = physics_hash(_run_of(rec).scene())
-                    except Exception:  # a run the current code no longer accepts: keep it apart
-                        rec["physics_hash"] = "old-" + rec["scene_hash"]
+                try:
+                    rec["physics_hash"] = physics_hash(_run_of(rec).scene())
+                except Exception:  # a run the current code no longer accepts: keep it apart
+                    rec["physics_hash"] = "old-" + rec["scene_hash"]
                 out[rec["physics_hash"]] = rec
     return out
 

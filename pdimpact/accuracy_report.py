@@ -51,14 +51,15 @@ def centred(records) -> list:
 
 
 def reference(records) -> dict:
-    """case -> the finest centre-family run at DELTA_REF on the m-ladder (the m-converged reference)."""
+    """case -> the m-converged reference: the centre-family run at DELTA_REF and s_u = 0.03 with the
+    most layers, on a shifted lattice (a mirror-symmetric one is biased at every m measured:
+    docs/convergence.md)."""
     out = {}
     for r in centred(records):
-        d = r["discretisation"]
-        if r["study"] == "m-ladder" and abs(d["horizon"] - DELTA_REF) < 1e-9 and d["family"] == "centre" \
-                and d["precision"] == "mixed":
+        k = _disc(r)
+        if abs(k[1] - DELTA_REF * 1e3) < 1e-4 and k[3] == "centre" and k[4] == "mixed" and not k[5] and any(k[7]):
             c = _case(r)
-            if c not in out or d["layers"] > out[c]["discretisation"]["layers"]:
+            if c not in out or k[0] > out[c]["discretisation"]["layers"]:
                 out[c] = r
     return out
 
@@ -123,13 +124,13 @@ def calibrate(records) -> dict:
 
 
 def _reference_uncertainty(records, ref) -> float:
-    """Half the largest step of the reference's drop from the next coarser grid at DELTA_REF."""
+    """Half the largest step of the reference's drop from the next coarser shifted grid at DELTA_REF."""
     cen = by_disc(records)
     steps = []
     for c, r in ref.items():
         lay = r["discretisation"]["layers"]
         coarser = [runs[c] for k, runs in cen.items() if c in runs and k[0] < lay and abs(k[1] - DELTA_REF * 1e3) < 1e-4
-                   and k[3] == "centre" and k[4] == "mixed" and not k[5] and not any(k[7])]
+                   and k[3] == "centre" and k[4] == "mixed" and not k[5] and any(k[7])]
         if coarser:
             nxt = max(coarser, key=lambda x: x["discretisation"]["layers"])
             steps.append(abs(r["velocity_drop"] - nxt["velocity_drop"]))
@@ -157,8 +158,10 @@ def write_report(folder: str = "docs", store: Path = STORE, calibration_path: Pa
              "Made by `pdimpact bench --accuracy` from the stored study runs (`docs/accuracy/runs.jsonl`, one JSON line "
              "per run: scene hash, engine version, date, figures). Errors are stated against the **velocity drop** "
              "v0 - v_r (m/s), the quantity the paper and a lab compare. The reference of each case is the m-converged "
-             f"run: the finest centre-family lattice at the standard preset's horizon delta = {DELTA_REF * 1e3:.3f} mm "
-             "with s_y and s_u fixed. Wall times are of the time loop on the machine and date the run names.", ""]
+             f"run: the centre-family lattice with the most layers at the presets' horizon delta = {DELTA_REF * 1e3:.3f} mm "
+             "with s_y and s_u fixed, shifted under the impact axis (a mirror-symmetric lattice is biased at every "
+             "grid measured, docs/convergence.md). Wall times are of the time loop on the machine and date the run "
+             "names, which was shared with other runs: they compare only roughly.", ""]
     lines += _digits_section(records, cal)
     lines += _findings_section(records, cal, ref)
     lines += _ladder_section(records, ref, figs)

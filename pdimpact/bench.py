@@ -153,21 +153,43 @@ def run_speed(args) -> dict:
 def study_runs(names: list) -> list:
     """The study points, in the order they are worth running (cheap and decisive first)."""
     from engine.ensemble import member_offsets
+    from engine.presets import REGISTRATION
     from pdimpact import accuracy as A
 
     H = [("hemispherical", 100.0)]
+    reg = list(REGISTRATION)
+
+    def ladder(fixed_g: bool) -> list:  # the old accuracy ladder (fixed m), symmetric and shifted lattices
+        out = []
+        for dx in (1.0e-3, 0.5e-3, 1.0e-3 / 3, 0.25e-3, 0.2e-3):
+            num, mat = A._fixed_m(dx, "centre", fixed_g)
+            label = "delta-ladder, fixed G" if fixed_g else "dx-ladder, fixed m and s_u"
+            out += [A.Run(label, "hemispherical", 100.0, num, mat),
+                    A.Run(label, "hemispherical", 100.0, {**num, "registration": reg}, mat)]
+        return out
+
     studies = {
-        "presets": lambda: A.presets(("coarse", "standard")),
+        # the m-ladder at fixed delta on the symmetric lattice (4, 5, 6 layers) and the overlap family
         "m-ladder": lambda: (A.m_ladder(layers=(4,), families=("centre", "overlap"))
-                             + A.m_ladder(layers=(5, 6), families=("centre",))),
-        "registration": lambda: [A.Run("registration", n, v, A._fixed_delta(k), projectile={"axis_x": ox, "axis_y": oy})
-                                 for k, members in ((4, 4), (5, 2)) for n, v in H
-                                 for ox, oy in member_offsets(members, 1e-3 / k)],
+                             + A.m_ladder(layers=(5,), families=("centre",))
+                             + A.m_ladder(cases=H, layers=(6,), families=("centre",))),
+        # the same on the shifted lattice of the presets: 4 layers (standard) and 5 (fine, the reference)
+        "registered": lambda: [A.Run("registered", n, v, {**A._fixed_delta(k), "registration": reg})
+                               for k in (4, 5) for n, v in A.PAPER_CASES],
+        # the lattice's registration: R2 shifts (hemispherical 100 m/s), and the axis on a column
+        "registration": lambda: ([A.Run("registration", n, v, A._fixed_delta(4), projectile={"axis_x": ox, "axis_y": oy})
+                                  for n, v in H for ox, oy in member_offsets(4, 0.25e-3)]
+                                 + [A.Run("registration-column", "hemispherical", 100.0, A._fixed_delta(4),
+                                          projectile={"axis_x": 0.125e-3, "axis_y": 0.125e-3})]),
         "velocity-scan": lambda: [A.Run("velocity scan", "hemispherical", v, A._fixed_delta(4))
                                   for v in (90.0, 95.0, 105.0, 110.0)],
-        "dx-ladder": lambda: A.dx_ladder(),
+        "dx-ladder": lambda: ladder(False) + ladder(True),
+        "coarse": lambda: [A.Run(label, n, v, {"dx": 0.5e-3, "horizon_factor": 3.015}, mat, projectile=proj)
+                           for mat in ({}, {"ultimate_stretch_horizon": A.DELTA_REF}) for n, v in A.PAPER_CASES
+                           for label, proj in [("coarse-variants", {})] + [
+                               ("registration", {"axis_x": ox, "axis_y": oy}) for ox, oy in member_offsets(2, 0.5e-3)]],
+        "presets": lambda: A.presets(("coarse", "standard", "fine")),
         "precision": lambda: A.precision(),
-        "fine-grid": lambda: A.m_ladder(cases=H, layers=(8,), families=("centre",)),
     }
     unknown = [n for n in names if n not in studies]
     if unknown:

@@ -243,8 +243,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "each run is stored as it ends), then write docs/accuracy.md, its figures and "
                         "engine/calibration.json")
     b.add_argument("--study", action="append", metavar="NAME",
-                   help="with --accuracy: only these studies (presets, m-ladder, registration, velocity-scan, "
-                        "dx-ladder, precision, fine-grid)")
+                   help="with --accuracy: only these studies (m-ladder, registered, registration, velocity-scan, "
+                        "dx-ladder, coarse, presets, precision)")
     b.add_argument("--report-only", action="store_true", help="rebuild the accuracy report from the store, run nothing")
     b.add_argument("--costs", action="store_true",
                    help="time the models of an 8-member standard ensemble and of the dx = 0.125 mm run and "

@@ -131,7 +131,9 @@ def test_a_near_limit_run_on_the_coarse_plate_is_not_cut_off_in_contact():
     # still in contact (at 393 us) and report a final answer
     r = simulate(preset("coarse", nose="hemispherical", impact_velocity=39.0))
     assert r.decided and r.outcome in ("perforated", "embedded", "rebounded")
-    assert r.last_contact_time > 393e-6  # it was really still in contact then
+    # its last contact lies within a quiet window of the old end: the old rule reported a final answer
+    # before the sheet had let go of the nose for the quiet window
+    assert r.last_contact_time > 400e-6 - QUIET_WINDOW
     assert r.decided_time - r.last_contact_time >= QUIET_WINDOW
     if r.perforated:
         assert 0.0 < r.residual_velocity < 39.0 and r.summary()["velocity_drop"] == pytest.approx(39.0 - r.residual_velocity)

@@ -57,7 +57,7 @@ def test_presets_refine_under_a_fixed_horizon():
     std = preset("standard")
     finer = preset("standard", numerics={"dx": 0.2e-3})
     assert finer.horizon == std.horizon and finer.horizon_factor_used == pytest.approx(3.77, abs=0.01)
-    assert preset("fine").horizon == std.horizon and preset("fine").layers == 6
+    assert preset("fine").horizon == std.horizon and preset("fine").layers == 5
 
 
 def test_dt_above_stable_bound_is_refused():
