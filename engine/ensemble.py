@@ -38,7 +38,8 @@ def member_scenes(scene: Scene, members: int) -> list:
     (full model; the base scene's own registration is replaced)."""
     if not 2 <= members <= MAX_MEMBERS:
         raise ValueError(f"ensemble: {members} members (allowed: 2 to {MAX_MEMBERS})")
-    sym = {"symmetry": "auto"} if scene.numerics.symmetry == "quarter" else {}
+    # a member's lattice has no mirror plane under the axis: auto runs it on the full plate
+    sym = {"symmetry": "auto"} if scene.numerics.symmetry in ("half", "quarter") else {}
     return [with_overrides(scene, {"numerics": {"registration": reg, **sym}})
             for reg in member_registrations(members)]
 

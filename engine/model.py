@@ -11,14 +11,14 @@ from .errors import SceneError
 from .physics.bond_law import NEVER_YIELDS
 from .physics.constants import DUCTILE, BondConstants, bond_constants
 from .physics.nose import NOSE_CODES
-from .scene import Scene, resolve_symmetry
+from .scene import SHARE, Scene, resolve_symmetry
 from .solver.kernels import stable_dt_per_point
 
 
 @dataclass(frozen=True)
 class Model:
     scene: Scene
-    symmetry: str          # 'full' or 'quarter'
+    symmetry: str          # 'full', 'half' (mirror plane y = 0) or 'quarter'
     points: Points
     bonds: Bonds
     constants: BondConstants
@@ -29,7 +29,7 @@ class Model:
 
     @property
     def model_mass(self) -> float:
-        """Projectile mass carried by the model (a quarter of it in a quarter model), kg."""
+        """Projectile mass carried by the model (its share of it: a quarter in a quarter model), kg."""
         return self.scene.projectile.mass * self.share
 
     @property
@@ -126,11 +126,11 @@ def build_model(scene: Scene, symmetry: str | None = None) -> Model:
     dx = scene.effective_dx
     const = scene_constants(scene)
     points = plate_points(scene.plate.span_shape, scene.plate.span_diameter, scene.plate.thickness,
-                          dx, scene.family_reach, quarter=(sym == "quarter"))
+                          dx, scene.family_reach, mirror_x=(sym == "quarter"), mirror_y=(sym != "full"))
     offs = make_offsets(dx, scene.horizon_factor_used, scene.numerics.volume_correction, scene.numerics.family)
     bonds = build_bonds(points, offs, const.micromodulus, scene.material.youngs_modulus,
                         scene.numerics.surface_correction)
     dt_c = stable_dt(points, bonds, scene.material.density)
     dt = check_time_step(scene, dt_c)
     n_steps = int(math.ceil(scene.cap_time / dt))
-    return Model(scene, sym, points, bonds, const, dt_c, dt, n_steps, 0.25 if sym == "quarter" else 1.0)
+    return Model(scene, sym, points, bonds, const, dt_c, dt, n_steps, SHARE[sym])

@@ -47,7 +47,7 @@ class Snapshot:
 @dataclass(frozen=True)
 class Result:
     scene: Scene
-    symmetry: str                 # 'full' or 'quarter' (model actually run)
+    symmetry: str                 # 'full', 'half' or 'quarter' (model actually run)
     outcome: str                  # perforated, embedded, rebounded, undecided (engine.outcome)
     decided: bool                 # False when the cap came before the outcome was settled
     decided_time: Optional[float]  # s, when the stop rule settled the outcome (None: undecided)

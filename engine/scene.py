@@ -15,7 +15,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 Nose = Literal["hemispherical", "conical", "blunt"]
 BondLaw = Literal["ductile", "brittle"]
 SpanShape = Literal["disc", "square"]
-Symmetry = Literal["auto", "full", "quarter"]
+Symmetry = Literal["auto", "full", "half", "quarter"]
+SHARE = {"full": 1.0, "half": 0.5, "quarter": 0.25}  # of the plate a model holds
 # Partners of a point: "centre" takes lattice nodes with |xi| <= delta; "overlap" every node whose
 # cell overlaps the horizon sphere (|xi| < delta + dx/2). Both weigh a partner by the linear
 # partial-volume rule (Madenci & Oterkus 2014).
@@ -109,7 +110,9 @@ class Numerics(_Frozen):
                                         "and stops as undecided at the cap")
     end_time: Optional[float] = Field(None, gt=0.0, le=MAX_END_TIME,
                                       description="older name of the cap, s: when given it replaces max_time")
-    symmetry: Symmetry = Field("auto", description="auto: quarter model where the scene allows it")
+    symmetry: Symmetry = Field("auto", description="auto: the smallest mirror model the scene allows: quarter "
+                                                   "(axis on the mirror planes x = 0 and y = 0), half (on y = 0), "
+                                                   "else full")
     snapshots: int = Field(6, ge=0, le=200, description="number of damage snapshots")
     history_points: int = Field(400, ge=10, le=20000, description="rows in the history")
     threads: Optional[int] = Field(None, ge=1, le=256, description="Numba threads (None = all cores)")
@@ -167,9 +170,11 @@ class Scene(_Frozen):
                 f"material.ultimate_stretch_horizon: at the horizon {self.horizon:.4g} m the fixed fracture energy "
                 f"needs s_u = {self.ultimate_stretch:.4g}, not above material.yield_stretch "
                 f"({self.material.yield_stretch}): use a smaller numerics.horizon")
-        if not self.centred and self.numerics.symmetry == "quarter":
-            raise ValueError("numerics.symmetry: an offset impact point (projectile.axis_x/axis_y) or lattice "
-                             "(numerics.registration) is not mirror-symmetric; use 'full' or 'auto'")
+        sym = self.numerics.symmetry
+        if sym in ("half", "quarter") and not mirror_allowed(self, sym):
+            raise ValueError(f"numerics.symmetry: the impact axis (projectile.axis_x/axis_y plus the lattice's "
+                             f"numerics.registration) is off the mirror plane(s) of a {sym} model; use 'full' or "
+                             f"'auto'")
         n = estimated_points(self)
         if n > MAX_POINTS:
             raise ValueError(
@@ -244,7 +249,7 @@ class Scene(_Frozen):
 
     @property
     def centred(self) -> bool:
-        """The axis sits on the lattice's mirror planes (quarter model allowed)."""
+        """The axis sits on both of the lattice's mirror planes (quarter model allowed)."""
         return self.model_axis == (0.0, 0.0)
 
 
@@ -268,22 +273,29 @@ def estimated_bonds(scene: Scene) -> int:
             if 0 <= iz + dz < t:
                 per_point += math.pi * max(0.0, m * m - dz * dz)
     per_point /= t
-    share = 0.25 if resolve_symmetry(scene) == "quarter" else 1.0
-    return int(estimated_points(scene) * per_point * share)
+    return int(estimated_points(scene) * per_point * SHARE[resolve_symmetry(scene)])
 
 
-def quarter_allowed(scene: Scene) -> bool:
-    """A normal impact of an axisymmetric nose on the centre of a disc or square span is
-    mirror-symmetric about the x=0 and y=0 planes; an offset impact point is not."""
-    return scene.centred
+def mirror_allowed(scene: Scene, symmetry: str) -> bool:
+    """A normal impact of an axisymmetric nose on a disc or square span centred at the lattice
+    origin is mirror-symmetric about y = 0 when the axis lies on that plane (half model), and also
+    about x = 0 when it lies on both (quarter)."""
+    ax, ay = scene.model_axis
+    if symmetry == "quarter":
+        return ax == 0.0 and ay == 0.0
+    if symmetry == "half":
+        return ay == 0.0
+    return True
 
 
 def resolve_symmetry(scene: Scene) -> str:
+    """The model that runs: full, half (mirror plane y = 0) or quarter (x = 0 and y = 0)."""
     sym = scene.numerics.symmetry
     if sym == "auto":
-        return "quarter" if quarter_allowed(scene) else "full"
-    if sym == "quarter" and not quarter_allowed(scene):
-        raise ValueError("numerics.symmetry: this scene is not mirror-symmetric; use 'full' or 'auto'")
+        return next(s for s in ("quarter", "half", "full") if mirror_allowed(scene, s))
+    if not mirror_allowed(scene, sym):
+        raise ValueError(f"numerics.symmetry: this scene is not mirror-symmetric as a {sym} model needs; "
+                         f"use 'full' or 'auto'")
     return sym
 
 

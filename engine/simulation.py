@@ -68,7 +68,7 @@ class _State:
 
 
 def ledger(model: Model, st: _State) -> dict:
-    """Energies of the whole plate, J (a quarter model's figures times 4)."""
+    """Energies of the whole plate, J (a model's figures divided by its share of the plate)."""
     scale = 1.0 / model.share
     p = model.points
     # ghosts are current: the loop fills them after the last change of the displacement

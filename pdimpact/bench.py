@@ -116,7 +116,9 @@ def run_speed(args) -> dict:
         import numba
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     # a quarter model needs the lattice on the mirror planes (registration 0)
-    num = {"symmetry": args.symmetry, **({"registration": (0.0, 0.0)} if args.symmetry == "quarter" else {}),
+    num = {"symmetry": args.symmetry,
+           **({"registration": (0.0, 0.0)} if args.symmetry == "quarter" else {}),
+           **({"registration": (preset(args.preset).numerics.registration[0], 0.0)} if args.symmetry == "half" else {}),
            **({"precision": args.precision} if args.precision else {}), **({"threads": threads} if threads else {})}
     scene = preset(args.preset, nose="hemispherical", impact_velocity=100.0, numerics=num)
     compile_s, cached_s = startup_times()
@@ -153,7 +155,7 @@ def run_speed(args) -> dict:
 def study_runs(names: list) -> list:
     """The study points, in the order they are worth running (cheap and decisive first)."""
     from engine.ensemble import member_offsets
-    from engine.presets import REGISTRATION
+    from engine.presets import HALF_REGISTRATION, REGISTRATION
     from pdimpact import accuracy as A
 
     H = [("hemispherical", 100.0)]
@@ -174,13 +176,16 @@ def study_runs(names: list) -> list:
                              + A.m_ladder(layers=(5,), families=("centre",))
                              + A.m_ladder(cases=H, layers=(6,), families=("centre",))),
         # the same on the shifted lattice of the presets: 4 layers (standard) and 5 (fine, the reference)
-        "registered": lambda: [A.Run("registered", n, v, {**A._fixed_delta(k), "registration": reg})
-                               for k in (4, 5) for n, v in A.PAPER_CASES],
+        "registered": lambda: ([A.Run("registered", n, v, {**A._fixed_delta(k), "registration": reg})
+                                for k in (4, 5) for n, v in A.PAPER_CASES]
+                               + [A.Run("registered", n, v, {**A._fixed_delta(6), "registration": reg}) for n, v in H]),
         # the lattice's registration: R2 shifts (hemispherical 100 m/s), and the axis on a column
         "registration": lambda: ([A.Run("registration", n, v, A._fixed_delta(4), projectile={"axis_x": ox, "axis_y": oy})
                                   for n, v in H for ox, oy in member_offsets(4, 0.25e-3)]
                                  + [A.Run("registration-column", "hemispherical", 100.0, A._fixed_delta(4),
-                                          projectile={"axis_x": 0.125e-3, "axis_y": 0.125e-3})]),
+                                          projectile={"axis_x": 0.125e-3, "axis_y": 0.125e-3}),
+                                    A.Run("registration-half", "hemispherical", 100.0,
+                                          {**A._fixed_delta(4), "registration": list(HALF_REGISTRATION)})]),
         "velocity-scan": lambda: [A.Run("velocity scan", "hemispherical", v, A._fixed_delta(4))
                                   for v in (90.0, 95.0, 105.0, 110.0)],
         "dx-ladder": lambda: ladder(False) + ladder(True),

@@ -254,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--repeats", type=int, default=3,
                    help="timed blocks of --steps, alternating with LAMMPS; the fastest of each counts")
     b.add_argument("--preset", default="standard")
-    b.add_argument("--symmetry", choices=["full", "quarter"], default="full")
+    b.add_argument("--symmetry", choices=["full", "half", "quarter"], default="full")
     b.add_argument("--precision", choices=["float64", "mixed", "float32"], help="bond precision (default: the scene's)")
     b.add_argument("--no-lammps", action="store_true", help="skip the LAMMPS side-by-side run")
     b.add_argument("--out", default="docs", help="folder for the accuracy table and PNG")

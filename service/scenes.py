@@ -15,8 +15,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from engine import PRESET_NAMES
 from engine.ensemble import MAX_MEMBERS, member_scenes
 from engine.presets import preset as make_preset
-from engine.scene import (Material, Nose, Numerics, Plate, Projectile, Scene, describe_error, estimated_points,
-                          resolve_symmetry)
+from engine.scene import (SHARE, Material, Nose, Numerics, Plate, Projectile, Scene, describe_error,
+                          estimated_points, resolve_symmetry)
 
 DEFAULT_PRESET = "standard"  # same default as `pdimpact simulate`: one request, one answer
 
@@ -110,9 +110,8 @@ def build_scene(body: Any) -> tuple[Scene, list]:
 
 
 def model_points(scene: Scene) -> int:
-    """Points of the model that will run: a quarter of the plate under quarter symmetry."""
-    n = estimated_points(scene)
-    return n // 4 if resolve_symmetry(scene) == "quarter" else n
+    """Points of the model that will run: its share of the plate (a quarter, a half or all of it)."""
+    return int(estimated_points(scene) * SHARE[resolve_symmetry(scene)])
 
 
 def check_time_step(scene: Scene) -> None:

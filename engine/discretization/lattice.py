@@ -4,7 +4,7 @@ The lattice is stored dense, x fastest, with a halo of ceil(m) nodes around the 
 and y, so that the neighbour of node i across lattice offset k is always node i + lin_off[k]:
 bonds are indexed by offset (a half stencil: each pair once), the kernel's inner loop runs along
 contiguous x rows and vectorises. Node kinds: material (free or clamped), void (no material:
-weight 0 bonds) and, in a quarter model, mirror ghosts across x = 0 / y = 0 whose displacement is
+weight 0 bonds) and, in a half or quarter model, mirror ghosts across y = 0 (and x = 0) whose displacement is
 copied from their partner before each force evaluation (so mirror symmetry needs no special case
 in the kernels beyond booking half the energy of a pair with a ghost).
 
@@ -113,7 +113,7 @@ def make_offsets(dx: float, m: float, volume_correction: bool, family: str = "ce
 
 
 def _dense(material_xy: np.ndarray, free_xy: np.ndarray, lo_x: int, lo_y: int, nz: int, dx: float,
-           halo: int, quarter: bool) -> Points:
+           halo: int, mirror_x: bool, mirror_y: bool) -> Points:
     """Dense node set from in-plane material/free masks (indexed [ix - lo_x, iy - lo_y])."""
     mx, my = material_xy.shape
     nx, ny = mx + 2 * halo, my + 2 * halo
@@ -122,19 +122,20 @@ def _dense(material_xy: np.ndarray, free_xy: np.ndarray, lo_x: int, lo_y: int, n
     sub = np.where(material_xy.T, np.where(free_xy.T, FREE, CLAMP), VOID).astype(np.uint8)
     kind_xy[halo:halo + my, halo:halo + mx] = sub
     gd, gs, gf = [], [], []
-    if quarter:  # mirror ghosts across x = 0 and y = 0: lattice index -i-1 mirrors i
+    if mirror_x or mirror_y:  # mirror ghosts across x = 0 and/or y = 0: lattice index -i-1 mirrors i
         for jy in range(ny):
             for jx in range(nx):
                 ix, iy = jx + ox, jy + oy
-                if ix >= 0 and iy >= 0:
+                gx, gy = mirror_x and ix < 0, mirror_y and iy < 0
+                if not (gx or gy):
                     continue
-                px, py = (-ix - 1 if ix < 0 else ix), (-iy - 1 if iy < 0 else iy)
+                px, py = (-ix - 1 if gx else ix), (-iy - 1 if gy else iy)
                 sx, sy = px - ox, py - oy
                 if 0 <= sx < nx and 0 <= sy < ny and kind_xy[sy, sx] <= CLAMP:
                     kind_xy[jy, jx] = GHOST
                     gd.append((jy, jx))
                     gs.append((sy, sx))
-                    gf.append((-1 if ix < 0 else 1, -1 if iy < 0 else 1))
+                    gf.append((-1 if gx else 1, -1 if gy else 1))
     kind = np.repeat(kind_xy[None, :, :], nz, axis=0).ravel()
     iz, iy, ix = np.meshgrid(np.arange(nz), np.arange(ny) + oy, np.arange(nx) + ox, indexing="ij")
     x = np.stack([(ix.ravel() + 0.5) * dx, (iy.ravel() + 0.5) * dx, (iz.ravel() + 0.5) * dx])
@@ -155,24 +156,25 @@ def _dense(material_xy: np.ndarray, free_xy: np.ndarray, lo_x: int, lo_y: int, n
 
 
 def plate_points(span_shape: str, span: float, thickness: float, dx: float, reach: float,
-                 quarter: bool) -> Points:
+                 mirror_x: bool = False, mirror_y: bool = False) -> Points:
     """The sheet z in [0, thickness] at cell centres (i + 1/2) dx; the free span is centred on the
-    axis and a ring outside it, as wide as the farthest partner of a family (reach, m), is clamped."""
+    lattice origin and a ring outside it, as wide as the farthest partner of a family (reach, m), is
+    clamped. mirror_x / mirror_y: keep only x > 0 / y > 0, with mirror ghosts across the plane."""
     half = 0.5 * span
     n_half = int(math.ceil((half + reach) / dx))
     nz = max(1, round(thickness / dx))
-    lo = 0 if quarter else -n_half
-    c = (np.arange(lo, n_half) + 0.5) * dx
-    X, Y = np.meshgrid(c, c, indexing="ij")
+    lo_x, lo_y = (0 if mirror_x else -n_half), (0 if mirror_y else -n_half)
+    cx, cy = (np.arange(lo_x, n_half) + 0.5) * dx, (np.arange(lo_y, n_half) + 0.5) * dx
+    X, Y = np.meshgrid(cx, cy, indexing="ij")
     rho = np.sqrt(X**2 + Y**2) if span_shape == "disc" else np.maximum(np.abs(X), np.abs(Y))
     material, free = rho <= half + reach + 1e-12, rho <= half + 1e-12
-    return _dense(material, free, lo, lo, nz, dx, int(math.ceil(reach / dx - 1e-9)), quarter)
+    return _dense(material, free, lo_x, lo_y, nz, dx, int(math.ceil(reach / dx - 1e-9)), mirror_x, mirror_y)
 
 
 def block_points(nx: int, ny: int, nz: int, dx: float, halo: int = 4) -> Points:
     """A free rectangular block of nx*ny*nz material points (for verification tests)."""
     ones = np.ones((nx, ny), bool)
-    return _dense(ones, ones, 0, 0, nz, dx, halo, False)
+    return _dense(ones, ones, 0, 0, nz, dx, halo, False, False)
 
 
 @njit(cache=True)

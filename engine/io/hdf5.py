@@ -143,9 +143,11 @@ def read_snapshot(path: str | os.PathLike, k: int) -> StoredSnapshot:
 
 
 def mirror_to_full(points: np.ndarray, values: np.ndarray | None, symmetry: str):
-    """Expand a quarter model's points (x > 0, y > 0) and values to the whole plate, for display."""
-    if symmetry != "quarter":
+    """Expand a quarter model's points (x > 0, y > 0), or a half model's (y > 0), and values to the
+    whole plate, for display."""
+    if symmetry not in ("half", "quarter"):
         return points, values
-    sx = np.array([[1, 1, 1], [-1, 1, 1], [1, -1, 1], [-1, -1, 1]], dtype=points.dtype)
+    sx = np.array([[1, 1, 1], [1, -1, 1]] + ([[-1, 1, 1], [-1, -1, 1]] if symmetry == "quarter" else []),
+                  dtype=points.dtype)
     full = np.concatenate([points * s for s in sx])
-    return full, (None if values is None else np.concatenate([values] * 4))
+    return full, (None if values is None else np.concatenate([values] * len(sx)))

@@ -112,3 +112,15 @@ def test_brittle_bonds_break_without_plastic_work():
     assert r.outcome == "perforated" and 0 < r.residual_velocity < 150.0
     assert r.history["plastic"][-1] == 0.0 and r.history["broken"][-1] > 0.0
     assert np.max(r.history["balance_error"]) < 0.02
+
+
+def test_half_model_matches_full_model():
+    # a lattice shifted along x keeps one mirror plane, y = 0: auto runs half of the plate
+    scene = preset("tiny", nose="hemispherical", impact_velocity=150.0, numerics={"registration": [0.3, 0.0]})
+    half = simulate(scene)
+    full = simulate(scene, model=build_model(scene, "full"))
+    assert half.symmetry == "half" and full.n_points == 2 * half.n_points
+    # mirror ghosts reproduce the full lattice; only the summation order differs (measured 6e-16)
+    assert half.residual_velocity == pytest.approx(full.residual_velocity, rel=1e-9)
+    assert half.history["plastic"][-1] == pytest.approx(full.history["plastic"][-1], rel=1e-6)
+    assert half.decided_time == pytest.approx(full.decided_time)

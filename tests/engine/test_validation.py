@@ -18,7 +18,7 @@ from engine.scene import Scene, describe_error, parse_assignments
     ("numerics", "dx", 0.0003, "numerics.dx"),
     ("numerics", "dx", 1e-5, "numerics.dx"),
     ("numerics", "dt_safety", 1.5, "numerics.dt_safety"),
-    ("numerics", "symmetry", "half", "numerics.symmetry"),
+    ("numerics", "symmetry", "eighth", "numerics.symmetry"),
     ("numerics", "colour", 1, "numerics.colour"),
 ])
 def test_bad_fields_are_named(section, field, value, needle):
