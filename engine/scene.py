@@ -128,7 +128,8 @@ class Numerics(_Frozen):
     registration: tuple[float, float] = Field(
         (0.0, 0.0), description="where the lattice sits under the impact axis: its offset from the symmetric "
                                 "position (the axis between four point columns), in lattice spacings, each in "
-                                "[0, 0.5]; non-zero: full model (breaks the lattice's mirror symmetry)")
+                                "[0, 0.5]; a non-zero y needs the full model, a non-zero x the half model at least "
+                                "(each breaks a mirror plane of the lattice under the axis)")
     volume_correction: bool = True
     surface_correction: bool = True
     # 1 % of the impact energy is ~4 % of what the sheet absorbs at 100 m/s (~0.5 m/s of the drop);
