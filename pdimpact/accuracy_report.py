@@ -103,7 +103,8 @@ def calibrate(records) -> dict:
     if len(ref) < len(PAPER_CASES):
         return {}
     u_ref = _reference_uncertainty(records, ref)
-    reg = {k[:7]: _std(v) for k, (_, v) in registration(records).items()}  # any registration of the lattice
+    # the spread over shifts of the lattice (any registration), where two or more were run
+    reg = {k[:7]: _std(v) for k, (_, v) in registration(records).items() if len(v) > 1}
     out = {}
     for k, runs in by_disc(records).items():
         if len(runs) < len(PAPER_CASES):

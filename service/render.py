@@ -48,8 +48,14 @@ def velocity_png(h5_path: str | os.PathLike) -> bytes:
     ax2 = ax.twinx()
     ax2.plot(t_us, h["contact_force"] / 1e3, color="tab:red", lw=1, alpha=0.8, label="contact force")
     ax2.set_ylabel("contact force (kN)", color="tab:red")
-    ax.set_title(f"{s['nose']} nose at {s['impact_velocity']:g} m/s: {s['outcome']}, "
-                 f"residual {s['residual_velocity']:.1f} m/s")
+    if s.get("decided", True):
+        u = s.get("residual_velocity_uncertainty")
+        head = f"{s['outcome']}, residual {s['residual_velocity']:.1f}" + (f" ± {u:.1f}" if u else "") + " m/s"
+    else:
+        head = f"UNDECIDED at the cap: speed {s['residual_velocity']:.1f} m/s, provisional"
+    ax.set_title(f"{s['nose']} nose at {s['impact_velocity']:g} m/s: {head}")
+    if s.get("decided_time"):  # when the stop rule settled the outcome
+        ax.axvline(s["decided_time"] * 1e6, color="0.4", lw=0.8, ls="--")
     fig.subplots_adjust(left=0.09, right=0.9, top=0.9, bottom=0.11)
     return _png(fig)
 
