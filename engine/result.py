@@ -73,6 +73,7 @@ class Result:
     max_damage: float
     ultimate_stretch: Optional[float]  # s_u the ductile bonds broke at (scaled when G is held fixed)
     detached_mass: float          # kg of the sheet no longer joined to the clamp at the end (plug, fragments)
+    largest_piece_mass: float     # kg, the largest of those pieces (a plug: about the projectile's footprint)
     engine_version: str
 
     @property

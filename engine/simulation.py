@@ -138,6 +138,12 @@ def _cleared(model: Model, st: _State, z_top: float) -> bool:
 
 def _attached_to_clamp(model: Model, st: _State) -> np.ndarray:
     """(n,) bool: nodes joined to a clamped node through intact bonds."""
+    return _pieces(model, st)[0]
+
+
+def _pieces(model: Model, st: _State) -> tuple[np.ndarray, np.ndarray]:
+    """((n,) bool joined to the clamp, (n,) label of each node's piece of the sheet: nodes joined
+    through intact bonds)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
@@ -151,7 +157,7 @@ def _attached_to_clamp(model: Model, st: _State) -> np.ndarray:
     j = real[i + b.lin_off[k[intact]]]
     g = coo_matrix((np.ones(len(i), np.int8), (i, j)), shape=(n, n)).tocsr()
     _, label = connected_components(g, directed=False)
-    return np.isin(label, np.unique(label[p.kind == CLAMP]))
+    return np.isin(label, np.unique(label[p.kind == CLAMP])), label
 
 
 def _guard(model: Model, st: _State, step: int, t: float, energy: dict, vmax: float) -> None:
@@ -294,8 +300,10 @@ def simulate(scene: Scene, progress: Optional[ProgressFn] = None,
     else:
         v_r = 0.0
     t_first, t_last = (float(st.proj[k]) for k in (K.P_T_FIRST, K.P_T_LAST))
-    free = model.points.kind == FREE
-    detached = int(np.count_nonzero(free & ~_attached_to_clamp(model, st)))
+    attached, label = _pieces(model, st)
+    loose = (model.points.kind == FREE) & ~attached
+    detached = int(np.count_nonzero(loose))
+    largest = int(np.bincount(label[loose]).max()) if detached else 0
     return Result(
         scene=scene, symmetry=model.symmetry, outcome=verdict.outcome, decided=verdict.decided,
         decided_time=verdict.time, residual_velocity=float(v_r),
@@ -311,5 +319,8 @@ def simulate(scene: Scene, progress: Optional[ProgressFn] = None,
         max_damage=float(max(np.max(s.damage) for s in snapshots)) if snapshots else 0.0,
         ultimate_stretch=model.constants.break_stretch if model.constants.law == DUCTILE else None,
         detached_mass=detached * scene.material.density * model.points.volume / model.share,
+        # times 1/share: exact for a piece across the mirror planes (a plug), its mirror images
+        # counted with it for a piece off them
+        largest_piece_mass=largest * scene.material.density * model.points.volume / model.share,
         engine_version=__version__,
     )

@@ -3,7 +3,8 @@ converged answer of the same model, from calibrations measured by `pdimpact benc
 (docs/accuracy.md).
 
 A calibration belongs to a discretisation (layers through the 1 mm sheet, horizon in lattice
-spacings, neighbour family, precision, and the ultimate stretch used there), not to a preset name: a preset with another nose or
+spacings, neighbour family, precision, the ultimate stretch used there and the lattice's
+registration under the axis), not to a preset name: a preset with another nose or
 speed keeps its calibration; a scene with another dx or horizon has none unless the table lists it.
 """
 from __future__ import annotations
@@ -30,12 +31,14 @@ CALIBRATION_FILE = Path(__file__).with_name("calibration.json")  # written by `p
 
 
 def _load(path: Path = CALIBRATION_FILE) -> dict:
-    """key -> Calibration, key = (layers, horizon_factor, family, precision, ultimate stretch used)."""
+    """key -> Calibration, key = (layers, horizon_factor, family, precision, ultimate stretch used,
+    registration)."""
     if not path.exists():
         return {}
     out = {}
     for c in json.loads(path.read_text())["calibrations"]:
-        key = (c["layers"], round(c["horizon_factor"], 2), c["family"], c["precision"], round(c["ultimate_stretch"], 5))
+        key = (c["layers"], round(c["horizon_factor"], 2), c["family"], c["precision"], round(c["ultimate_stretch"], 5),
+               tuple(round(x, 4) for x in c["registration"]))
         out[key] = Calibration(float(c["u_abs"]), float(c.get("u_rel", 0.0)), c["source"])
     return out
 
@@ -45,7 +48,8 @@ CALIBRATIONS: dict = _load()
 
 def _key(scene) -> tuple:
     n = scene.numerics
-    return (scene.layers, round(scene.horizon_factor_used, 2), n.family, n.precision, round(scene.ultimate_stretch, 5))
+    return (scene.layers, round(scene.horizon_factor_used, 2), n.family, n.precision, round(scene.ultimate_stretch, 5),
+            tuple(round(x, 4) for x in n.registration))
 
 
 def _paper_setup(scene) -> bool:

@@ -149,6 +149,7 @@ def record_of(run: Run, result) -> dict:
         rec[k] = s[k]
     rec["setup_time_s"] = result.setup_time_s
     rec["detached_mass"] = result.detached_mass
+    rec["largest_piece_mass"] = result.largest_piece_mass
     rec["energies_end"] = {k: float(h[k][-1]) for k in ("ke_projectile", "ke_plate", "elastic", "plastic",
                                                          "broken", "contact_loss")}
     return rec

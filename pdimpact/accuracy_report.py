@@ -41,8 +41,9 @@ def _ok(r) -> bool:
 
 
 def _member(r) -> bool:
-    """A registration-study member (not a discretisation's canonical run)."""
-    return r["study"].startswith("registration")
+    """A registration-study member: the symmetric lattice with the impact point moved, standing for
+    a shifted lattice (not a discretisation's canonical run)."""
+    return r["study"] in ("registration", "registration-column")
 
 
 def centred(records) -> list:
@@ -75,16 +76,27 @@ def by_disc(records, cases=PAPER_CASES, study_prefix=None) -> dict:
     return out
 
 
-def registration(records) -> dict:
-    """discretisation key -> (centred drop, [member drops]) of the registration ensembles (hemi 100)."""
+def registration(records, case=("hemispherical", 100.0)) -> dict:
+    """lattice key (registration 0) -> (drop on the symmetric lattice, [drops on shifted lattices])
+    for one case: the registration study's members and every canonical run on a shifted lattice."""
     members = defaultdict(list)
-    for r in records:  # the study's members and every canonical run on a shifted lattice
+    for r in records:
         k = _disc(r)
-        if _ok(r) and _case(r) == ("hemispherical", 100.0) and (r["study"] == "registration" or
-                                                                 (not _member(r) and any(k[7]))):
+        if _ok(r) and _case(r) == case and (r["study"] == "registration" or (not _member(r) and any(k[7]))):
             members[k[:7] + ((0.0, 0.0),)].append(r["velocity_drop"])
     cen = by_disc(records)
-    return {k: (cen.get(k, {}).get(("hemispherical", 100.0), {}).get("velocity_drop"), v) for k, v in members.items()}
+    return {k: (cen.get(k, {}).get(case, {}).get("velocity_drop"), v) for k, v in members.items()}
+
+
+def registration_spread(records) -> dict:
+    """lattice key without registration -> pooled standard deviation of the drop over shifts of the
+    lattice (sqrt of the mean sample variance over the cases with two or more shifts), m/s."""
+    var = defaultdict(list)
+    for c in PAPER_CASES:
+        for k, (_, v) in registration(records, c).items():
+            if len(v) > 1:
+                var[k[:7]].append(_std(v) ** 2)
+    return {k: math.sqrt(sum(x) / len(x)) for k, x in var.items()}
 
 
 def _std(xs) -> float:
@@ -103,8 +115,7 @@ def calibrate(records) -> dict:
     if len(ref) < len(PAPER_CASES):
         return {}
     u_ref = _reference_uncertainty(records, ref)
-    # the spread over shifts of the lattice (any registration), where two or more were run
-    reg = {k[:7]: _std(v) for k, (_, v) in registration(records).items() if len(v) > 1}
+    reg = registration_spread(records)
     out = {}
     for k, runs in by_disc(records).items():
         if len(runs) < len(PAPER_CASES):
@@ -125,16 +136,18 @@ def calibrate(records) -> dict:
 
 
 def _reference_uncertainty(records, ref) -> float:
-    """Half the largest step of the reference's drop from the next coarser shifted grid at DELTA_REF."""
-    cen = by_disc(records)
+    """Half the largest step of the reference's drop from the next coarser grid at DELTA_REF, that
+    grid's drop taken as the mean over its shifted lattices (one shift alone carries the grid's
+    registration scatter, which is not the reference's error)."""
     steps = []
     for c, r in ref.items():
         lay = r["discretisation"]["layers"]
-        coarser = [runs[c] for k, runs in cen.items() if c in runs and k[0] < lay and abs(k[1] - DELTA_REF * 1e3) < 1e-4
-                   and k[3] == "centre" and k[4] == "mixed" and not k[5] and any(k[7])]
-        if coarser:
-            nxt = max(coarser, key=lambda x: x["discretisation"]["layers"])
-            steps.append(abs(r["velocity_drop"] - nxt["velocity_drop"]))
+        shifted = {k: v for k, (_, v) in registration(records, c).items()
+                   if k[0] < lay and abs(k[1] - DELTA_REF * 1e3) < 1e-4 and k[3] == "centre" and k[4] == "mixed"
+                   and not k[5]}
+        if shifted:
+            k = max(shifted, key=lambda key: key[0])
+            steps.append(abs(r["velocity_drop"] - sum(shifted[k]) / len(shifted[k])))
     return 0.5 * max(steps) if steps else 0.0
 
 
@@ -224,7 +237,7 @@ def _findings_section(records, cal, ref) -> list:
         name = _preset_of(k)
         if name and len(runs) == len(PAPER_CASES):
             sets.append((f"`{name}`", runs, (cal.get(k) or {}).get("u_abs")))
-    if len(ref) == len(PAPER_CASES):
+    if len(ref) == len(PAPER_CASES) and not any(all(runs[c] is ref[c] for c in PAPER_CASES) for _, runs, _ in sets):
         sets.append(("m-converged reference", ref, _reference_uncertainty(records, ref) or None))
     if not sets:
         return []
@@ -234,16 +247,20 @@ def _findings_section(records, cal, ref) -> list:
              "largest for the hemispherical nose; (3) at 180 m/s the drops of the three noses are nearly equal; "
              "(4) petals form for pointed noses, a plug for the blunt one. Measured here: (1) as the mean "
              "deceleration, drop / contact time (first to last axial contact); (2) and (3) against the stated "
-             "uncertainty u of each drop (a difference counts when it exceeds 2 u sqrt(2)); (4) as the mass "
-             f"no longer joined to the clamp at the end against the footprint mass pi r^2 t rho = "
-             f"{FOOTPRINT_MASS * 1e3:.2f} g.", ""]
+             "uncertainty u of each drop (a difference counts when it exceeds 2 u sqrt(2)); (4) as the largest "
+             "piece of the sheet no longer joined to the clamp at the end (of all that is detached), a plug being "
+             f"one piece of about the footprint mass pi r^2 t rho = {FOOTPRINT_MASS * 1e3:.2f} g.", ""]
     rows = []
     for label, runs, u in sets:
         d = {c: runs[c]["velocity_drop"] for c in PAPER_CASES}
         rate = {c: d[c] / max(runs[c]["last_contact_time"] - runs[c]["first_contact_time"], 1e-12) * 1e-6
                 for c in PAPER_CASES}
-        f1 = all(rate[("blunt", v)] > rate[(n, v)] > rate[("conical", v)] for v in (100.0, 180.0)
-                 for n in ("hemispherical",))
+        f1 = []
+        for v in (100.0, 180.0):
+            r = {n: rate[(n, v)] for n in ("hemispherical", "conical", "blunt")}
+            f1.append(f"{v:g} m/s: blunt fastest {'yes' if r['blunt'] == max(r.values()) else 'no'}, cone slowest "
+                      f"{'yes' if r['conical'] == min(r.values()) else 'no'} ("
+                      + ", ".join(f"{CASE_LABEL[n]} {x:.3f}" for n, x in r.items()) + ")")
         sig = 2 * (u or 0.0) * math.sqrt(2)
         hemi = d[("hemispherical", 100.0)]
         others = max(d[("conical", 100.0)], d[("blunt", 100.0)])
@@ -252,21 +269,22 @@ def _findings_section(records, cal, ref) -> list:
         at180 = [d[(n, 180.0)] for n in ("hemispherical", "conical", "blunt")]
         spread = max(at180) - min(at180)
         f3 = "holds" if spread <= sig else f"no: spread {spread:.2f} m/s > {sig:.2f}"
-        masses = {c: runs[c].get("detached_mass") for c in PAPER_CASES}
-        if all(m is not None for m in masses.values()):
-            plug = all(masses[("blunt", v)] > 0.5 * FOOTPRINT_MASS for v in (100.0, 180.0))
-            petals = all(masses[(n, v)] < 0.5 * FOOTPRINT_MASS for n in ("hemispherical", "conical")
-                         for v in (100.0, 180.0))
-            f4 = ("holds" if plug and petals else "no") + " (detached g: " + ", ".join(
-                f"{CASE_LABEL[c[0]]} {c[1]:g}: {masses[c] * 1e3:.2f}" for c in PAPER_CASES) + ")"
+        masses = {c: (runs[c].get("largest_piece_mass"), runs[c].get("detached_mass")) for c in PAPER_CASES}
+        if all(m[0] is not None for m in masses.values()):
+            f4 = []
+            for v in (100.0, 180.0):
+                plug = masses[("blunt", v)][0] > 0.5 * FOOTPRINT_MASS
+                petals = all(masses[(n, v)][0] < 0.5 * FOOTPRINT_MASS for n in ("hemispherical", "conical"))
+                f4.append(f"{v:g} m/s: {'holds' if plug and petals else 'no'} ("
+                          + ", ".join(f"{CASE_LABEL[n]} {masses[(n, v)][0] * 1e3:.2f} of {masses[(n, v)][1] * 1e3:.2f} g"
+                                      for n in ("hemispherical", "conical", "blunt")) + ")")
+            f4 = "; ".join(f4)
         else:
-            f4 = "not measured (runs from before the detached mass was recorded)"
-        rows.append([label, _fmt(u), ("holds" if f1 else "no") + " (m/s per us: " + ", ".join(
-            f"{CASE_LABEL[c[0]]} {c[1]:g}: {rate[c]:.3f}" for c in PAPER_CASES) + ")",
-                     f"{f2} (hemi {hemi:.2f}, next {others:.2f})",
+            f4 = "not measured (runs from before the pieces were recorded)"
+        rows.append([label, _fmt(u), "; ".join(f1) + " (m/s per us)", f"{f2} (hemi {hemi:.2f}, next {others:.2f})",
                      f"{f3} ({', '.join(f'{x:.2f}' for x in at180)})", f4])
-    return lines + _table(["runs", "u (m/s)", "(1) slowdown blunt > hemi > cone", "(2) hemi largest at 100",
-                           "(3) equal at 180", "(4) plug for blunt only"], rows) + [""]
+    return lines + _table(["runs", "u (m/s)", "(1) slowdown: blunt fastest, cone slowest", "(2) hemi largest at 100",
+                           "(3) equal at 180", "(4) plug for blunt, not for pointed noses"], rows) + [""]
 
 
 def _ladder_section(records, ref, figs) -> list:
@@ -335,15 +353,20 @@ def _dx_ladder_section(records, figs) -> list:
 
 
 def _registration_section(records) -> list:
-    reg = registration(records)
-    if not reg:
+    rows = []
+    for c in PAPER_CASES:
+        for k, (cen, v) in sorted(registration(records, c).items()):
+            rows.append([f"{CASE_LABEL[c[0]]} {c[1]:g}", _disc_label(k), _fmt(cen), ", ".join(f"{x:.2f}" for x in v),
+                         _fmt(sum(v) / len(v)), _fmt(_std(v)) if len(v) > 1 else "-"])
+    if not rows:
         return []
-    lines = ["## Registration: the lattice shifted under the impact axis (hemispherical 100 m/s)", "",
-             "Members of `--ensemble` shift the lattice by up to dx/sqrt(2) under the axis (full plate). "
-             "Drop in m/s.", ""]
-    rows = [[_disc_label(k), _fmt(c), ", ".join(f"{x:.2f}" for x in v), _fmt(sum(v) / len(v)), _fmt(_std(v))]
-            for k, (c, v) in sorted(reg.items())]
-    return lines + _table(["discretisation", "centred", "members", "mean", "std"], rows) + [""]
+    spread = registration_spread(records)
+    lines = ["## Registration: the lattice shifted under the impact axis", "",
+             "The symmetric lattice puts the axis between four point columns, on both mirror planes; shifted "
+             "lattices (`numerics.registration`, the members of `--ensemble`, the presets' shifts) move it by up to "
+             "dx/sqrt(2). Drop in m/s. Pooled spread over the cases with two or more shifts: "
+             + ", ".join(f"{_disc_label(k + ((0.0, 0.0),))}: {v:.2f} m/s" for k, v in sorted(spread.items())) + ".", ""]
+    return lines + _table(["case", "discretisation", "symmetric", "shifted", "mean", "std"], rows) + [""]
 
 
 def _scan_section(records) -> list:
