@@ -60,7 +60,7 @@ def aggregate(scene: Scene, summaries: list) -> dict:
     """One summary for the ensemble of `scene` from its members' summaries: the mean residual
     velocity, its uncertainty (the calibrated discretisation error with the spread of the mean, or
     the members' spread where the discretisation is not calibrated) and the `ensemble` object."""
-    from .uncertainty import calibration, undecided_method
+    from .uncertainty import calibration, paper_setup, undecided_method
 
     n = len(summaries)
     v = [s["residual_velocity"] for s in summaries]
@@ -78,7 +78,8 @@ def aggregate(scene: Scene, summaries: list) -> dict:
                   f"calibrated, docs/accuracy.md)")
     else:
         u = math.sqrt(cal.of(v0 - mean) ** 2 + std**2 / n)
-        method = f"ensemble of {n} lattice registrations: std/sqrt(n) with the calibration ({cal.source})"
+        method = (f"ensemble of {n} lattice registrations: std/sqrt(n) with the calibration ({cal.source})"
+                  + ("" if paper_setup(scene) else "; scene differs from the calibration runs: extrapolated"))
     first = [s["first_contact_time"] for s in summaries if s["first_contact_time"] is not None]
     last = [s["last_contact_time"] for s in summaries if s["last_contact_time"] is not None]
     warnings = sorted({w for s in summaries for w in s["warnings"]})

@@ -52,7 +52,7 @@ def _key(scene) -> tuple:
             tuple(round(x, 4) for x in n.registration))
 
 
-def _paper_setup(scene) -> bool:
+def paper_setup(scene) -> bool:
     """The plate, material and projectile of the calibration runs (any nose and speed)."""
     from .scene import Material, Plate, Projectile
 
@@ -81,5 +81,5 @@ def uncertainty(result) -> tuple[Optional[float], str]:
         return None, ("none: this discretisation is not calibrated (docs/accuracy.md lists those that are); "
                       "run an ensemble or compare with the fine preset")
     u = cal.of(result.velocity_drop)
-    where = "" if _paper_setup(result.scene) else "; scene differs from the calibration runs: extrapolated"
+    where = "" if paper_setup(result.scene) else "; scene differs from the calibration runs: extrapolated"
     return u, f"calibrated: {cal.source}{where}"

@@ -44,10 +44,27 @@ def test_ensemble_statistics_and_uncertainty(four):
     assert summary["velocity_drop"] == pytest.approx(150.0 - e["mean"])
     # the registration really moves the answer (the lattice symmetry is broken), by little
     assert 0.0 < e["std"] < 0.05 * summary["velocity_drop"] + 0.5
-    # tiny's discretisation is not calibrated: the members' spread is the stated uncertainty
-    assert summary["residual_velocity_uncertainty"] == pytest.approx(e["std"])
+    # tiny's lattice is coarse's: its calibration, extrapolated to the smaller plate, with the spread of the mean
+    from engine.uncertainty import calibration
+
+    cal = calibration(results[0].scene.model_copy(update={"numerics": results[0].scene.numerics.model_copy(
+        update={"registration": (0.0, 0.0)})}))
+    assert summary["residual_velocity_uncertainty"] == pytest.approx(
+        math.sqrt(cal.of(summary["velocity_drop"]) ** 2 + e["std"] ** 2 / 4))
     assert "ensemble of 4" in summary["uncertainty_method"]
     assert summary["decided"] and summary["outcome"] == "perforated"
+
+
+def test_an_uncalibrated_discretisation_states_the_members_spread(monkeypatch, four):
+    from engine import uncertainty as U
+
+    summary, results = four
+    scene = results[0].scene.model_copy(update={"numerics": results[0].scene.numerics.model_copy(
+        update={"registration": (0.0, 0.0)})})
+    monkeypatch.delitem(U.CALIBRATIONS, U._key(scene), raising=False)
+    s = aggregate(scene, [r.summary() for r in results])
+    assert s["residual_velocity_uncertainty"] == pytest.approx(s["ensemble"]["std"])
+    assert "not calibrated" in s["uncertainty_method"]
 
 
 def test_a_calibrated_discretisation_folds_the_spread_of_the_mean(monkeypatch, four):

@@ -243,7 +243,8 @@ def test_an_ensemble_runs_its_members_as_jobs_and_reports_them_as_one(api):
     assert [s["scene"]["numerics"]["registration"] for s in singles] == e["registrations"]
     assert all(s["scene"]["numerics"]["symmetry"] == "auto" and s["result"]["discretisation"]["symmetry"] == "full"
                for s in singles)
-    assert r["residual_velocity_uncertainty"] == pytest.approx(e["std"])  # tiny is not calibrated
+    # tiny's lattice has coarse's calibration (extrapolated): the mean's spread folded in
+    assert r["residual_velocity_uncertainty"] >= e["std"] / 2 ** 0.5 and "ensemble of 2" in r["uncertainty_method"]
     assert api.get(f"/jobs/{done['id']}/residual-velocity").json()["residual_velocity"] == r["residual_velocity"]
     assert assert_problem(api.get(f"/jobs/{done['id']}/velocity"), 409)["type"].endswith("ensemble-has-no-fields")
     # the same ensemble again is served from its members' results at once
