@@ -74,8 +74,9 @@ class Parts:
     a second), so even the first chunk of a scene with huge chunks stays responsive. A chunk whose
     whole expected time fits in poll_s goes in one call, so ordinary runs advance as before."""
 
-    def __init__(self, run: Stepper, poll_s: float, between: Callable[[], None]):
-        self.run, self.poll_s, self.between = run, poll_s, between
+    def __init__(self, run: Stepper, poll_s: float, between: Callable[[], None],
+                 clock: Callable[[], float] = time.perf_counter):
+        self.run, self.poll_s, self.between, self.clock = run, poll_s, between, clock
         self.s_per_step: float | None = None  # latest measured wall time per step, s
 
     def advance(self, n: int) -> int:
@@ -88,9 +89,9 @@ class Parts:
                 k = left
             else:  # parts of about half the budget: a slower part still fits in it
                 k = min(left, max(1, int(0.5 * self.poll_s / self.s_per_step)))
-            t = time.perf_counter()
+            t = self.clock()
             n_contact = self.run.advance(k, opening=done == 0, closing=done + k == n)
-            self.s_per_step = (time.perf_counter() - t) / k
+            self.s_per_step = (self.clock() - t) / k
             done += k
             if done == n:
                 return n_contact

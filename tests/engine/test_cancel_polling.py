@@ -1,8 +1,9 @@
 """The time loop calls should_stop and progress at least every ~0.5 s of wall time, however long a
-chunk of steps is, and splitting a chunk into parts does not change any result bit."""
+chunk of steps is, and splitting a chunk into parts does not change any result bit. The polling is
+tested on a fake clock; how long a poll really takes on a machine is a benchmark's business."""
 from __future__ import annotations
 
-import time
+import re
 
 import numpy as np
 import pytest
@@ -11,43 +12,81 @@ from engine import Cancelled, SceneError, preset, simulate
 from engine.model import build_model, check_time_step, stable_dt_bound
 from engine.physics.nose import nose_length
 from engine.solver.outcome import expected_duration
-from engine.solver.timeloop import POLL_S
+from engine.solver.timeloop import POLL_S, Parts
 
 
-def huge_chunks():
-    """A tiny-lattice plate 3x wider (~7.5 k points in the quarter model), the smallest time step
-    accepted and 10 history rows: chunks of ~1,500 steps, a few seconds each."""
-    base = preset("tiny", nose="conical", impact_velocity=150.0, plate={"span_diameter": 0.06})
-    dt = 0.051 * stable_dt_bound(base)
-    return preset("tiny", nose="conical", impact_velocity=150.0, plate={"span_diameter": 0.06},
-                  numerics={"dt": dt, "history_points": 10})
+class FakeRun:
+    """Stands in for a Stepper: each step costs `cost(step)` seconds of a fake clock, so the
+    polling mechanism is tested without reading the wall clock (a busy machine cannot break it)."""
+
+    def __init__(self, cost):
+        self.cost, self.now, self.steps, self.calls = cost, 0.0, 0, []
+
+    def clock(self) -> float:
+        return self.now
+
+    def advance(self, k: int, opening: bool = True, closing: bool = True) -> int:
+        self.calls.append((k, opening, closing))
+        for _ in range(k):
+            self.now += self.cost(self.steps)
+            self.steps += 1
+        return 0
 
 
-def test_should_stop_is_called_every_half_second_within_huge_chunks():
-    # Numba compiles the kernels at their first call (~40 s on a clean CI cache), which no poll can
-    # interrupt; the service compiles them once at start (service.warm). Compile first, then time.
-    simulate(preset("tiny", nose="conical", impact_velocity=150.0), should_stop=lambda: False)
-    scene = huge_chunks()
+def run_parts(cost, n: int, poll_s: float = POLL_S):
+    run = FakeRun(cost)
+    polls = []
+    parts = Parts(run, poll_s, lambda: polls.append(run.now), clock=run.clock)
+    parts.advance(n)
+    return run, polls
+
+
+def test_a_long_chunk_is_advanced_in_parts_polled_within_the_budget():
+    run, polls = run_parts(lambda step: 1e-3, 5000)  # 5 s of steps in one chunk
+    assert run.steps == 5000
+    assert run.calls[0][0] == 1  # nothing measured yet: the first part is one step
+    gaps = np.diff([0.0, *polls, run.now])
+    assert gaps.max() <= POLL_S  # parts of half the budget at the measured rate
+    assert len(polls) >= 5000 * 1e-3 / POLL_S  # and the chunk really was split that often
+    # the parts add up to one chunk: it opens once and closes once
+    assert [c[1] for c in run.calls] == [True] + [False] * (len(run.calls) - 1)
+    assert [c[2] for c in run.calls] == [False] * (len(run.calls) - 1) + [True]
+
+
+def test_a_step_that_slows_down_twofold_still_keeps_the_budget():
+    # halfway the step doubles in cost (contact, yielding): parts sized at half the budget absorb it
+    run, polls = run_parts(lambda step: 1e-3 if step < 2500 else 2e-3, 5000)
+    assert np.diff([0.0, *polls, run.now]).max() <= POLL_S
+
+
+def test_a_chunk_that_fits_the_budget_goes_in_one_call():
+    run = FakeRun(lambda step: 1e-4)
+    parts = Parts(run, POLL_S, lambda: None, clock=run.clock)
+    parts.advance(10)  # the first chunk: one step, then the rest measured
+    run.calls.clear()
+    parts.advance(1000)  # 0.1 s at the measured rate
+    assert run.calls == [(1000, True, True)]
+
+
+def test_should_stop_reaches_into_a_chunk_of_a_real_run():
+    """simulate wires the parts to should_stop: a cancel lands within the first chunk of steps."""
+    scene = preset("tiny", nose="conical", impact_velocity=150.0, numerics={"history_points": 10})
     model = build_model(scene)
     p = scene.projectile
     chunk = int(expected_duration(p.impact_velocity, nose_length(p.nose, 0.5 * p.diameter, p.cone_angle_deg),
                                   scene.plate.thickness, scene.cap_time) / model.dt) // scene.numerics.history_points
-    calls, reported = [], []
+    assert chunk > 50
+    calls = []
 
     def should_stop():
-        calls.append(time.perf_counter())
-        return len(calls) > 3
+        calls.append(1)
+        return len(calls) > 3  # the check before the loop, then between parts
 
-    with pytest.raises(Cancelled):
-        simulate(scene, progress=lambda f, t: reported.append(t), should_stop=should_stop, model=model)
-    assert len(calls) == 4
-    gaps = np.diff(calls)
-    assert gaps.max() < 2 * POLL_S, gaps  # 0.5 s nominal; slack for a shared machine
-    steps = np.diff([0.0] + reported) / model.dt
-    assert 0 < steps.max() < chunk / 2, (steps, chunk)  # the first chunk was advanced in parts
-    # and whole, that chunk would have taken longer than the budget: parts of ~half of it
-    s_per_step = (calls[-1] - calls[-2]) / steps[-1]
-    assert chunk * s_per_step > 2 * POLL_S, (chunk, s_per_step)
+    # a 1 ms budget splits every chunk into parts of a few steps, on any machine
+    with pytest.raises(Cancelled, match=r"cancelled at step (\d+)") as info:
+        simulate(scene, should_stop=should_stop, model=model, poll_s=1e-3)
+    step = int(re.search(r"step (\d+)", str(info.value)).group(1))
+    assert 0 < step < chunk, (step, chunk)
 
 
 def test_callbacks_and_parts_leave_the_results_bit_identical():

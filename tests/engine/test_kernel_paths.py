@@ -25,6 +25,16 @@ def impacted():
     return m, run
 
 
+# Two code paths of the force kernel (the lean elastic loop, the general loop) are compiled
+# separately with reassociating fast-math: LLVM may sum a point's pair forces in another order in
+# each, by the target's vector width (an AVX-512 EPYC differed by 8e-14 relative in 131 of 6144
+# components). Each component is a sum of ~100 pair terms, so reordering moves it by at most
+# ~100 ulp of the largest term: 1e-12 of the largest |a| bounds that with room. The same path
+# (any thread split, with or without callbacks) stays bit-identical: that is a real property.
+def assert_same_sum(x, y):
+    np.testing.assert_allclose(x, y, rtol=0, atol=1e-12 * max(np.max(np.abs(y)), 1e-300))
+
+
 def all_yielded(run):
     """Run states that send every run down the general path (sp read and written, none skipped)."""
     return np.full_like(run.bonds.runs, RUN_YIELDED)
@@ -83,12 +93,13 @@ def test_elastic_runs_and_dead_runs_take_shortcuts_without_changing_anything(imp
     m, stepper = impacted
     general = one_pass(m, stepper, runs=all_yielded(stepper))  # every run reads and writes sp, none skipped
     fast = one_pass(m, stepper)  # elastic runs take the lean path, dead runs are skipped
-    for x, y in zip(fast[:2], general[:2]):  # forces and weights: bit for bit
-        np.testing.assert_array_equal(x, y)
-    # plastic stretches bit for bit where a bond is intact; the general path goes on updating the
-    # (unused) plastic stretch of broken bonds, a skipped dead run leaves it as it was
+    assert_same_sum(fast[0], general[0])  # forces: sums over pairs, see assert_same_sum
+    np.testing.assert_array_equal(fast[1], general[1])  # the same bonds intact and broken
+    # plastic stretches where a bond is intact (each one pair's arithmetic, no sum); the general
+    # path goes on updating the (unused) plastic stretch of broken bonds, a skipped dead run leaves
+    # it as it was
     intact = fast[1] != 0.0
-    np.testing.assert_array_equal(fast[2][intact], general[2][intact])
+    np.testing.assert_allclose(fast[2][intact], general[2][intact], rtol=1e-12, atol=1e-15)
     # the energy sums are vector reductions whose lane count may differ between the two loops
     for x, y in zip(fast[4:], general[4:]):
         np.testing.assert_allclose(x, y, rtol=1e-12, atol=0)
@@ -130,7 +141,9 @@ def test_a_first_yield_in_an_elastic_run_is_recorded(impacted):
     a2, _, sp2, _, ep2, _ = one_pass(m, run, runs=all_yielded(run), sp=zero)
     assert np.any(y1 == RUN_YIELDED)
     intact = run.bonds.w != 0.0
-    np.testing.assert_array_equal(sp1[intact], sp2[intact])  # _settle stores what the general path stores
-    np.testing.assert_array_equal(a1, a2)
+    # _settle stores what the general path stores (one pair's arithmetic: a few ulp at most)
+    np.testing.assert_allclose(sp1[intact], sp2[intact], rtol=1e-12, atol=1e-15)
+    assert np.count_nonzero(sp1[intact]) == np.count_nonzero(sp2[intact])  # the same bonds yielded
+    assert_same_sum(a1, a2)
     np.testing.assert_allclose(ep1, ep2, rtol=1e-12, atol=0)  # reductions: see above
     assert not np.array_equal(sp1, sp_before)  # the reset really changed the input
