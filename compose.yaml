@@ -11,7 +11,7 @@ name: pdimpact
 services:
   pdimpact:
     build: .
-    image: pdimpact:0.4.0
+    image: pdimpact:0.5.0
     environment:
       PDIMPACT_EXECUTOR: dask://scheduler:8786
       PDIMPACT_DATA: /data
@@ -28,7 +28,7 @@ services:
     restart: unless-stopped
 
   scheduler:
-    image: pdimpact:0.4.0
+    image: pdimpact:0.5.0
     pull_policy: never  # built by the pdimpact service above
     command: ["dask", "scheduler", "--port", "8786", "--dashboard-address", ":8787"]
     ports:
@@ -38,7 +38,7 @@ services:
       disable: true  # the image's HEALTHCHECK probes the service's /health
 
   worker:
-    image: pdimpact:0.4.0
+    image: pdimpact:0.5.0
     pull_policy: never
     command: ["dask", "worker", "tcp://scheduler:8786", "--nworkers", "1", "--nthreads", "1"]
     environment:

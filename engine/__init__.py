@@ -3,12 +3,11 @@
 `simulate` (and with it Numba and the kernels) is imported on first use, so that a process that
 only validates scenes (the web front of the service) stays light.
 """
+from .version import __version__  # noqa: I001  (first: the modules below read it)
 from .errors import Cancelled, SceneError, SimulationError
 from .presets import PRESET_NAMES, preset
 from .result import History, Result, Snapshot
 from .scene import Material, Numerics, Plate, Projectile, Scene
-
-__version__ = "0.4.0"  # the one version source (pyproject reads it)
 
 
 def __getattr__(name: str):

@@ -56,42 +56,87 @@ def _std(xs: list) -> float:
     return math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1))
 
 
+CONFIDENCE = 0.95  # of the perforation probability's interval
+
+
+def binomial_interval(k: int, n: int, level: float = CONFIDENCE) -> tuple[float, float]:
+    """Clopper-Pearson interval of a probability from k successes in n trials (Clopper & Pearson 1934):
+    exact, never narrower than the level asks, and still an interval at k = 0 or k = n."""
+    from scipy.stats import beta
+
+    a = 1.0 - level
+    lo = 0.0 if k == 0 else float(beta.ppf(0.5 * a, k, n - k + 1))
+    hi = 1.0 if k == n else float(beta.ppf(1.0 - 0.5 * a, k + 1, n - k))
+    return lo, hi
+
+
+def _residual_uncertainty(scene: Scene, v0: float, perf: list, n: int) -> tuple[float | None, str]:
+    """u of the mean residual velocity of the perforated members, and how it was obtained."""
+    from .uncertainty import calibration, domain_differences
+
+    k = len(perf)
+    if k == 0:
+        return 0.0, f"none needed: no member of {n} perforated, the residual velocity is 0 by definition"
+    mean, std = _mean(perf), _std(perf)
+    cal = calibration(scene)
+    if cal is None:
+        return None, (f"none: the discretisation is not calibrated (docs/accuracy.md), so its error is unknown; "
+                      f"the {k} perforated members' mean has a spread of {std / math.sqrt(k):.3g} m/s (std/sqrt(k)), "
+                      f"which leaves that error out")
+    if k == 1:  # no spread to measure: the single-run figure
+        u = cal.of(v0 - mean)
+        how = f"1 of {n} members perforated: its single-run calibration ({cal.source})"
+    else:
+        # the registration mean's own error plus the spread of the mean (GUM: independent terms in quadrature)
+        u = math.sqrt(cal.ensemble_bias() ** 2 + std**2 / k)
+        bias = ("the bias of the registration mean" if cal.bias is not None else
+                "the single-run u as the bias (the registration mean's was not measured)")
+        how = f"ensemble of {k} perforated members: sqrt(bias^2 + std^2/{k}) with {bias} ({cal.source})"
+    if domain_differences(scene, v0 - mean, cal):
+        how += "; outside the calibration's domain: extrapolated"
+    return u, how
+
+
 def aggregate(scene: Scene, summaries: list) -> dict:
-    """One summary for the ensemble of `scene` from its members' summaries: the mean residual
-    velocity, its uncertainty (the calibrated discretisation error with the spread of the mean, or
-    the members' spread where the discretisation is not calibrated) and the `ensemble` object."""
-    from .uncertainty import calibration, paper_setup, undecided_method
+    """One summary for the ensemble of `scene` from its members' summaries. Every member is a shot:
+    the perforation probability is perforated / N with its binomial interval, the residual velocity
+    the mean of the perforated members only (a member that stopped has no residual velocity to
+    average in), the outcome `mixed` where members disagree."""
+    from .uncertainty import undecided_method
 
     n = len(summaries)
     v = [s["residual_velocity"] for s in summaries]
     outcomes = sorted({s["outcome"] for s in summaries})
     decided = all(s["decided"] for s in summaries)
-    perforated = all(s["perforated"] for s in summaries)
-    mean, std = _mean(v), _std(v)
+    perf = [s["residual_velocity"] for s in summaries if s["perforated"]]
+    k = len(perf)
+    lo, hi = binomial_interval(k, n)
+    mean = _mean(perf) if perf else 0.0
     v0 = scene.projectile.impact_velocity
-    cal = calibration(scene)
     if not decided:
         u, method = None, undecided_method(f"{sum(not s['decided'] for s in summaries)} of {n} members")
-    elif cal is None:
-        u = std
-        method = (f"ensemble of {n} lattice registrations: spread of the members (discretisation not "
-                  f"calibrated, docs/accuracy.md)")
     else:
-        u = math.sqrt(cal.of(v0 - mean) ** 2 + std**2 / n)
-        method = (f"ensemble of {n} lattice registrations: std/sqrt(n) with the calibration ({cal.source})"
-                  + ("" if paper_setup(scene) else "; scene differs from the calibration runs: extrapolated"))
+        u, method = _residual_uncertainty(scene, v0, perf, n)
     first = [s["first_contact_time"] for s in summaries if s["first_contact_time"] is not None]
     last = [s["last_contact_time"] for s in summaries if s["last_contact_time"] is not None]
     warnings = sorted({w for s in summaries for w in s["warnings"]})
-    if len(outcomes) > 1:
-        warnings.append(f"members disagree on the outcome ({', '.join(outcomes)}): near the ballistic limit")
+    mixed = len(outcomes) > 1
+    if mixed:
+        warnings.append(f"members disagree on the outcome ({k} of {n} perforated, probability {k / n:.2f}, "
+                        f"{CONFIDENCE:.0%} interval {lo:.2f}-{hi:.2f}): near the ballistic limit; the residual "
+                        f"velocity is the mean of the perforated members")
+    rebounds = [s.get("rebound_velocity") for s in summaries if s.get("rebound_velocity") is not None]
     wall = sum(s["wall_time_s"] for s in summaries)
     head = summaries[0]
     return {
         "nose": scene.projectile.nose, "impact_velocity": v0,
         "residual_velocity": mean, "residual_velocity_uncertainty": u, "uncertainty_method": method,
-        "velocity_drop": v0 - mean, "perforated": perforated,
-        "outcome": outcomes[0] if len(outcomes) == 1 else "mixed", "decided": decided,
+        "velocity_drop": v0 - mean, "perforated": k == n,
+        "rebound_velocity": _mean(rebounds) if rebounds and k == 0 else None,
+        "outcome": "mixed" if mixed else outcomes[0], "decided": decided,
+        "outcome_confidence": "none" if not decided else "low" if mixed or any(
+            s.get("outcome_confidence") == "low" for s in summaries) else "high",
+        "footprint_damage": max(s.get("footprint_damage", 0.0) for s in summaries),
         "decided_time": max((s["decided_time"] for s in summaries if s["decided_time"] is not None), default=None),
         "first_contact_time": min(first, default=None), "last_contact_time": max(last, default=None),
         "n_points": head["n_points"], "n_bonds": head["n_bonds"],
@@ -103,8 +148,13 @@ def aggregate(scene: Scene, summaries: list) -> dict:
         "max_damage": max(s["max_damage"] for s in summaries),
         "preset": scene.preset, "dx": scene.effective_dx, "discretisation": head["discretisation"],
         "warnings": warnings, "engine_version": head["engine_version"], "scene_hash": scene.scene_hash(),
-        "ensemble": {"members": n, "residual_velocity": v, "mean": mean, "std": std, "min": min(v), "max": max(v),
-                     "outcomes": [s["outcome"] for s in summaries],
+        "ensemble": {"members": n, "residual_velocity": v, "outcomes": [s["outcome"] for s in summaries],
+                     "perforated_members": k, "perforation_probability": k / n,
+                     "perforation_interval": [lo, hi], "perforation_interval_level": CONFIDENCE,
+                     # statistics of the perforated members' residual velocities (m/s; 0 and None without any)
+                     "mean": mean, "std": _std(perf), "min": min(perf, default=0.0), "max": max(perf, default=0.0),
+                     "std_of_mean": _std(perf) / math.sqrt(k) if k else None,
+                     "rebound_velocity": [s.get("rebound_velocity") for s in summaries],
                      "registrations": [list(s2.numerics.registration) for s2 in member_scenes(scene, n)],
                      "member_scene_hashes": [s["scene_hash"] for s in summaries]},
     }

@@ -6,6 +6,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from .scene import Scene
+from .solver.outcome import QUIET_WINDOW
+from .uncertainty import domain_warning, near_ballistic_limit, uncertainty
+
+# A run that stopped came close when its footprint damage (Stepper.footprint_damage) reached this:
+# the outcome may then flip with the lattice's registration. Chosen from tiny-plate runs of the three
+# noses on two registrations (docs/results.md, "Near the ballistic limit"): rebounds within ~25 % of
+# the limit speed measured 0.21-0.61, a rebound at about half of it 0.11-0.12. A false alarm costs an
+# ensemble; a missed one, a wrong outcome stated as certain.
+CLOSE_FOOTPRINT_DAMAGE = 0.2
 
 # History columns, units in the name where not obvious; energies are of the whole plate, J.
 HISTORY_FIELDS = (
@@ -82,6 +91,7 @@ class Result:
     detached_mass: float          # kg of the sheet no longer joined to the clamp at the end (plug, fragments)
     largest_piece_mass: float     # kg, the largest of those pieces (a plug: about the projectile's footprint)
     engine_version: str
+    footprint_damage: float = 0.0  # mean damage of the sheet under the projectile's section at the end, -
 
     @property
     def perforated(self) -> bool:
@@ -91,6 +101,27 @@ class Result:
     def velocity_drop(self) -> float:
         """v0 - v_r, m/s: what the sheet took from the projectile's speed."""
         return self.scene.projectile.impact_velocity - self.residual_velocity
+
+    @property
+    def rebound_velocity(self) -> float | None:
+        """Signed speed along the flight direction at the end of a run that stopped (rebounded or
+        embedded), m/s: negative = moving back. None for a perforation or an undecided run."""
+        if self.outcome not in ("rebounded", "embedded"):
+            return None
+        return float(self.history["velocity"][-1])
+
+    @property
+    def came_close(self) -> bool:
+        """A run that stopped, but with the sheet under the nose nearly through (CLOSE_FOOTPRINT_DAMAGE)."""
+        return self.outcome in ("rebounded", "embedded") and self.footprint_damage >= CLOSE_FOOTPRINT_DAMAGE
+
+    @property
+    def outcome_confidence(self) -> str:
+        """'high', or 'low' where the outcome or v_r could flip with the lattice (a stopped run that came
+        close, a perforation near the ballistic limit), or 'none' when undecided."""
+        if not self.decided:
+            return "none"
+        return "low" if self.came_close or near_ballistic_limit(self) else "high"
 
     @property
     def bond_updates_per_s(self) -> float:
@@ -105,19 +136,25 @@ class Result:
         if not self.decided:
             out.append(f"undecided at the cap of {self.simulated_time * 1e6:.0f} us: the residual velocity is the "
                        f"speed at the cap, an upper bound; raise numerics.max_time")
-        from .uncertainty import near_ballistic_limit
-
         if self.decided and near_ballistic_limit(self):
             frac = self.velocity_drop / self.scene.projectile.impact_velocity
-            out.append(f"near the ballistic limit (the sheet took {frac:.0%} of the impact speed): the residual "
-                       f"velocity depends strongly on the lattice and its uncertainty is not calibrated here; "
-                       f"compare with a finer preset or run an ensemble")
+            out.append(f"outcome uncertain: run an ensemble. Near the ballistic limit (the sheet took {frac:.0%} of "
+                       f"the impact speed) the residual velocity depends strongly on the lattice and its "
+                       f"uncertainty is not calibrated here")
+        if self.came_close:
+            out.append(f"outcome uncertain: run an ensemble. The projectile {self.outcome} but the "
+                       f"sheet under it lost {self.footprint_damage:.0%} of its bonds: near the ballistic limit a "
+                       f"shifted lattice may perforate")
+        if (self.outcome == "rebounded" and self.last_contact_time is not None
+                and self.decided_time is not None and self.decided_time - self.last_contact_time < QUIET_WINDOW):
+            out.append("the rebound speed was taken while the sheet still touched the projectile: it may still change")
+        beyond = domain_warning(self)
+        if beyond is not None:
+            out.append(beyond)
         return out
 
     def summary(self) -> dict:
         """The CLI/HTTP JSON contract (docs/results.md), exactly these keys."""
-        from .uncertainty import uncertainty
-
         p = self.scene.projectile
         u, method = uncertainty(self)
         return {
@@ -127,8 +164,11 @@ class Result:
             "residual_velocity_uncertainty": u,
             "uncertainty_method": method,
             "velocity_drop": self.velocity_drop,
+            "rebound_velocity": self.rebound_velocity,
             "perforated": self.perforated,
             "outcome": self.outcome,
+            "outcome_confidence": self.outcome_confidence,
+            "footprint_damage": self.footprint_damage,
             "decided": self.decided,
             "decided_time": self.decided_time,
             "first_contact_time": self.first_contact_time,

@@ -171,6 +171,15 @@ class Scene(_Frozen):
             raise ValueError(
                 f"projectile.diameter ({self.projectile.diameter} m) must be smaller than "
                 f"plate.span_diameter ({self.plate.span_diameter} m)")
+        reach, limit = footprint_reach(self)
+        if reach > limit:
+            p = self.projectile
+            raise ValueError(
+                f"projectile.axis_x/axis_y ({p.axis_x:g}, {p.axis_y:g} m) with projectile.diameter ({p.diameter:g} m): "
+                f"the projectile's section reaches {reach * 1e3:.3g} mm from the plate centre, past "
+                f"{limit * 1e3:.3g} mm = plate.span_diameter/2 ({0.5 * self.plate.span_diameter * 1e3:.3g} mm) less one "
+                f"horizon: contact with the clamped rim is not modelled (the projectile would pass through it); "
+                f"move the axis inwards or use a larger plate.span_diameter")
         m = self.horizon_factor_used
         if not 1.5 <= m <= MAX_HORIZON_FACTOR:
             raise ValueError(
@@ -262,6 +271,15 @@ class Scene(_Frozen):
     def centred(self) -> bool:
         """The axis sits on both of the lattice's mirror planes (quarter model allowed)."""
         return self.model_axis == (0.0, 0.0)
+
+
+def footprint_reach(scene: Scene) -> tuple[float, float]:
+    """(how far the projectile's section reaches from the plate centre, how far it may), m: it must
+    stay one horizon inside the free span's rim, where the clamp begins (a disc: the distance of the
+    axis plus the radius; a square: the larger axis offset plus the radius, against half the side)."""
+    p, plate = scene.projectile, scene.plate
+    off = math.hypot(p.axis_x, p.axis_y) if plate.span_shape == "disc" else max(abs(p.axis_x), abs(p.axis_y))
+    return off + 0.5 * p.diameter, 0.5 * plate.span_diameter - scene.horizon
 
 
 def estimated_points(scene: Scene) -> int:

@@ -1,11 +1,14 @@
 """The uncertainty of a residual velocity: how far the discretisation that ran may be from the
 converged answer of the same model, from calibrations measured by `pdimpact bench --accuracy`
-(docs/accuracy.md).
+(docs/accuracy.md), and where that figure stops holding.
 
-A calibration belongs to a discretisation (layers through the 1 mm sheet, horizon in lattice
-spacings, neighbour family, precision, the ultimate stretch used there and the lattice's
-registration under the axis), not to a preset name: a preset with another nose or
-speed keeps its calibration; a scene with another dx or horizon has none unless the table lists it.
+A calibration belongs to a lattice (layers through the sheet, dx and the horizon delta in metres,
+neighbour family, precision, bond law and the ultimate stretch used), not to a preset name, and not
+to a registration: its u covers every registration of the lattice under the impact axis that was
+measured, the mirror-symmetric one included, because a user can run any of them. A scene with
+another dx or delta has no calibration. Outside the calibration runs' domain (their speeds and
+drops, the paper's plate, material and projectile, a centred impact) the number is kept with a
+warning naming what differs.
 """
 from __future__ import annotations
 
@@ -13,38 +16,68 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from .scene import Material, Plate, Projectile
+from .version import __version__
+
 
 @dataclass(frozen=True)
 class Calibration:
     """Discretisation error of the velocity drop, measured on the paper's six cases (three noses at
     100 and 180 m/s) against the m-converged reference at the same horizon."""
-    u_abs: float      # m/s, floor of the standard uncertainty
-    u_rel: float      # of the velocity drop, -
-    source: str       # what it was measured against
+    u_abs: float                 # m/s, one standard uncertainty of a single run (any registration)
+    u_rel: float                 # of the velocity drop, -
+    source: str                  # what it was measured against
+    bias: float | None = None    # m/s, systematic error of a registration mean (ensembles); None: not measured
+    speeds: tuple = (100.0, 180.0)          # m/s, impact speeds of the calibration runs
+    drop_fraction: tuple = (0.0, 1.0)       # drop / impact speed over the calibration runs, -
+    engine_version: str = __version__       # of the runs it was built from
+    equivalent: str = ""         # how it was carried over to this key, when it was (precision shown equal)
 
     def of(self, drop: float) -> float:
         return max(self.u_abs, self.u_rel * abs(drop))
 
+    def ensemble_bias(self) -> float:
+        """The systematic term of an ensemble mean, m/s: the measured registration-mean error, or the
+        single-run u where that was not measured (an upper bound: the mean cannot be worse)."""
+        return self.u_abs if self.bias is None else self.bias
+
 
 def m_key(m: float) -> float:
-    """delta/dx as calibrations are keyed, to 2 decimals; the nudge rounds 3.015 up whichever way
-    its last bit fell (0.75375 mm / 0.25 mm gives 3.0149999999999997)."""
+    """delta/dx to 2 decimals; the nudge rounds 3.015 up whichever way its last bit fell (0.75375 mm
+    / 0.25 mm gives 3.0149999999999997)."""
     return round(m + 1e-9, 2)
+
+
+def _um(x: float) -> float:
+    """A length in micrometres to 0.01 um, as calibrations are keyed (nudged like m_key)."""
+    return round(x * 1e6 + 1e-9, 2)
 
 
 CALIBRATION_FILE = Path(__file__).with_name("calibration.json")  # written by `pdimpact bench --accuracy`
 
+# Precisions whose drops were measured equal to another's, so they share its calibration:
+# float64 against mixed (float32 bond weights) on the coarse lattice, docs/accuracy.md (precision).
+EQUIVALENT_PRECISION = {"float64": "mixed"}
+
+
+def lattice_key(layers: int, dx: float, horizon: float, family: str, precision: str, bond_law: str,
+                ultimate_stretch: float | None) -> tuple:
+    """What a calibration is keyed on: the lattice and the bond law, not the registration."""
+    return (layers, _um(dx), _um(horizon), family, precision, bond_law,
+            None if ultimate_stretch is None else round(ultimate_stretch, 5))
+
 
 def _load(path: Path = CALIBRATION_FILE) -> dict:
-    """key -> Calibration, key = (layers, horizon_factor, family, precision, ultimate stretch used,
-    registration)."""
     if not path.exists():
         return {}
     out = {}
     for c in json.loads(path.read_text())["calibrations"]:
-        key = (c["layers"], m_key(c["horizon_factor"]), c["family"], c["precision"], round(c["ultimate_stretch"], 5),
-               tuple(round(x, 4) for x in c["registration"]))
-        out[key] = Calibration(float(c["u_abs"]), float(c.get("u_rel", 0.0)), c["source"])
+        if "dx" not in c:  # an entry of the older registration-keyed format: not this engine's
+            continue
+        key = lattice_key(c["layers"], c["dx"], c["horizon"], c["family"], c["precision"], c["bond_law"],
+                          c["ultimate_stretch"])
+        out[key] = Calibration(float(c["u_abs"]), float(c.get("u_rel", 0.0)), c["source"], c.get("bias"),
+                               tuple(c["speeds"]), tuple(c["drop_fraction"]), c["engine_version"])
     return out
 
 
@@ -52,23 +85,56 @@ CALIBRATIONS: dict = _load()
 
 
 def calibration_key(scene) -> tuple:
-    n = scene.numerics
-    return (scene.layers, m_key(scene.horizon_factor_used), n.family, n.precision, round(scene.ultimate_stretch, 5),
-            tuple(round(x, 4) for x in n.registration))
-
-
-def paper_setup(scene) -> bool:
-    """The plate, material and projectile of the calibration runs (any nose and speed)."""
-    from .scene import Material, Plate, Projectile
-
-    p, base = scene.projectile, Projectile()
-    return (scene.plate == Plate() and scene.material == Material()
-            and (p.mass, p.diameter, p.edge_radius) == (base.mass, base.diameter, base.edge_radius)
-            and (p.nose != "conical" or p.cone_angle_deg == base.cone_angle_deg))
+    m = scene.material
+    return lattice_key(scene.layers, scene.effective_dx, scene.horizon, scene.numerics.family,
+                       scene.numerics.precision, m.bond_law,
+                       scene.ultimate_stretch if m.bond_law == "ductile" else None)
 
 
 def calibration(scene) -> Calibration | None:
-    return CALIBRATIONS.get(calibration_key(scene))
+    """The scene's calibration: measured on its lattice, or carried over from an equivalent precision."""
+    key = calibration_key(scene)
+    cal = CALIBRATIONS.get(key)
+    if cal is not None:
+        return cal
+    same = EQUIVALENT_PRECISION.get(scene.numerics.precision)
+    if same is None:
+        return None
+    other = CALIBRATIONS.get(key[:4] + (same,) + key[5:])
+    if other is None:
+        return None
+    return Calibration(other.u_abs, other.u_rel, other.source, other.bias, other.speeds, other.drop_fraction,
+                       other.engine_version, f"{scene.numerics.precision} shares the {same} calibration "
+                                             f"(drops measured equal, docs/accuracy.md)")
+
+
+def _differs(section: str, value, default, fields) -> list:
+    return [f"{section}.{f}" for f in fields if getattr(value, f) != getattr(default, f)]
+
+
+def domain_differences(scene, drop: float | None = None, cal: Calibration | None = None) -> list:
+    """What sets this scene apart from the calibration runs, in words naming the fields (empty: inside)."""
+    p, base = scene.projectile, Projectile()
+    out = []
+    fields = _differs("plate", scene.plate, Plate(), Plate.model_fields)
+    fields += _differs("material", scene.material, Material(), [f for f in Material.model_fields
+                                                                if f != "ultimate_stretch_horizon"])
+    fields += _differs("projectile", p, base, ("mass", "diameter", "edge_radius"))
+    if p.nose == "conical" and p.cone_angle_deg != base.cone_angle_deg:
+        fields.append("projectile.cone_angle_deg")
+    if fields:
+        out.append("another " + ", ".join(fields) + " than the calibration runs'")
+    if (p.axis_x, p.axis_y) != (0.0, 0.0):
+        out.append("an off-centre impact (projectile.axis_x/axis_y)")
+    if cal is not None:
+        lo, hi = cal.speeds
+        if not lo <= p.impact_velocity <= hi:
+            out.append(f"an impact speed of {p.impact_velocity:g} m/s, outside the calibration runs' {lo:g}-{hi:g} m/s")
+        if drop is not None:
+            f, (flo, fhi) = drop / p.impact_velocity, cal.drop_fraction
+            if not flo <= f <= fhi:
+                out.append(f"a drop of {f:.0%} of the impact speed, outside the calibration runs' {flo:.0%}-{fhi:.0%}")
+    return out
 
 
 # The calibration runs lose 4-15 % of their impact speed. Near the ballistic limit, where a run
@@ -86,21 +152,44 @@ def undecided_method(what: str = "run") -> str:
     return f"none: undecided {what} (the residual velocity is the speed at the cap, an upper bound)"
 
 
+def _built_from(cal: Calibration) -> str:
+    if cal.engine_version == __version__:
+        return ""
+    return f"; built from engine {cal.engine_version} runs (this is {__version__})"
+
+
 def uncertainty(result) -> tuple[float | None, str]:
     """(one standard uncertainty of the residual velocity in m/s or None, how it was obtained)."""
     if not result.decided:
         return None, undecided_method()
     if not result.perforated:
-        return 0.0, "none needed: not perforated, the residual velocity is 0 by definition"
+        return 0.0, ("none needed: not perforated, the residual velocity is 0 by definition (whether it "
+                     "perforates near here is the outcome's confidence, not this number)")
     cal = calibration(result.scene)
     if cal is None:
         return None, ("none: this discretisation is not calibrated (docs/accuracy.md lists those that are); "
                       "run an ensemble or compare with the fine preset")
     u = cal.of(result.velocity_drop)
-    where = "" if paper_setup(result.scene) else "; scene differs from the calibration runs: extrapolated"
+    where = "; " + cal.equivalent if cal.equivalent else ""
+    if domain_differences(result.scene, result.velocity_drop, cal):
+        where += "; outside the calibration's domain (see warnings): extrapolated"
     if near_ballistic_limit(result):
         frac = result.velocity_drop / result.scene.projectile.impact_velocity
         where += (f"; extrapolated near the ballistic limit: the drop is {frac:.0%} of the impact speed, beyond "
-                  f"the calibration runs' 4-15 %, and there lattices disagree by several times this figure "
+                  f"the calibration runs', and there lattices disagree by several times this figure "
                   f"(docs/stability.md)")
-    return u, f"calibrated: {cal.source}{where}"
+    return u, f"calibrated: {cal.source}{where}{_built_from(cal)}"
+
+
+def domain_warning(result) -> str | None:
+    """The warning of a calibrated result outside the calibration's domain, naming what differs."""
+    if not (result.decided and result.perforated):
+        return None
+    cal = calibration(result.scene)
+    if cal is None:
+        return None
+    diff = domain_differences(result.scene, result.velocity_drop, cal)
+    if not diff:
+        return None
+    return ("outside the calibration's domain: " + "; ".join(diff)
+            + ". The stated uncertainty is extrapolated; compare with a finer preset or run an ensemble")

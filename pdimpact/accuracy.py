@@ -71,6 +71,32 @@ def dx_ladder(families=("centre", "overlap"), fixed_g=(False, True), cases=(("he
     return out
 
 
+# Held out of every calibration: other speeds, a slender cone, an off-centre impact. A discretisation's
+# u is fitted on PAPER_CASES and its coverage reported on these (docs/accuracy.md, validation).
+VALIDATION_CASES = tuple([(nose, v, {}) for nose in ("hemispherical", "conical", "blunt") for v in (80.0, 130.0, 150.0)]
+                         + [("conical", 100.0, {"cone_angle_deg": 45.0}), ("conical", 180.0, {"cone_angle_deg": 45.0}),
+                            ("hemispherical", 100.0, {"axis_x": 2e-3})])
+
+
+def reference_ladder(members: int = 4, layers=(4, 5, 6), validation: bool = True) -> list:
+    """Registration ensembles at the presets' horizon (delta and s_u fixed) at each layer count, for
+    the paper's cases and (validation) the held-out ones: members at the R2 registrations of
+    engine.ensemble, full plate. The converged estimate of a case is the finest level's ensemble
+    mean, its u_ref the last step between ensemble means (Richardson where the steps shrink) with the
+    finest level's std/sqrt(N). Cheapest first (4 layers, paper cases), so a stopped study has the
+    most decisive runs; every run is stored as it ends and the study resumes."""
+    from engine.ensemble import member_registrations
+
+    regs = [list(r) for r in member_registrations(members)]
+    cases = [(n, v, {}) for n, v in PAPER_CASES] + (list(VALIDATION_CASES) if validation else [])
+    # the presets' own single runs on the held-out cases: what the coverage of their u is measured on
+    held_out = [Run(f"preset {p}", n, v, projectile=proj, preset=p)
+                for p in ("coarse", "standard") for n, v, proj in (VALIDATION_CASES if validation else ())]
+    ladder = [Run("reference-ladder", n, v, {**_fixed_delta(k), "registration": reg}, projectile=proj)
+              for k in layers for n, v, proj in cases for reg in regs]
+    return ladder[:len(cases) * len(regs)] + held_out + ladder[len(cases) * len(regs):]
+
+
 def presets(names=("coarse", "standard", "fine"), cases=PAPER_CASES) -> list:
     return [Run(f"preset {p}", n, v, preset=p) for p in names for n, v in cases]
 

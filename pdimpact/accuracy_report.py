@@ -109,32 +109,51 @@ def _std(xs) -> float:
 
 
 def calibrate(records) -> dict:
-    """Calibrations of every discretisation measured on all six paper cases: the standard uncertainty
-    of the drop is sqrt(e^2 + u_ref^2 + s_reg^2): e = max(rms error, max |error| / 2) against the
-    reference (so the reference lies within two uncertainties on every case), u_ref the reference's
-    own step to the next coarser grid halved, s_reg the registration spread where it was measured."""
+    """Calibrations per lattice (every registration measured on it pooled), keyed as
+    engine.uncertainty.lattice_key. A single run's u is sqrt(e^2 + u_ref^2 + s_reg^2): e = max(rms
+    error, max |error| / 2) against the reference over every registration with all six cases (so
+    the reference lies within two uncertainties of every case on every registration measured),
+    u_ref the reference's own step to the next coarser grid halved, s_reg the registration spread
+    where it was measured. `bias` (ensembles): the largest |error| of the mean over the shifted
+    registrations, with u_ref; the speeds and drop fractions of the runs bound the domain."""
     ref = reference(records)
     if len(ref) < len(PAPER_CASES):
         return {}
     u_ref = _reference_uncertainty(records, ref)
     reg = registration_spread(records)
-    out = {}
+    lattices = defaultdict(dict)  # lattice (registration dropped) -> {registration: {case: record}}
     for k, runs in by_disc(records).items():
-        if len(runs) < len(PAPER_CASES):
-            continue
-        errs = [runs[c]["velocity_drop"] - ref[c]["velocity_drop"] for c in PAPER_CASES]
-        is_ref = all(runs[c]["scene_hash"] == ref[c]["scene_hash"] for c in PAPER_CASES)
+        if len(runs) == len(PAPER_CASES):
+            lattices[k[:7]][k[7]] = runs
+    out = {}
+    for lk, by_reg in lattices.items():
+        every = [runs[c] for runs in by_reg.values() for c in PAPER_CASES]
+        errs = [r["velocity_drop"] - ref[_case(r)]["velocity_drop"] for r in every]
+        is_ref = len(by_reg) == 1 and all(r["scene_hash"] == ref[_case(r)]["scene_hash"] for r in every)
         e = 0.0 if is_ref else max(math.sqrt(sum(x * x for x in errs) / len(errs)), max(abs(x) for x in errs) / 2)
-        u = math.sqrt(e**2 + u_ref**2 + reg.get(k[:7], 0.0) ** 2)
-        out[k] = {"layers": k[0], "horizon_factor": k[2], "family": k[3], "precision": k[4], "ultimate_stretch": k[6],
-                  "u_abs": round(u, 3),
-                  "max_error": round(max(abs(x) for x in errs), 3),
-                  "registration_std": None if reg.get(k[:7]) is None else round(reg[k[:7]], 4),
-                  "registration": list(k[7]),
-                  "reference_uncertainty": round(u_ref, 3),
-                  "source": ("m-converged reference itself" if is_ref else
-                             f"max |drop error| {max(abs(x) for x in errs):.2f} m/s over the six paper cases")
-                  + " (docs/accuracy.md)"}
+        u = math.sqrt(e**2 + u_ref**2 + reg.get(lk, 0.0) ** 2)
+        shifted = [runs for r, runs in by_reg.items() if any(r)]
+        bias = None
+        if shifted:
+            mean_err = [sum(runs[c]["velocity_drop"] for runs in shifted) / len(shifted) - ref[c]["velocity_drop"]
+                        for c in PAPER_CASES]
+            bias = round(math.sqrt(max(abs(x) for x in mean_err) ** 2 + u_ref**2), 3)
+        d = every[0]["discretisation"]
+        fractions = [r["velocity_drop"] / r["impact_velocity"] for r in every]
+        versions = sorted({r["engine_version"] for r in every})
+        out[lk] = {"layers": lk[0], "dx": d["dx"], "horizon": d["horizon"], "horizon_factor": lk[2], "family": lk[3],
+                   "precision": lk[4], "bond_law": d.get("bond_law", "ductile"), "ultimate_stretch": lk[6],
+                   "u_abs": round(u, 3), "u_rel": 0.0, "bias": bias,
+                   "max_error": round(max(abs(x) for x in errs), 3),
+                   "registrations": sorted(list(r) for r in by_reg),
+                   "registration_std": None if reg.get(lk) is None else round(reg[lk], 4),
+                   "reference_uncertainty": round(u_ref, 3),
+                   "speeds": [min(r["impact_velocity"] for r in every), max(r["impact_velocity"] for r in every)],
+                   "drop_fraction": [round(min(fractions), 4), round(max(fractions), 4)],
+                   "engine_version": versions[0], "engine_versions": versions,
+                   "source": ("m-converged reference itself" if is_ref else
+                              f"max |drop error| {max(abs(x) for x in errs):.2f} m/s over the six paper cases on "
+                              f"{len(by_reg)} registration(s)") + " (docs/accuracy.md)"}
     return out
 
 
@@ -183,6 +202,7 @@ def write_report(folder: str = "docs", store: Path = STORE, calibration_path: Pa
     lines += _findings_section(records, cal, ref)
     lines += _ladder_section(records, ref, figs)
     lines += _dx_ladder_section(records, figs)
+    lines += _validation_section(records, cal)
     lines += _registration_section(records)
     lines += _scan_section(records)
     lines += _precision_section(records)
@@ -199,35 +219,42 @@ def write_report(folder: str = "docs", store: Path = STORE, calibration_path: Pa
 
 
 def _preset_of(k: tuple) -> str:
+    """The preset on the paper's plate whose lattice is k's; with k's registration (8 items) also that
+    registration: the preset's own runs (a calibration, keyed without it, covers them all)."""
     from engine import PRESET_NAMES, Plate, preset
 
     for name in PRESET_NAMES:
         s = preset(name)
         if s.plate != Plate():  # the studies run on the paper's plate (tiny is a smaller one)
             continue
+        reg = tuple(round(x, 4) for x in s.numerics.registration)
         if (s.layers, m_key(s.horizon_factor_used), s.numerics.family, s.numerics.precision,
-                round(s.ultimate_stretch, 5), tuple(round(x, 4) for x in s.numerics.registration)) == \
-                (k[0], k[2], k[3], k[4], k[6], k[7]) and abs(s.horizon * 1e3 - k[1]) < 1e-4:
+                round(s.ultimate_stretch, 5)) == (k[0], k[2], k[3], k[4], k[6]) and abs(s.horizon * 1e3 - k[1]) < 1e-4 \
+                and (len(k) < 8 or k[7] == reg):
             return name
     return ""
 
 
 def _digits_section(records, cal) -> list:
     lines = ["## Which digits of a quoted residual velocity mean something", "",
-             "One standard uncertainty u of the drop (and so of v_r) per calibrated discretisation, as the engine "
-             "states it (`residual_velocity_uncertainty`). A v_r is worth quoting to the decimal place of u; the "
-             "m-converged reference lies within 2u of every case by construction.", ""]
+             "One standard uncertainty u of the drop (and so of v_r) per calibrated lattice, as the engine states it "
+             "(`residual_velocity_uncertainty`). It covers every registration of the lattice under the axis that was "
+             "measured (the mirror-symmetric one included: a user can run it), so the reference lies within 2u of "
+             "every case on every one of them, by construction: that is a fit, not a validation (see the "
+             "validation section for what lies outside it). An ensemble mean states sqrt(bias^2 + std^2/N) with "
+             "the bias of the shifted registrations' mean. A v_r is worth quoting to the decimal place of u.", ""]
     rows = []
     for k, c in sorted(cal.items()):
         u = c["u_abs"]
         place = 10 ** math.floor(math.log10(u)) if u > 0 else 0.01
         quote = f"{place:g} m/s" if place >= 1 else f"{place:.{max(0, -int(math.floor(math.log10(place))))}f} m/s"
-        rows.append([_preset_of(k) or "-", _disc_label(k), _fmt(c["max_error"]), _fmt(c["registration_std"]),
-                     _fmt(u), quote])
+        rows.append([_preset_of(k) or "-", _disc_label(k + ((0.0, 0.0),)), str(len(c["registrations"])),
+                     _fmt(c["max_error"]), _fmt(c["registration_std"]), _fmt(u), _fmt(c["bias"]), quote,
+                     ", ".join(c["engine_versions"])])
     if not rows:
         return lines + ["(no discretisation has all six cases and a reference yet)", ""]
-    return lines + _table(["preset", "discretisation", "max drop error (m/s)", "registration std (m/s)", "u (m/s)",
-                           "quote v_r to"], rows) + [""]
+    return lines + _table(["preset", "lattice", "registrations", "max drop error (m/s)", "registration std (m/s)",
+                           "u (m/s)", "ensemble bias (m/s)", "quote v_r to", "engine of the runs"], rows) + [""]
 
 
 FOOTPRINT_MASS = math.pi * 0.0065**2 * 1e-3 * 7850.0  # kg: the sheet under the projectile's section
@@ -239,7 +266,7 @@ def _findings_section(records, cal, ref) -> list:
     for k, runs in sorted(by_disc(records).items()):
         name = _preset_of(k)
         if name and len(runs) == len(PAPER_CASES):
-            sets.append((f"`{name}`", runs, (cal.get(k) or {}).get("u_abs")))
+            sets.append((f"`{name}`", runs, (cal.get(k[:7]) or {}).get("u_abs")))
     if len(ref) == len(PAPER_CASES) and not any(all(runs[c] is ref[c] for c in PAPER_CASES) for _, runs, _ in sets):
         sets.append(("m-converged reference", ref, _reference_uncertainty(records, ref) or None))
     if not sets:
@@ -370,6 +397,91 @@ def _registration_section(records) -> list:
              "dx/sqrt(2). Drop in m/s. Pooled spread over the cases with two or more shifts: "
              + ", ".join(f"{_disc_label(k + ((0.0, 0.0),))}: {v:.2f} m/s" for k, v in sorted(spread.items())) + ".", ""]
     return lines + _table(["case", "discretisation", "symmetric", "shifted", "mean", "std"], rows) + [""]
+
+
+def _case3(r) -> tuple:
+    """(nose, speed, the projectile overrides of the case) of a record."""
+    proj = (r.get("overrides") or {}).get("projectile") or {}
+    return (r["nose"], float(r["impact_velocity"]), tuple(sorted(proj.items())))
+
+
+def _case_label(c: tuple) -> str:
+    extra = ", ".join(f"{k} {v:g}" for k, v in c[2])
+    return f"{CASE_LABEL[c[0]]} {c[1]:g}" + (f" ({extra})" if extra else "")
+
+
+def ladder_levels(records) -> dict:
+    """case -> {layers: [drops of the registration members]} of the reference-ladder study."""
+    out = defaultdict(lambda: defaultdict(list))
+    for r in records:
+        if r["study"] == "reference-ladder" and _ok(r):
+            out[_case3(r)][r["discretisation"]["layers"]].append(r["velocity_drop"])
+    return out
+
+
+def converged(levels: dict) -> tuple | None:
+    """(estimate, u_ref, finest layers) from one case's ensemble means per level, or None with fewer
+    than two levels of two or more members: the finest mean; u_ref the last step between means, or
+    with three levels whose steps shrink the rest of the geometric series of the steps (Richardson
+    with the observed ratio), in quadrature with the finest level's std/sqrt(N)."""
+    full = sorted(k for k, v in levels.items() if len(v) >= 2)
+    if len(full) < 2:
+        return None
+    means = [sum(levels[k]) / len(levels[k]) for k in full]
+    last = abs(means[-1] - means[-2])
+    tail = last
+    if len(means) >= 3:
+        prev = abs(means[-2] - means[-3])
+        if last < prev:  # monotone convergence: the remaining error is the geometric tail
+            tail = last * last / (prev - last)
+    fin = levels[full[-1]]
+    return means[-1], math.sqrt(tail**2 + _std(fin) ** 2 / len(fin)), full[-1]
+
+
+def _validation_section(records, cal) -> list:
+    from .accuracy import VALIDATION_CASES, reference_ladder
+
+    lines = ["## Validation: converged references and the presets' u out of sample", "",
+             "The reference ladder (`pdimpact bench --accuracy --study reference-ladder`): registration ensembles "
+             "of 4 members at 4, 5 and 6 layers at the presets' horizon, for the six paper cases and for held-out "
+             "cases the calibration never sees (the three noses at 80, 130 and 150 m/s, a 45 degree cone at 100 "
+             "and 180 m/s, a hemispherical nose 2 mm off centre). A case's converged drop is the finest level's "
+             "ensemble mean; u_ref the last step between ensemble means (Richardson where the steps shrink) "
+             "with that level's std/sqrt(N). A preset's u holds out of sample where |its drop - converged| <= "
+             "2 sqrt(u^2 + u_ref^2) on the held-out cases.", ""]
+    want = reference_ladder()
+    have = {r["physics_hash"] for r in records if "error" not in r}
+    from .accuracy import physics_hash
+
+    missing = [r for r in want if physics_hash(r.scene()) not in have]
+    lines += [f"Runs stored: {len(want) - len(missing)} of {len(want)}"
+              + (f"; {len(missing)} still to run (resumes where it stopped)." if missing else "."), ""]
+    levels = ladder_levels(records)
+    rows = []
+    for c in sorted(levels, key=lambda c: (c[2] != (), c)):
+        cells = []
+        for k in (4, 5, 6):
+            v = levels[c].get(k, [])
+            cells.append(f"{sum(v) / len(v):.2f} ± {_std(v):.2f} (N {len(v)})" if v else "-")
+        conv = converged(levels[c])
+        rows.append([_case_label(c)] + cells + ([f"{conv[0]:.2f}", f"{conv[1]:.2f}"] if conv else ["-", "-"]))
+    if rows:
+        lines += _table(["case", "4 layers: mean ± std", "5 layers", "6 layers", "converged drop (m/s)", "u_ref (m/s)"],
+                        rows) + [""]
+    held = {(n, v, tuple(sorted(p.items()))) for n, v, p in VALIDATION_CASES}
+    cover = []
+    for name in ("coarse", "standard"):
+        runs = {_case3(r): r for r in records if r["study"] == f"preset {name}" and _ok(r) and _case3(r) in held}
+        c = next((x for k, x in cal.items() if _preset_of(k) == name), None)
+        inside, total = 0, 0
+        for case, r in runs.items():
+            conv = converged(levels.get(case, {}))
+            if conv is None or c is None:
+                continue
+            total += 1
+            inside += abs(r["velocity_drop"] - conv[0]) <= 2 * math.sqrt(c["u_abs"] ** 2 + conv[1] ** 2)
+        cover.append([name, _fmt(c["u_abs"]) if c else "-", f"{inside} of {total}" if total else "not measured yet"])
+    return lines + _table(["preset", "u (m/s)", "held-out cases within 2u of the converged drop"], cover) + [""]
 
 
 def _scan_section(records) -> list:

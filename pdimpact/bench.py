@@ -201,13 +201,17 @@ def study_runs(names: list) -> list:
                            for label, proj in [("coarse-variants", {})] + [
                                ("registration", {"axis_x": ox, "axis_y": oy}) for ox, oy in member_offsets(2, 0.5e-3)]],
         "presets": lambda: A.presets(("coarse", "standard", "fine")),
-        "precision": lambda: A.precision(),
+        "precision": lambda: A.precision() + A.precision(
+            cases=[(n, 180.0) for n in ("hemispherical", "conical", "blunt")], preset_name="coarse"),
+        # the issue of honest uncertainty: registration ensembles at 4, 5, 6 layers, paper and held-out cases
+        # (about a day on 2 cores: run in pieces, it resumes)
+        "reference-ladder": lambda: A.reference_ladder(),
     }
     unknown = [n for n in names if n not in studies]
     if unknown:
         raise SystemExit(f"pdimpact: error: --study: unknown {', '.join(unknown)} (allowed: {', '.join(studies)})")
     out = []
-    for n in names or list(studies):
+    for n in names or [k for k in studies if k != "reference-ladder"]:
         out += studies[n]()
     return out
 

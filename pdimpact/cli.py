@@ -234,8 +234,12 @@ def _simulate_ensemble(scene, args) -> int:
     else:
         e = summary["ensemble"]
         print(describe(summary))
-        print(f"ensemble of {e['members']} lattice registrations: residual velocity mean {e['mean']:.2f} m/s, "
-              f"std {e['std']:.2f}, range {e['min']:.2f} to {e['max']:.2f} m/s; {summary['wall_time_s']:.1f} s wall")
+        lo, hi = e["perforation_interval"]
+        print(f"ensemble of {e['members']} lattice registrations: {e['perforated_members']} perforated (probability "
+              f"{e['perforation_probability']:.2f}, {e['perforation_interval_level']:.0%} interval {lo:.2f} to {hi:.2f})")
+        if e["perforated_members"]:
+            print(f"residual velocity of the perforated members: mean {e['mean']:.2f} m/s, std {e['std']:.2f}, "
+                  f"range {e['min']:.2f} to {e['max']:.2f} m/s; {summary['wall_time_s']:.1f} s wall")
         for w in summary["warnings"]:
             print(f"warning: {w}")
     return 0
@@ -254,9 +258,12 @@ def describe(summary: dict) -> str:
     if not summary["decided"]:
         return (head + f"UNDECIDED at {_us(summary['simulated_time'])} (the cap), speed then "
                 f"{summary['residual_velocity']:.2f} m/s, provisional; {contact}")
-    return (head + f"{summary['outcome']}, residual velocity {summary['residual_velocity']:.2f}{pm} m/s "
+    back = summary.get("rebound_velocity")
+    moving = f" (speed at the end {back:.2f} m/s, negative: moving back)" if back is not None else ""
+    doubt = " OUTCOME UNCERTAIN: run an ensemble." if summary.get("outcome_confidence") == "low" else ""
+    return (head + f"{summary['outcome']}{moving}, residual velocity {summary['residual_velocity']:.2f}{pm} m/s "
             f"(drop {summary['velocity_drop']:.2f} m/s; {summary['uncertainty_method']}); decided at "
-            f"{_us(summary['decided_time'])}, {contact}")
+            f"{_us(summary['decided_time'])}, {contact}.{doubt}")
 
 
 def cmd_scene(args) -> int:

@@ -72,6 +72,17 @@ def dask_address(executor: str) -> str | None:
     return f"tcp://{host}:{port}"
 
 
+MAX_DEFAULT_WORKERS = 4  # beyond this a machine's cores go to threads per worker (memory: ~0.5 GB a worker)
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (a cpuset or taskset counts, not the machine's total)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
 @dataclass(frozen=True)
 class Settings:
     """Configuration of one service instance (SI units; times in seconds)."""
@@ -79,7 +90,10 @@ class Settings:
     data: Path = Path("data")          # data folder: jobs.sqlite and results/
     host: str = "127.0.0.1"            # loopback by default: nothing is exposed unless asked
     port: int = 8000
-    workers: int = 1                   # simulation processes (0: accept jobs, run none)
+    # simulation processes (0: accept jobs, run none); from_env's default: one per usable core, at most
+    # MAX_DEFAULT_WORKERS. One thread per job by default: a parallel region waits for its slowest
+    # thread, and beside other work on the machine one thread is always the slowest (docs/service.md)
+    workers: int = 1
     threads: int = 1                   # Numba threads per worker
     max_points: int = 500_000          # points of the model actually run (after symmetry)
     max_end_time: float = 2e-3         # s of simulated time per job
@@ -114,7 +128,10 @@ class Settings:
     min_free_bytes: int = 64 * 1024 * 1024  # below this free space in the data folder: 507, no claims
     busy_timeout_s: float = 15.0       # SQLite busy timeout; past it a route answers 503 store-unavailable
     executor: str = "local"            # who runs the jobs: EXECUTOR_FORMS (docs/dask.md)
-    worker_nice: int = 10              # local workers' niceness: they yield the CPU to the web process
+    # local workers' niceness: 0 by default, the web process's own. A niced worker loses its core to
+    # any other process at normal priority (a tiny job took 123-255 s instead of 0.5 s at nice 10
+    # on a busy machine); the web process stays responsive through the scheduler's wake-up preference
+    worker_nice: int = 0
 
     @property
     def dask_address(self) -> str | None:
@@ -139,8 +156,8 @@ class Settings:
     def from_env(cls, env: Mapping[str, str] | None = None, **overrides) -> Settings:
         """Settings from PDIMPACT_* variables, then non-None keyword overrides (command-line flags)."""
         env = os.environ if env is None else env
-        cores = os.cpu_count() or 1
-        workers = _env(env, "WORKERS", int, 1)
+        cores = usable_cores()
+        workers = _env(env, "WORKERS", int, min(cores, MAX_DEFAULT_WORKERS))
         if overrides.get("workers") is not None:
             workers = int(overrides.pop("workers"))
         # workers x threads should fit the cores: each worker gets an equal share by default

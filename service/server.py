@@ -1,6 +1,7 @@
 """`pdimpact serve`: settings, the app with its worker pool, and uvicorn, in one blocking call.
 
-Order at start-up: uvicorn opens the port and the app's lifespan starts the pool, whose thread
+Order at start-up: the port is bound first (in use: one line, exit 2), uvicorn serves it and the
+app's lifespan starts the pool, whose thread
 puts back jobs a previous instance left running, warms the Numba cache in a subprocess and then
 spawns the workers. So the API answers (and queues jobs) within a second or two even on a fresh
 machine where the first compile takes ~10-30 s. On SIGINT/SIGTERM uvicorn stops accepting
@@ -8,13 +9,40 @@ requests, the lifespan stops the pool (running jobs go back to the queue) and se
 """
 from __future__ import annotations
 
+import errno
 import logging
+import socket
 import sys
 from pathlib import Path
 
 import uvicorn
 
 from .config import Settings
+
+
+def bind(host: str, port: int) -> socket.socket:
+    """The listening socket, bound before anything starts, so that a port in use is one line and
+    exit 2, not a server half up. OSError (with a message naming the flag) when it cannot bind."""
+    name = host.strip("[]")
+    try:
+        family, kind, proto, _, addr = socket.getaddrinfo(name, port, type=socket.SOCK_STREAM,
+                                                          flags=socket.AI_PASSIVE)[0]
+    except socket.gaierror as e:
+        raise OSError(f"host {host!r} cannot be resolved ({e.strerror}): set --host or PDIMPACT_HOST") from None
+    sock = socket.socket(family, kind, proto)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # a restart is not refused by TIME_WAIT
+    try:
+        sock.bind(addr)
+    except OSError as e:
+        sock.close()
+        if e.errno == errno.EADDRINUSE:
+            why = f"port {port} on {host} is already in use: choose another with --port or PDIMPACT_PORT"
+        elif e.errno == errno.EACCES:
+            why = f"port {port} on {host} needs privileges: choose one above 1023 with --port or PDIMPACT_PORT"
+        else:
+            why = f"cannot listen on {host}:{port} ({e.strerror}): check --host/PDIMPACT_HOST and --port/PDIMPACT_PORT"
+        raise OSError(why) from None
+    return sock
 
 
 def serve(host: str | None = None, port: int | None = None, data: str | Path | None = None,
@@ -25,6 +53,11 @@ def serve(host: str | None = None, port: int | None = None, data: str | Path | N
     except ValueError as e:
         sys.stderr.write(f"pdimpact serve: {e}\n")
         return 2
+    try:
+        sock = bind(settings.host, settings.port)
+    except OSError as e:
+        sys.stderr.write(f"pdimpact serve: {e}\n")
+        return 2
     logging.basicConfig(level=settings.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     settings.data.mkdir(parents=True, exist_ok=True)
@@ -32,8 +65,9 @@ def serve(host: str | None = None, port: int | None = None, data: str | Path | N
 
     app = create_app(settings)
     try:
-        app.state.pool.acquire_lock()  # fail with one line, before uvicorn opens the port
+        app.state.pool.acquire_lock()  # fail with one line, before uvicorn serves the port
     except RuntimeError as e:
+        sock.close()
         sys.stderr.write(f"pdimpact serve: {e}\n")
         return 1
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=settings.log_level,
@@ -46,9 +80,9 @@ def serve(host: str | None = None, port: int | None = None, data: str | Path | N
     else:  # the jobs run on the cluster's workers, with their own thread counts
         runs = f"jobs on the Dask cluster at {settings.executor}"
     logging.getLogger("pdimpact.service").info("data %s, %s, http://%s:%d/", settings.data.resolve(), runs,
-                                               settings.host, settings.port)
+                                               settings.host, sock.getsockname()[1])
     try:
-        server.run()
+        server.run(sockets=[sock])
     except KeyboardInterrupt:  # uvicorn re-raises Ctrl+C after its clean shutdown: a normal exit
         return 0
     return 0 if server.started else 1

@@ -8,9 +8,11 @@ A run is over when its answer can no longer change:
   going, and a slender cone whose tip threads between lattice columns must still meet the
   sheet with its wider part.
 - not perforated: once its axial velocity is <= 0 it can never perforate (contact only pushes it
-  back), so the residual velocity 0 is final. It is `rebounded` as soon as it moves back faster
-  than REBOUND_FRACTION of the impact speed, `embedded` if it has not done so EMBED_WINDOW
-  after it stopped.
+  back), so the residual velocity 0 is final. It is `rebounded` once it moves back faster than
+  REBOUND_FRACTION of the impact speed and the sheet has left it (no axial contact impulse for
+  QUIET_WINDOW), so that the rebound speed it reports is the one it flies off with; `embedded`
+  if it has not moved back that fast EMBED_WINDOW after it stopped. A rebound still in contact
+  at EMBED_WINDOW is called rebounded then (the result says its speed was still changing).
 - undecided: none of these before the cap (numerics.max_time).
 """
 from __future__ import annotations
@@ -63,10 +65,11 @@ class Referee:
         if speed <= 0.0 and self.stopped_at is None:
             self.stopped_at = t
         if self.stopped_at is not None:
-            if speed < -REBOUND_FRACTION * self.v0:
+            back = speed < -REBOUND_FRACTION * self.v0
+            if back and t - t_last >= QUIET_WINDOW:
                 return Verdict("rebounded", True, t)
             if t - self.stopped_at >= EMBED_WINDOW:
-                return Verdict("embedded", True, t)
+                return Verdict("rebounded" if back else "embedded", True, t)
             return None
         touched = t_first >= 0.0
         if (touched and t - t_last >= QUIET_WINDOW and tip_z < 0.0 and t >= self._next_clear_check):

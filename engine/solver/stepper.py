@@ -145,6 +145,31 @@ class Stepper:
         rho, vol, share = self.law.density, self.law.volume, self.model.share
         return count * rho * vol / share, largest * rho * vol / share
 
+    def footprint_damage(self) -> float:
+        """How near the sheet under the projectile is to giving way, -: the larger of the mean damage of
+        the free points under its section (a hemispherical or conical nose breaks the sheet there
+        first) and of the most damaged ring, one dx wide, between half its radius and its radius plus
+        one horizon (a blunt nose shears a ring at its edge). Rings nearer the axis hold too few points
+        to say anything alone."""
+        return max(self._footprint_profile())
+
+    def _footprint_profile(self) -> tuple[float, float]:
+        """(mean damage under the section, mean damage of the worst outer ring), -."""
+        p, scene = self.model.points, self.model.scene
+        ax, ay = scene.model_axis
+        r = np.hypot(p.x[0] - ax, p.x[1] - ay)
+        radius = 0.5 * scene.projectile.diameter
+        free, d = p.kind == FREE, self.damage()
+        under = free & (r < radius)
+        outer = free & (r >= 0.5 * radius) & (r < radius + scene.horizon)
+        mean = float(np.mean(d[under])) if np.any(under) else 0.0
+        if not np.any(outer):
+            return mean, 0.0
+        ring = (r[outer] / p.dx).astype(np.int64)
+        count = np.bincount(ring)
+        rings = np.bincount(ring, weights=d[outer])[count > 0] / count[count > 0]
+        return mean, float(rings.max())
+
     def snapshot(self) -> Snapshot:
         """The material points now (between chunks: full-step velocities)."""
         mat = self.model.points.material

@@ -9,13 +9,13 @@ from collections.abc import Callable
 import numba
 import numpy as np
 
-from .. import __version__
 from ..errors import Cancelled
 from ..model import Model, build_model
 from ..physics.constants import DUCTILE
 from ..physics.nose import nose_length
 from ..result import HISTORY_FIELDS, History, Result, Snapshot
 from ..scene import Scene
+from ..version import __version__
 from .outcome import Referee, Verdict
 from .snapshots import SnapshotSchedule
 from .state import P_IMPULSE
@@ -201,5 +201,5 @@ def simulate(scene: Scene, progress: ProgressFn | None = None,
         max_damage=float(max(np.max(s.damage) for s in snapshots)) if snapshots else 0.0,
         ultimate_stretch=model.constants.break_stretch if model.constants.law == DUCTILE else None,
         detached_mass=detached_mass, largest_piece_mass=largest_piece_mass,
-        engine_version=__version__,
+        engine_version=__version__, footprint_damage=run.footprint_damage(),
     )

@@ -14,7 +14,9 @@ CONTRACT_KEYS = {"nose", "impact_velocity", "residual_velocity", "perforated", "
                  "decided", "velocity_drop", "residual_velocity_uncertainty", "uncertainty_method",
                  "energy_balance_error_max", "first_contact_time", "last_contact_time",
                  # this project's additions
-                 "decided_time", "discretisation", "warnings"}
+                 "decided_time", "discretisation", "warnings",
+                 # the honest-uncertainty issue's
+                 "rebound_velocity", "outcome_confidence", "footprint_damage"}
 
 
 def run(*args):
@@ -48,6 +50,9 @@ def test_simulate_json_has_exactly_the_contract_keys(tmp_path):
     (["simulate", "--nose", "conical", "--velocity", "150", "--preset", "tiny", "--set", "numerics.dt=1e-15"],
      "numerics.dt (1e-15 s) is below 0.05 x the stable bound"),
     (["simulate", "--scene", "/nonexistent.json"], "--scene"),
+    # the footprint over the clamped rim: contact with the clamp is not modelled, so it is refused
+    (["simulate", "--preset", "tiny", "--velocity", "100", "--set", "plate.span_diameter=0.014", "--set",
+      "projectile.axis_x=0.005"], "projectile.axis_x/axis_y (0.005, 0 m) with projectile.diameter"),
     # the .xdmf sidecar would be written over the fields it points at
     (["simulate", "--nose", "conical", "--velocity", "150", "--preset", "tiny", "--out", "/tmp/run.XDMF"],
      "name the HDF5 file"),

@@ -44,38 +44,46 @@ def test_ensemble_statistics_and_uncertainty(four):
     assert summary["velocity_drop"] == pytest.approx(150.0 - e["mean"])
     # the registration really moves the answer (the lattice symmetry is broken), by little
     assert 0.0 < e["std"] < 0.05 * summary["velocity_drop"] + 0.5
-    # tiny's lattice is coarse's: its calibration, extrapolated to the smaller plate, with the spread of the mean
+    # tiny's lattice is coarse's: its calibration (registration-free), extrapolated to the smaller
+    # plate; coarse's registration-mean bias was not measured, so the single-run u stands for it
     from engine.uncertainty import calibration
 
-    cal = calibration(results[0].scene.model_copy(update={"numerics": results[0].scene.numerics.model_copy(
-        update={"registration": (0.0, 0.0)})}))
-    assert summary["residual_velocity_uncertainty"] == pytest.approx(
-        math.sqrt(cal.of(summary["velocity_drop"]) ** 2 + e["std"] ** 2 / 4))
-    assert "ensemble of 4" in summary["uncertainty_method"]
+    cal = calibration(results[0].scene)
+    assert cal is not None and cal.bias is None
+    assert summary["residual_velocity_uncertainty"] == pytest.approx(math.sqrt(cal.u_abs**2 + e["std"] ** 2 / 4))
+    assert "ensemble of 4 perforated members" in summary["uncertainty_method"]
+    assert "single-run u as the bias" in summary["uncertainty_method"]
     assert summary["decided"] and summary["outcome"] == "perforated"
+    assert e["perforation_probability"] == 1.0 and e["perforated_members"] == 4
+    assert e["std_of_mean"] == pytest.approx(e["std"] / 2)
 
 
-def test_an_uncalibrated_discretisation_states_the_members_spread(monkeypatch, four):
+def test_an_uncalibrated_discretisation_states_no_number(monkeypatch, four):
     from engine import uncertainty as U
 
     summary, results = four
-    scene = results[0].scene.model_copy(update={"numerics": results[0].scene.numerics.model_copy(
-        update={"registration": (0.0, 0.0)})})
+    scene = results[0].scene
     monkeypatch.delitem(U.CALIBRATIONS, U.calibration_key(scene), raising=False)
     s = aggregate(scene, [r.summary() for r in results])
-    assert s["residual_velocity_uncertainty"] == pytest.approx(s["ensemble"]["std"])
-    assert "not calibrated" in s["uncertainty_method"]
+    # the members' spread leaves the lattice's own error out: no number, the spread stated beside
+    assert s["residual_velocity_uncertainty"] is None
+    assert "not calibrated" in s["uncertainty_method"] and "leaves that error out" in s["uncertainty_method"]
+    assert s["ensemble"]["std_of_mean"] == pytest.approx(s["ensemble"]["std"] / 2)
 
 
-def test_a_calibrated_discretisation_folds_the_spread_of_the_mean(monkeypatch, four):
+def test_a_calibrated_discretisation_folds_its_bias_with_the_spread_of_the_mean(monkeypatch, four):
     from engine import uncertainty as U
 
     summary, results = four
-    scene = results[0].scene.model_copy(update={"numerics": results[0].scene.numerics.model_copy(
-        update={"registration": (0.0, 0.0)})})
-    monkeypatch.setitem(U.CALIBRATIONS, U.calibration_key(scene), U.Calibration(0.3, 0.0, "test"))
+    scene = results[0].scene
+    key = U.calibration_key(scene)
+    monkeypatch.setitem(U.CALIBRATIONS, key, U.Calibration(0.3, 0.0, "test", bias=0.2))
     s = aggregate(scene, [r.summary() for r in results])
     e = s["ensemble"]
+    # the registration mean's bias, not the single-run u (which holds the registration spread already)
+    assert s["residual_velocity_uncertainty"] == pytest.approx(math.sqrt(0.2**2 + e["std"] ** 2 / 4))
+    monkeypatch.setitem(U.CALIBRATIONS, key, U.Calibration(0.3, 0.0, "test"))
+    s = aggregate(scene, [r.summary() for r in results])
     assert s["residual_velocity_uncertainty"] == pytest.approx(math.sqrt(0.3**2 + e["std"] ** 2 / 4))
 
 

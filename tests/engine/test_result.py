@@ -100,7 +100,8 @@ def test_a_decided_run_stops_when_it_is_decided(r, summary):
     assert summary["decided"] and summary["outcome"] in OUTCOMES and summary["outcome"] != "undecided"
     assert summary["decided_time"] is not None and summary["decided_time"] == pytest.approx(r.simulated_time)
     assert summary["first_contact_time"] <= summary["last_contact_time"] < summary["decided_time"]
-    assert summary["warnings"] == []
+    # tiny's 20 mm span is not the calibration runs' 40 mm: the one warning, naming it
+    assert len(summary["warnings"]) == 1 and "plate.span_diameter" in summary["warnings"][0], summary["warnings"]
 
 
 def test_an_undecided_run_says_so_everywhere(r):

@@ -55,3 +55,82 @@ def test_near_the_ballistic_limit_the_calibration_is_called_extrapolated():
     u_near, near = uncertainty(result(scene, 30.0))
     assert "ballistic limit" not in far and "ballistic limit" in near and "extrapolated" in near
     assert u_near is not None and u_near >= u_far  # still the calibrated floor, never hidden
+
+
+def test_a_calibration_covers_every_registration_of_its_lattice():
+    # the key holds no registration: the standard lattice's u is the same wherever it sits under the axis
+    cals = {calibration(preset("standard", numerics={"registration": reg}))
+            for reg in ((0.0, 0.0), (0.3535533905932738, 0.0), (0.2, 0.4))}
+    assert len(cals) == 1 and None not in cals
+    # and it covers the worst of the registrations measured: the reference within 2u of every case
+    import json
+
+    from engine.uncertainty import CALIBRATION_FILE
+
+    entry = next(c for c in json.loads(CALIBRATION_FILE.read_text())["calibrations"]
+                 if c["layers"] == 4 and c["family"] == "centre" and c["precision"] == "mixed")
+    assert len(entry["registrations"]) >= 2 and 2 * entry["u_abs"] >= entry["max_error"]
+
+
+def test_the_key_carries_dx_and_the_horizon():
+    # a 2 mm plate on the coarse lattice has 4 layers at m = 3.015, like standard, but its dx (0.5 mm)
+    # and horizon (1.5 mm) are not standard's: no calibration, no number
+    scene = preset("coarse", plate={"thickness": 0.002})
+    assert scene.layers == 4 and calibration(scene) is None
+    u, method = uncertainty(result(scene, 12.0))
+    assert u is None and "not calibrated" in method
+
+
+def test_a_bond_law_or_precision_without_a_measured_calibration_has_none():
+    assert calibration(preset("standard", material={"bond_law": "brittle"})) is None
+    assert calibration(preset("standard", numerics={"precision": "float32"})) is None
+    # float64 was measured equal to mixed (docs/accuracy.md, precision): it shares the calibration, and says so
+    f64, mixed = calibration(preset("standard", numerics={"precision": "float64"})), calibration(preset("standard"))
+    assert f64.u_abs == mixed.u_abs and "float64 shares the mixed calibration" in f64.equivalent
+    u, method = uncertainty(result(preset("standard", nose="conical", impact_velocity=150.0,
+                                          numerics={"precision": "float64"}), 12.0))
+    assert u == pytest.approx(mixed.u_abs) and "float64 shares" in method
+
+
+@pytest.mark.parametrize("overrides, words", [
+    ({"impact_velocity": 70.0}, "impact speed of 70 m/s, outside the calibration runs' 100-180 m/s"),
+    ({"projectile": {"axis_x": 0.002}}, "off-centre impact (projectile.axis_x/axis_y)"),
+    ({"plate": {"span_diameter": 0.03}}, "plate.span_diameter"),
+    ({"projectile": {"mass": 0.01}}, "projectile.mass"),
+    ({"projectile": {"cone_angle_deg": 45.0}}, "projectile.cone_angle_deg"),
+    ({"material": {"density": 7000.0}}, "material.density"),
+])
+def test_outside_the_domain_the_number_stays_with_a_warning_naming_what_differs(overrides, words):
+    from engine.uncertainty import domain_differences, domain_warning
+
+    kw = {"nose": "conical", "impact_velocity": overrides.pop("impact_velocity", 150.0)}
+    scene = preset("standard", **kw, **overrides)
+    drop = 0.08 * kw["impact_velocity"]  # inside the calibrated drop fractions
+    assert any(words in d for d in domain_differences(scene, drop, calibration(scene))), \
+        domain_differences(scene, drop, calibration(scene))
+    res = result(scene, drop)
+    w = domain_warning(res)
+    assert w is not None and words in w and w.startswith("outside the calibration's domain")
+    u, method = uncertainty(res)
+    assert u is not None and "extrapolated" in method
+
+
+def test_a_drop_outside_the_calibrated_fractions_is_named():
+    from engine.uncertainty import domain_differences
+
+    scene = preset("coarse", nose="hemispherical", impact_velocity=100.0)
+    cal = calibration(scene)
+    assert domain_differences(scene, 10.0, cal) == []  # the paper's case: inside
+    diff = domain_differences(scene, 16.0, cal)
+    assert len(diff) == 1 and "drop of 16% of the impact speed, outside" in diff[0]
+
+
+def test_a_calibration_from_older_runs_says_so(monkeypatch):
+    from engine import uncertainty as U
+
+    scene = preset("standard", nose="conical", impact_velocity=150.0)
+    cal = U.calibration(scene)
+    monkeypatch.setitem(U.CALIBRATIONS, U.calibration_key(scene), U.Calibration(
+        cal.u_abs, 0.0, "test", engine_version="0.0.1"))
+    _, method = uncertainty(result(scene, 12.0))
+    assert f"built from engine 0.0.1 runs (this is {U.__version__})" in method

@@ -150,16 +150,17 @@ def test_figures_say_mus_mark_the_decided_time_and_have_legends(api, done):
 
 
 def test_the_section_goes_through_an_off_centre_impact_axis(api):
-    """With the impact point 3 mm off centre the section is the row through it, and says where."""
-    job = submit(api, tiny("conical", 150.0, projectile={"axis_y": 0.003}))
+    """With the impact point 3 mm off centre the section is the row through it, and says where (on a
+    30 mm span: on tiny's 20 mm the section would reach the clamped rim, which is refused)."""
+    job = submit(api, tiny("conical", 150.0, projectile={"axis_y": 0.003}, plate={"span_diameter": 0.03}))
     jid = wait_status(api, job["id"], ("succeeded", "failed"))["id"]
     snaps = api.get(f"/jobs/{jid}/snapshots").json()["snapshots"]
     last = api.get(snaps[-1]["svg"]).text
     assert "section y = 3 mm (impact axis)" in last
     with h5py.File(api.app.state.store.get(jid)["result_path"]) as f:
         ref, dmg = f["points/reference"][:], f[f"snapshots/{len(snaps) - 1}/damage"][:]
-    # and the hole is there: the broken points gather about y = 3 mm (within one dx, 0.5 mm;
-    # measured 2.86 mm, pulled a little toward the nearer clamp), not about the plate's centre
+    # and the hole is there: the broken points gather about y = 3 mm (within one dx, 0.5 mm; the
+    # nearer clamp may pull them a little), not about the plate's centre
     broken = dmg > 0.5
     assert broken.sum() > 100 and abs(ref[broken, 1].mean() - 0.003) < 5e-4, ref[broken, 1].mean()
 

@@ -1,19 +1,33 @@
 """Settings: defaults that work on a fresh machine, env vars, flags over env vars, bad values."""
 from __future__ import annotations
 
+import os
+import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from service.config import Settings
+from service.config import MAX_DEFAULT_WORKERS, Settings, usable_cores
 from service.server import serve
 
 
 def test_defaults_are_loopback_port_8000_and_a_local_data_folder():
     s = Settings.from_env({})
-    assert (s.host, s.port, s.workers) == ("127.0.0.1", 8000, 1)
+    assert (s.host, s.port) == ("127.0.0.1", 8000)
     assert s.data == (Path.cwd() / "data").resolve() and s.db_path.name == "jobs.sqlite"
-    assert s.threads >= 1
+
+
+def test_default_workers_take_one_usable_core_each_with_one_thread():
+    cores = usable_cores()
+    s = Settings.from_env({})
+    assert s.workers == min(cores, MAX_DEFAULT_WORKERS)
+    assert s.threads == max(1, cores // s.workers)  # one thread each up to MAX_DEFAULT_WORKERS cores
+    assert s.workers * s.threads <= cores
+    assert s.worker_nice == 0  # a niced worker starves beside other work (docs/service.md)
+    one = Settings.from_env({"PDIMPACT_WORKERS": "1"})  # one worker: every core's thread, as before
+    assert one.threads == cores
 
 
 def test_env_vars_and_flags_over_them(tmp_path):
@@ -52,7 +66,7 @@ def test_admission_access_variables(tmp_path):
     assert "tok-12345678" not in repr(s) and s.to_dict()["token"] == "set"
     assert Settings.from_env({"PDIMPACT_HOST": "lab.example"}).hosts == {"localhost", "127.0.0.1", "::1", "lab.example"}
     assert Settings.from_env({"PDIMPACT_HOST": "::1", "PDIMPACT_ALLOWED_HOSTS": "*"}).hosts == {"*"}
-    assert (s.worker_nice, Settings.from_env({"PDIMPACT_WORKER_NICE": "0"}).worker_nice) == (10, 0)
+    assert (s.worker_nice, Settings.from_env({"PDIMPACT_WORKER_NICE": "10"}).worker_nice) == (0, 10)
 
 
 @pytest.mark.parametrize("env, words", [({"PDIMPACT_MAX_QUEUED": "0"}, "max_queued"),
@@ -131,3 +145,19 @@ def test_a_dask_executor_without_distributed_installed_is_refused_by_name():
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == ("PDIMPACT_EXECUTOR (--executor) 'dask://127.0.0.1:8786' needs Dask distributed: "
                                   "pip install 'pdimpact[dask]'")
+
+
+def test_serve_on_a_port_in_use_says_so_in_one_line_and_exits_2(tmp_path):
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        port = held.getsockname()[1]
+        root = Path(__file__).resolve().parents[2]
+        p = subprocess.run([sys.executable, "-m", "pdimpact.cli", "serve", "--port", str(port), "--data",
+                            str(tmp_path / "d")], cwd=root, capture_output=True, text=True, timeout=120,
+                           env={**os.environ, "PYTHONPATH": str(root)})
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2, p.stderr
+    assert len(lines) == 1 and f"port {port}" in lines[0] and "in use" in lines[0], lines
+    assert "--port" in lines[0] and "PDIMPACT_PORT" in lines[0]
+    assert not (tmp_path / "d" / "jobs.sqlite").exists()  # refused before anything started

@@ -31,6 +31,8 @@ def post(client, body, headers=JSON, **kw):
     (tiny(plate=3), "plate", "valid dictionary"),
     (tiny(projectile={"nose": "blunt"}), "nose", "given twice"),
     ({"preset": "huge"}, "preset", "tiny"),
+    # a footprint over the clamped rim: both fields named (contact with the clamp is not modelled)
+    (tiny(plate={"span_diameter": 0.014}, projectile={"axis_x": 0.005}), "projectile.axis_x", "plate.span_diameter"),
 ])
 def test_invalid_scenes_name_the_field_and_range(bare, body, field, words):
     p = assert_problem(post(bare, body), 422)

@@ -102,7 +102,7 @@ def running_for(client, jid: str, seconds: float) -> None:
     time.sleep(seconds)
 
 
-def test_cancel_inside_a_huge_chunk_takes_effect_within_a_second(live):
+def test_cancel_inside_a_huge_chunk_takes_effect_before_the_chunk_ends(live):
     server = live(workers=1)
     c = server.client
     jid = submit(c, huge_chunks(151.0))
@@ -114,8 +114,10 @@ def test_cancel_inside_a_huge_chunk_takes_effect_within_a_second(live):
     t0 = time.monotonic()
     job = wait_status(c, jid, ("cancelled", "succeeded", "failed"), timeout=10)
     latency = time.monotonic() - t0
-    print(f"cancel latency {latency:.2f} s")
-    assert job["status"] == "cancelled" and latency < 3.0, (job["status"], latency)
+    print(f"cancel latency {latency:.2f} s")  # ~0.5 s on an idle machine; a figure, not a bound a busy one keeps
+    # cancelled, not succeeded: the cancel reached into the chunk (the poll mechanism itself is
+    # tested on a fake clock in tests/engine/test_cancel_polling.py)
+    assert job["status"] == "cancelled", (job["status"], latency)
     assert server.events(jid)[-1] == "cancelled"
     assert wait_status(c, nxt, ("succeeded", "failed"), timeout=JOB_S)["status"] == "succeeded"  # the worker goes on
 

@@ -31,7 +31,7 @@ def succeeded_once(server, job_ids) -> None:
 
 
 def test_curl_flow_and_cancel_a_running_job(live):
-    server = live(workers=2)
+    server = live(workers=2, env={"PDIMPACT_WORKER_NICE": "3"})
     c = server.client
     jid = submit(c, {"nose": "conical", "impact_velocity": 150, "preset": "tiny"})
     wait_status(c, jid, ("succeeded",))
@@ -46,10 +46,10 @@ def test_curl_flow_and_cancel_a_running_job(live):
     assert server.events(running)[-1] == "cancelled"
     health = c.get("/health").json()
     assert health["queue"]["running"] == 0
-    # workers run below the web process's priority (PDIMPACT_WORKER_NICE, 10), so polls stay fast
+    # PDIMPACT_WORKER_NICE (default 0) puts the workers that much below the web process's priority
     web_nice = os.getpriority(os.PRIO_PROCESS, server.proc.pid)
     nices = [os.getpriority(os.PRIO_PROCESS, p["pid"]) for p in health["workers"]["processes"]]
-    assert len(nices) == 2 and all(n == min(19, web_nice + 10) for n in nices), (web_nice, nices)
+    assert len(nices) == 2 and all(n == min(19, web_nice + 3) for n in nices), (web_nice, nices)
 
 
 def test_sigkill_of_a_worker_mid_job_is_recovered(live):

@@ -1,0 +1,95 @@
+"""Near the ballistic limit, where one run's outcome flips with the lattice's registration: a stopped
+run that came close says so, a rebound keeps its signed speed, an ensemble counts perforations as
+shots and never averages a stopped member's 0 into the residual velocity."""
+import math
+
+import numpy as np
+import pytest
+
+from engine import preset, simulate
+from engine.ensemble import aggregate, binomial_interval
+from engine.result import CLOSE_FOOTPRINT_DAMAGE
+from engine.solver.outcome import QUIET_WINDOW, REBOUND_FRACTION
+
+SHIFTED = (0.3535533905932738, 0.1464466094067262)  # the reference registration (presets.REGISTRATION)
+
+
+@pytest.fixture(scope="module")
+def at_40():
+    """tiny, hemispherical, 40 m/s: the symmetric lattice rebounds, the shifted one perforates."""
+    base = preset("tiny", nose="hemispherical", impact_velocity=40.0, numerics={"threads": 1})
+    shifted = preset("tiny", nose="hemispherical", impact_velocity=40.0,
+                     numerics={"threads": 1, "registration": SHIFTED})
+    return base, simulate(base), simulate(shifted)
+
+
+def test_a_rebound_at_the_limit_is_loud_and_keeps_its_signed_speed(at_40):
+    _, stopped, _ = at_40
+    s = stopped.summary()
+    assert s["outcome"] == "rebounded" and not s["perforated"] and s["residual_velocity"] == 0.0
+    # the signed speed it flies off with: moving back, as the history ends
+    assert s["rebound_velocity"] == stopped.history["velocity"][-1] < -REBOUND_FRACTION * 40.0
+    # decided once the sheet had let go: the rebound speed is final
+    assert stopped.decided_time - stopped.last_contact_time >= QUIET_WINDOW
+    # the sheet under the nose was nearly through: not a certain outcome
+    assert s["footprint_damage"] >= CLOSE_FOOTPRINT_DAMAGE
+    assert s["outcome_confidence"] == "low"
+    assert any(w.startswith("outcome uncertain: run an ensemble") for w in s["warnings"]), s["warnings"]
+
+
+def test_a_clear_rebound_is_confident():
+    r = simulate(preset("tiny", nose="hemispherical", impact_velocity=15.0, numerics={"threads": 1}))
+    s = r.summary()
+    assert s["outcome"] in ("rebounded", "embedded") and s["rebound_velocity"] is not None
+    assert s["footprint_damage"] < CLOSE_FOOTPRINT_DAMAGE and s["outcome_confidence"] == "high"
+    assert not any("outcome uncertain" in w for w in s["warnings"])
+    # a rebound's kinetic energy is what the projectile still has: 1/2 M v^2 of that signed speed
+    ke = r.history["ke_projectile"][-1]
+    assert ke == pytest.approx(0.5 * r.scene.projectile.mass * s["rebound_velocity"] ** 2, rel=1e-9)
+    assert abs(s["rebound_velocity"]) < 15.0  # the sheet never gives more than it took
+
+
+def test_the_registration_flips_the_outcome(at_40):
+    _, stopped, through = at_40
+    assert stopped.outcome == "rebounded" and through.outcome == "perforated"
+    assert through.residual_velocity > 0.0 and through.summary()["rebound_velocity"] is None
+
+
+def test_an_ensemble_counts_shots_and_averages_only_the_perforated(at_40):
+    scene, stopped, through = at_40
+    members = [through.summary(), stopped.summary(), through.summary(), through.summary()]
+    s = aggregate(scene, members)
+    e = s["ensemble"]
+    assert s["outcome"] == "mixed" and not s["perforated"] and s["outcome_confidence"] == "low"
+    assert e["perforated_members"] == 3 and e["perforation_probability"] == 0.75
+    lo, hi = e["perforation_interval"]
+    assert lo < 0.75 < hi and (lo, hi) == binomial_interval(3, 4)
+    # the mean of the perforated members, the stopped member's 0 not averaged in
+    assert s["residual_velocity"] == pytest.approx(through.residual_velocity)
+    assert e["residual_velocity"] == [m["residual_velocity"] for m in members]
+    assert any("members disagree" in w and "3 of 4" in w for w in s["warnings"])
+
+
+def test_clopper_pearson_against_its_closed_forms():
+    # k = 0: upper bound 1 - (alpha/2)^(1/n); k = n: lower bound (alpha/2)^(1/n)
+    for n in (1, 4, 10):
+        assert binomial_interval(0, n) == (0.0, pytest.approx(1.0 - 0.025 ** (1.0 / n), rel=1e-12))
+        assert binomial_interval(n, n) == (pytest.approx(0.025 ** (1.0 / n), rel=1e-12), 1.0)
+    # symmetric: the interval of k is the mirror of that of n - k
+    lo, hi = binomial_interval(3, 10)
+    lo2, hi2 = binomial_interval(7, 10)
+    assert (lo, hi) == (pytest.approx(1.0 - hi2, abs=1e-12), pytest.approx(1.0 - lo2, abs=1e-12))
+    # and it covers: for p = 0.3, n = 10 the coverage is at least 95 % (exact binomial sum)
+    p, n = 0.3, 10
+    cover = sum(math.comb(n, k) * p**k * (1 - p) ** (n - k) for k in range(n + 1)
+                if binomial_interval(k, n)[0] <= p <= binomial_interval(k, n)[1])
+    assert cover >= 0.95
+
+
+def test_an_ensemble_of_stopped_members_has_no_residual_velocity(at_40):
+    scene, stopped, _ = at_40
+    s = aggregate(scene, [stopped.summary(), stopped.summary()])
+    assert s["outcome"] == "rebounded" and s["residual_velocity"] == 0.0
+    assert s["residual_velocity_uncertainty"] == 0.0 and s["ensemble"]["perforation_probability"] == 0.0
+    assert s["rebound_velocity"] == pytest.approx(stopped.summary()["rebound_velocity"])
+    assert np.isclose(s["ensemble"]["perforation_interval"][1], 1.0 - 0.025 ** 0.5)
