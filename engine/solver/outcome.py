@@ -11,8 +11,9 @@ A run is over when its answer can no longer change:
   back), so the residual velocity 0 is final. It is `rebounded` once it moves back faster than
   REBOUND_FRACTION of the impact speed and the sheet has left it (no axial contact impulse for
   QUIET_WINDOW), so that the rebound speed it reports is the one it flies off with; `embedded`
-  if it has not moved back that fast EMBED_WINDOW after it stopped. A rebound still in contact
-  at EMBED_WINDOW is called rebounded then (the result says its speed was still changing).
+  if it is not moving back that fast EMBED_WINDOW after it stopped. A rebound the sheet still
+  pushes REBOUND_WINDOW after the stop is called rebounded then (the result says its speed was
+  still changing).
 - undecided: none of these before the cap (numerics.max_time).
 """
 from __future__ import annotations
@@ -23,6 +24,9 @@ from dataclasses import dataclass
 QUIET_WINDOW = 10e-6     # s without axial contact impulse before a perforation counts as settled
 EMBED_WINDOW = 50e-6     # s after the projectile stopped without moving back before it counts as embedded
 REBOUND_FRACTION = 0.01  # moving back faster than this fraction of the impact speed: rebounded
+# s after the stop a rebound may stay in contact before it is called: the sheet springs back with the
+# projectile for about half its first period (~160 us for the 40 mm clamped disc, docs/results.md)
+REBOUND_WINDOW = 200e-6
 # margin beyond the nose and the sheet the projectile travels before a perforation is decided, m
 # (the petals or the plug it pushes), for the expected duration only
 _TRAVEL_MARGIN = 2e-3
@@ -65,11 +69,11 @@ class Referee:
         if speed <= 0.0 and self.stopped_at is None:
             self.stopped_at = t
         if self.stopped_at is not None:
-            back = speed < -REBOUND_FRACTION * self.v0
-            if back and t - t_last >= QUIET_WINDOW:
-                return Verdict("rebounded", True, t)
-            if t - self.stopped_at >= EMBED_WINDOW:
-                return Verdict("rebounded" if back else "embedded", True, t)
+            if speed < -REBOUND_FRACTION * self.v0:
+                if t - t_last >= QUIET_WINDOW or t - self.stopped_at >= REBOUND_WINDOW:
+                    return Verdict("rebounded", True, t)
+            elif t - self.stopped_at >= EMBED_WINDOW:
+                return Verdict("embedded", True, t)
             return None
         touched = t_first >= 0.0
         if (touched and t - t_last >= QUIET_WINDOW and tip_z < 0.0 and t >= self._next_clear_check):
@@ -83,7 +87,7 @@ class Referee:
         snapshot spacing): the sooner of a perforation at the current speed and a stop at the mean
         deceleration since first contact, each with the window the stop rule then waits for."""
         if self.stopped_at is not None:
-            return min(self.stopped_at + EMBED_WINDOW, self.cap)
+            return min(self.stopped_at + (REBOUND_WINDOW if speed < 0.0 else EMBED_WINDOW), self.cap)
         if speed <= 0.0:  # stopped since the last judge(): it hears of it at the end of this chunk
             return min(t + EMBED_WINDOW, self.cap)
         ahead = max(0.0, tip_z + self.nose_length + _TRAVEL_MARGIN)

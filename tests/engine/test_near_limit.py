@@ -29,8 +29,10 @@ def test_a_rebound_at_the_limit_is_loud_and_keeps_its_signed_speed(at_40):
     assert s["outcome"] == "rebounded" and not s["perforated"] and s["residual_velocity"] == 0.0
     # the signed speed it flies off with: moving back, as the history ends
     assert s["rebound_velocity"] == stopped.history["velocity"][-1] < -REBOUND_FRACTION * 40.0
-    # decided once the sheet had let go: the rebound speed is final
-    assert stopped.decided_time - stopped.last_contact_time >= QUIET_WINDOW
+    # decided once the sheet let go, or 50 us after the stop with the sheet still pushing: then it says so
+    if stopped.decided_time - stopped.last_contact_time < QUIET_WINDOW:
+        assert stopped.decided_time - stopped.first_contact_time > 0
+        assert any("still touched the projectile" in w for w in s["warnings"]), s["warnings"]
     # the sheet under the nose was nearly through: not a certain outcome
     assert s["footprint_damage"] >= CLOSE_FOOTPRINT_DAMAGE
     assert s["outcome_confidence"] == "low"
@@ -47,6 +49,9 @@ def test_a_clear_rebound_is_confident():
     ke = r.history["ke_projectile"][-1]
     assert ke == pytest.approx(0.5 * r.scene.projectile.mass * s["rebound_velocity"] ** 2, rel=1e-9)
     assert abs(s["rebound_velocity"]) < 15.0  # the sheet never gives more than it took
+    if s["outcome"] == "rebounded":  # it flew off: decided a quiet window after the sheet let go
+        assert r.decided_time - r.last_contact_time >= QUIET_WINDOW
+        assert not any("still touched" in w for w in s["warnings"])
 
 
 def test_the_registration_flips_the_outcome(at_40):

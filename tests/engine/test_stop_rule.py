@@ -5,7 +5,7 @@ import pytest
 
 from engine import SimulationError, preset, simulate
 from engine.result import HISTORY_FIELDS
-from engine.solver.outcome import EMBED_WINDOW, QUIET_WINDOW, REBOUND_FRACTION, Referee
+from engine.solver.outcome import EMBED_WINDOW, QUIET_WINDOW, REBOUND_FRACTION, REBOUND_WINDOW, Referee
 from engine.solver.timeloop import HistoryRows
 
 
@@ -107,6 +107,27 @@ def test_referee_never_calls_perforation_before_contact():
     assert v.outcome == "perforated" and v.decided and v.time == 111e-6
     # the clear test looks below the full-diameter section, not below the tip
     assert calls == [pytest.approx(-5e-3 + 6.5e-3)]
+
+
+def test_referee_calls_a_rebound_once_the_sheet_lets_go():
+    def referee():
+        r = Referee(40.0, 6.5e-3, 1e-3, 2e-3, lambda z: False)
+        assert r.judge(100e-6, 0.5e-3, -0.1, 1e-6, 100e-6) is None  # stopped at 100 us, in contact
+        return r
+
+    back = -2 * REBOUND_FRACTION * 40.0
+    r = referee()
+    # moving back while the sheet still pushes: go on, the rebound speed is not final yet
+    assert r.judge(150e-6, 0.6e-3, back, 1e-6, 150e-6) is None
+    v = r.judge(161e-6, 0.7e-3, back, 1e-6, 150e-6)  # quiet for 11 us: it flew off
+    assert v.outcome == "rebounded" and v.time == 161e-6
+    r = referee()  # pushed back for ever: called at REBOUND_WINDOW after the stop, not before
+    t = 100e-6 + REBOUND_WINDOW
+    assert r.judge(t - 1e-6, 0.6e-3, back, 1e-6, t - 1e-6) is None
+    assert r.judge(t, 0.6e-3, back, 1e-6, t).outcome == "rebounded"
+    r = referee()  # not moving back: embedded EMBED_WINDOW after the stop, in contact or not
+    assert r.judge(100e-6 + EMBED_WINDOW - 1e-6, 0.5e-3, -0.1, 1e-6, 140e-6) is None
+    assert r.judge(100e-6 + EMBED_WINDOW, 0.5e-3, -0.1, 1e-6, 140e-6).outcome == "embedded"
 
 
 def test_history_rows_merge_keeping_the_impulse():
