@@ -21,6 +21,7 @@ RUN pip install --no-cache-dir -c constraints.txt setuptools
 COPY pyproject.toml README.md LICENSE ./
 COPY engine ./engine
 COPY service ./service
+COPY static ./static
 COPY pdimpact ./pdimpact
 RUN pip wheel --no-cache-dir --no-deps --no-build-isolation -w /wheels .
 

@@ -1,4 +1,4 @@
-"""/docs: Swagger UI from the package's own files (service/static/swagger, Apache-2.0, see its
+"""/docs: Swagger UI from the package's own files (static/swagger, Apache-2.0, see its
 LICENSE), so the API docs work with no network. FastAPI's own /docs and /redoc load from a CDN:
 service.app turns them off."""
 from __future__ import annotations

@@ -12,13 +12,21 @@ from fastapi.responses import FileResponse
 from ..problems import ProblemError
 
 
+# the checkout's top-level static/ (a source tree on PYTHONPATH, or an editable install)
+SOURCE_STATIC = Path(__file__).resolve().parents[2] / "static"
+
+
 def _static_dir() -> Path:
-    """service/static, the page's folder, found as package data (so an installed wheel serves it too).
-    StaticFiles and FileResponse need a real folder: installed as files (a wheel or an editable
-    install) that is the folder itself; elsewhere as_file makes a copy that lasts as long as the process."""
-    assets = contextlib.ExitStack()
-    atexit.register(assets.close)
-    return assets.enter_context(as_file(files("service") / "static"))
+    """The page's folder: the top-level static/ of the checkout, which a wheel ships as the package
+    data of service.static (pyproject's package-dir), installed at service/static. StaticFiles and
+    FileResponse need a real folder: installed as files that is the folder itself; from a zip,
+    as_file makes a copy that lasts as long as the process."""
+    installed = files("service") / "static"
+    if installed.is_dir():
+        assets = contextlib.ExitStack()
+        atexit.register(assets.close)
+        return assets.enter_context(as_file(installed))
+    return SOURCE_STATIC
 
 
 STATIC_DIR = _static_dir()
@@ -30,5 +38,5 @@ router = APIRouter()
 def index():
     page = STATIC_DIR / "index.html"
     if not page.exists():
-        raise ProblemError(404, None, None, "the lab page (service/static/index.html) is not installed")
+        raise ProblemError(404, None, None, "the lab page (static/index.html) is not installed")
     return FileResponse(page, media_type="text/html")

@@ -1,6 +1,7 @@
 """The wheel carries what an installed pdimpact needs: the lab page, the calibration, the LAMMPS deck,
 the licence, the version from engine.__version__, and no test, browser or Dask requirement outside
-its extra; installed outside the checkout it serves the lab page."""
+its extra; installed outside the checkout it serves the lab page (the top-level static/, shipped
+as service/static)."""
 from __future__ import annotations
 
 import email
@@ -11,7 +12,6 @@ import shutil
 import subprocess
 import sys
 import zipfile
-from importlib.resources import files
 from pathlib import Path
 
 import pytest
@@ -55,6 +55,18 @@ def metadata(zf: zipfile.ZipFile) -> email.message.Message:
 def test_the_wheel_carries_the_package_data(wheel):
     names = set(wheel.namelist())
     missing = [p for p in DATA if p not in names]
+    assert not missing, f"not in the wheel: {missing}"
+
+
+def test_the_wheel_carries_every_module_and_every_page_file(wheel):
+    """pyproject lists the packages (static/ is mapped into service.static): none may be left out."""
+    names = set(wheel.namelist())
+    sources = [p.relative_to(ROOT).as_posix() for top in PACKAGES for p in (ROOT / top).rglob("*.py")
+               if "__pycache__" not in p.parts]
+    page = ["service/static/" + p.relative_to(ROOT / "static").as_posix()
+            for p in (ROOT / "static").rglob("*") if p.is_file()]
+    assert "service/static/swagger/swagger-ui-bundle.js" in page
+    missing = [n for n in sources + page if n not in names]
     assert not missing, f"not in the wheel: {missing}"
 
 
@@ -123,7 +135,8 @@ with TestClient(create_app(settings, start_pool=False), base_url="http://127.0.0
     page, js = client.get("/"), client.get("/static/lab.js")
 deck = files("pdimpact").joinpath("decks/lammps_plate_pmb.in").read_text()
 from engine.uncertainty import CALIBRATION_FILE
-print(json.dumps({{"page": page.status_code, "html": page.text[:200], "js": js.status_code,
+from service.routes.page import STATIC_DIR
+print(json.dumps({{"static_installed": STATIC_DIR.resolve().is_relative_to(target), "page": page.status_code, "html": page.text[:200], "js": js.status_code,
                   "deck": len(deck), "calibration": CALIBRATION_FILE.is_file(), "version": engine.__version__}}))
 """
     work = tmp_path / "elsewhere"
@@ -133,12 +146,12 @@ print(json.dumps({{"page": page.status_code, "html": page.text[:200], "js": js.s
                           env={**env, "PYTHONPATH": str(target)})
     assert done.returncode == 0, done.stderr[-4000:]
     got = json.loads(done.stdout.strip().splitlines()[-1])
+    assert got["static_installed"], got  # the wheel's own copy, not a checkout's static/
     assert got["page"] == 200 and "<html" in got["html"].lower(), got
     assert got["js"] == 200 and got["deck"] > 0 and got["calibration"]
     assert got["version"] == metadata(wheel)["Version"]
 
 
-def test_the_installed_package_finds_the_page():
-    assert files("service").joinpath("static/index.html").is_file()
+def test_the_checkout_finds_the_page():
     from service.routes import page
     assert (page.STATIC_DIR / "index.html").is_file() and (page.STATIC_DIR / "lab.js").is_file()

@@ -1,8 +1,8 @@
-"""Every file of the lab page (service/static and its subfolders) is package data, so an installed
-wheel serves it: setuptools globs do not cross folders, a new subfolder needs its own pattern."""
+"""Every file of the lab page (the top-level static/ and its subfolders) is package data of
+service.static, so an installed wheel serves it: setuptools globs do not cross folders, a new
+subfolder needs a package of its own (and its pattern)."""
 from __future__ import annotations
 
-import fnmatch
 from pathlib import Path
 
 import pytest
@@ -10,16 +10,26 @@ import pytest
 tomllib = pytest.importorskip("tomllib")  # Python 3.11+
 
 ROOT = Path(__file__).resolve().parents[2]
-STATIC = ROOT / "service" / "static"
+STATIC = ROOT / "static"
 
 
 def test_package_data_covers_every_static_file():
-    patterns = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["service"]
-    files = [p.relative_to(ROOT / "service").as_posix() for p in STATIC.rglob("*") if p.is_file()]
-    assert any(f.startswith("static/swagger/") for f in files)
-    # fnmatch's * crosses "/", setuptools' does not: compare folder by folder
-    left = [f for f in files if not any(fnmatch.fnmatch(f, p) and f.count("/") == p.count("/") for p in patterns)]
-    assert left == [], f"not package data (pyproject [tool.setuptools.package-data] service): {left}"
+    tool = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert tool["package-dir"]["service.static"] == "static"
+    data = tool["package-data"]
+    folders = {p.parent.relative_to(STATIC).as_posix() for p in STATIC.rglob("*") if p.is_file()}
+    assert "swagger" in folders
+    for folder in folders:
+        package = "service.static" + ("" if folder == "." else "." + folder.replace("/", "."))
+        assert package in tool["packages"], f"{folder}: not a package of the wheel (pyproject packages)"
+        assert data.get(package) == ["*"], f"{folder}: its files are not package data of {package}"
+
+
+def test_the_page_is_served_from_the_top_level_static_folder(bare):
+    from service.routes import page
+
+    assert page.STATIC_DIR.resolve() == STATIC.resolve()  # a checkout: no copy under service/
+    assert not (ROOT / "service" / "static").exists()
 
 
 def test_page_modules_are_served(bare):
