@@ -355,8 +355,20 @@ class DaskExecutor:
         return [a for a, w in self.workers.items() if w["state"] in READY]
 
     def waiting_for(self, job: dict) -> str | None:
-        from .executor import queue_reason
+        return self.waiting_reasons()(job)
 
+    def waiting_reasons(self):
+        """waiting_for of any number of queued jobs from one look at the cluster, the disk and the
+        running jobs (GET /jobs lists many)."""
+        from .executor import queue_reasons
+
+        fixed = self._waiting_state()
+        if fixed is not None:
+            return lambda job: fixed
+        return queue_reasons(self.store, len(self._ready()), "Dask worker")
+
+    def _waiting_state(self) -> str | None:
+        """Why no queued job can be sent now, whichever it is; None when a worker is ready."""
         s = self.settings
         if self.state in ("idle", "stopped", "crashed"):
             return f"the Dask executor is {self.state}; see /health"
@@ -377,7 +389,7 @@ class DaskExecutor:
                 return "the Dask workers are compiling their kernels (first start, about 30-60 s)"
             return ("no Dask worker has loaded the pdimpact plugin yet (is pdimpact installed where the workers "
                     "run?)")
-        return queue_reason(self.store, job, len(ready), "Dask worker")
+        return None
 
     def causes(self) -> list:
         if self.state == "crashed":

@@ -34,6 +34,22 @@ async def get_waiting(request: Request):
     return pool.waiting_for if pool is not None else None
 
 
+async def get_waiting_many(request: Request):
+    """waiting_for for a listing: the executor is looked at once per request, on the first queued
+    job (not once per row); None without an executor."""
+    pool = getattr(request.app.state, "pool", None)
+    if pool is None:
+        return None
+    reasons = None
+
+    def waiting(job: dict):
+        nonlocal reasons
+        if reasons is None:
+            reasons = pool.waiting_reasons()
+        return reasons(job)
+    return waiting
+
+
 async def get_pngs(request: Request) -> PngCache:
     return request.app.state.pngs
 
@@ -42,4 +58,5 @@ SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[Store, Depends(get_store)]
 PoolDep = Annotated[Executor, Depends(get_pool)]  # the executor (local pool or Dask)
 WaitingDep = Annotated[Callable | None, Depends(get_waiting)]
+WaitingManyDep = Annotated[Callable | None, Depends(get_waiting_many)]
 PngsDep = Annotated[PngCache, Depends(get_pngs)]

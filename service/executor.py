@@ -7,6 +7,7 @@ the leases, the attempts and the results live in this service's data folder.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Protocol
 
 from .config import Settings
@@ -35,6 +36,9 @@ class Executor(Protocol):
     def waiting_for(self, job: dict) -> str | None:
         """Why a queued job is not running yet, in words, for GET /jobs/{id}."""
 
+    def waiting_reasons(self) -> Callable[[dict], str | None]:
+        """waiting_for of many queued jobs, from one look at the executor (GET /jobs)."""
+
 
 def create_executor(settings: Settings, store: Store) -> Executor:
     if settings.dask_address is not None:
@@ -46,12 +50,20 @@ def create_executor(settings: Settings, store: Store) -> Executor:
     return WorkerPool(settings, store)
 
 
-def queue_reason(store: Store, job: dict, slots: int, what: str) -> str:
+def queue_reasons(store: Store, slots: int, what: str) -> Callable[[dict], str]:
     """Why a queued job waits while its executor is ready: all slots busy, the same scene running
-    elsewhere (it then takes that result), or just not claimed yet (within a poll)."""
-    running = store.running()
-    if any(r["scene_hash"] == job["scene_hash"] and r["engine_version"] == job["engine_version"] for r in running):
-        return "the same scene is running in another job; this one takes its result when that ends"
-    if len(running) >= slots:
-        return f"all {slots} {what}(s) are running jobs; it starts when one is free"
-    return f"a free {what} is about to pick it up"
+    elsewhere (it then takes that result), or just not claimed yet (within a poll). The running
+    jobs are read once, on the first call, for every job asked about."""
+    running: list | None = None
+
+    def reason(job: dict) -> str:
+        nonlocal running
+        if running is None:
+            running = store.running()
+        if any(r["scene_hash"] == job["scene_hash"] and r["engine_version"] == job["engine_version"] for r in running):
+            return "the same scene is running in another job; this one takes its result when that ends"
+        if len(running) >= slots:
+            return f"all {slots} {what}(s) are running jobs; it starts when one is free"
+        return f"a free {what} is about to pick it up"
+    return reason
+

@@ -30,7 +30,11 @@ def _validation_detail(exc: RequestValidationError) -> tuple[str, list]:
         loc = [str(x) for x in e.get("loc", ())]
         where = ".".join(loc[1:] if loc and loc[0] in ("query", "path", "body", "header") else loc)
         msg = e.get("msg", "")
-        items.append({"field": where, "message": msg, "in": loc[0] if loc else None})
+        item = {"field": where, "message": msg, "in": loc[0] if loc else None}
+        bounds = {k: v for k, v in (e.get("ctx") or {}).items() if k in ("gt", "ge", "lt", "le")}
+        if bounds:  # the range, as POST /jobs' scene errors give it
+            item["allowed"] = bounds
+        items.append(item)
         parts.append(f"{where}: {msg}" if where else msg)
     return "; ".join(parts), items
 

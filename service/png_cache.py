@@ -16,11 +16,11 @@ from . import render
 from .files import png_path
 
 
-def render_file(path: str, kind: str, h5_path: str, k: int | None) -> bytes:
+def render_file(path: str, kind: str, h5_path: str, k: int | None, options: render.Options = render.DEFAULT) -> bytes:
     """In a render process: the figure at path, rendered the first time (kind: render.KINDS; the
-    format is the path's suffix, png or svg)."""
+    format is the path's suffix, png or svg; options: size, resolution, scheme)."""
     fmt = Path(path).suffix.lstrip(".")
-    return render.cached_png(Path(path), lambda: render.render(kind, fmt, h5_path, k))
+    return render.cached_png(Path(path), lambda: render.render(kind, fmt, h5_path, k, options))
 
 
 class PngCache:
@@ -37,14 +37,17 @@ class PngCache:
                 self._pool = ProcessPoolExecutor(self.slots, mp_context=multiprocessing.get_context("spawn"))
             return self._pool
 
-    def get(self, job_id: str, name: str, kind: str, h5_path: str, k: int | None = None) -> bytes:
-        path = png_path(self.results_dir, job_id, name)
+    def get(self, job_id: str, name: str, kind: str, h5_path: str, k: int | None = None,
+            options: render.Options = render.DEFAULT) -> bytes:
+        """name: the file's name for the default options; other options get a file of their own."""
+        stem, dot, ext = name.rpartition(".")
+        path = png_path(self.results_dir, job_id, f"{stem}{options.suffix()}{dot}{ext}")
         with self._guard:
             lock = self._locks.setdefault(str(path), threading.Lock())
         with lock:  # the first request renders, concurrent ones wait and then read the file
             if path.exists():
                 return path.read_bytes()
-            args = (str(path), kind, str(h5_path), k)
+            args = (str(path), kind, str(h5_path), k, options)
             try:
                 return self._executor().submit(render_file, *args).result()
             except BrokenProcessPool:  # a render process died (killed, out of memory): a fresh pool, once

@@ -233,8 +233,18 @@ class WorkerPool:
             log.warning("job %s: worker lost, now %s", job_id, status)
 
     def waiting_for(self, job: dict) -> str | None:
-        from .executor import queue_reason
+        return self.waiting_reasons()(job)
 
+    def waiting_reasons(self):
+        """waiting_for of any number of queued jobs from one look at the pool, the disk and the
+        running jobs (GET /jobs lists many)."""
+        from .executor import queue_reasons
+
+        fixed = self._waiting_state()
+        return (lambda job: fixed) if fixed is not None else queue_reasons(self.store, self.settings.workers, "worker")
+
+    def _waiting_state(self) -> str | None:
+        """Why no queued job can start now, whichever it is; None when the pool is ready."""
         s = self.settings
         if not s.workers:
             return "this service runs no workers (PDIMPACT_WORKERS=0); a service with workers on this data folder runs it"
@@ -250,7 +260,7 @@ class WorkerPool:
                     f"workers claim nothing until space is freed")
         if any(p is None or not p.is_alive() for p in self._procs):
             return "a worker process is being restarted"
-        return queue_reason(self.store, job, s.workers, "worker")
+        return None
 
     def causes(self) -> list:
         out = []

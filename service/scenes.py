@@ -34,6 +34,9 @@ from engine.scene import (
 
 DEFAULT_PRESET = "standard"  # same default as `pdimpact simulate`: one request, one answer
 
+MAX_LABEL = 200  # characters
+LABEL_PATTERN = r"^[^\x00-\x1f\x7f]*$"  # any text but control characters (one line in a listing)
+
 PresetName = Literal[PRESET_NAMES]  # type: ignore[valid-type]
 
 
@@ -57,6 +60,9 @@ class JobRequest(BaseModel):
                           description="run this many members with the lattice shifted under the "
                                       "impact axis (full plate, each a job of its own) and report "
                                       "them as one job: mean, spread and uncertainty")
+    label: str = Field(None, min_length=1, max_length=MAX_LABEL, pattern=LABEL_PATTERN,
+                       description="free text naming the job for people (shown in listings, searched by "
+                                   "GET /jobs?q=); not part of the scene, so it never changes the scene_hash")
 
     @field_validator("*", mode="before")
     @classmethod
@@ -129,7 +135,7 @@ def request_schema() -> dict:
     """JSON schema of the body for /openapi.json: the engine's section models, every field optional."""
     schema = JobRequest.model_json_schema()
     props = schema["properties"]
-    for name in ("nose", "impact_velocity", "ensemble"):  # "not given" is leaving them out, not null
+    for name in ("nose", "impact_velocity", "ensemble", "label"):  # "not given" is leaving them out, not null
         props[name].pop("default", None)
     for name, model in (("plate", Plate), ("material", Material), ("projectile", Projectile),
                         ("numerics", Numerics)):

@@ -35,6 +35,7 @@ _JOB_COLUMNS = {
     # an ensemble is a parent record (kind 'ensemble', never claimed: its status and result are
     # derived from its members) and member jobs that name it as their parent
     "kind": str, "parent": str, "members": str,
+    "label": str,  # the submitter's free text (POST /jobs "label"): shown in listings, searched by GET /jobs?q=
     "client": str,  # who submitted it (remote address): the per-client admission cap counts by it
     # the result file as written (checked when read and before the cache shares it); a file
     # found bad gets result_corrupt (the reason) and is never shared again
@@ -191,13 +192,29 @@ class Store:
         parent = self.get(parent_id)
         return [rows[i] for i in (parent or {}).get("members") or [] if i in rows]
 
-    def list(self, status: str | None = None, limit: int = 50, offset: int = 0) -> tuple[list, int]:
-        """(jobs newest first, total matching); members of an ensemble are listed through it."""
-        where, params = ("WHERE parent IS NULL AND status = ?", [status]) if status else ("WHERE parent IS NULL", [])
+    def list(self, status: str | None = None, limit: int = 50, offset: int = 0,
+             q: str | None = None) -> tuple[list, int]:
+        """(jobs newest first, total matching); members of an ensemble are listed through it.
+        q: text each listed job has in its label, id, nose or preset (case-insensitive)."""
+        where, params = "WHERE parent IS NULL", []
+        if status:
+            where, params = where + " AND status = ?", params + [status]
+        if q:
+            like = "%" + q.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
+            where += (" AND (label LIKE ? ESCAPE '\\' OR id LIKE ? ESCAPE '\\' OR preset LIKE ? ESCAPE '\\'"
+                      " OR json_extract(scene, '$.projectile.nose') LIKE ? ESCAPE '\\')")
+            params += [like] * 4
         total = self._one(f"SELECT count(*) AS n FROM jobs {where}", params)["n"]
         rows = self.db.query(f"SELECT * FROM jobs {where} ORDER BY created_at DESC, rowid DESC "
                              f"LIMIT ? OFFSET ?", params + [limit, offset])
         return [self._decode(r) for r in rows], total
+
+    def recent_runs(self, n: int = 20) -> list:
+        """The newest n simulated (not cached) results: what the estimate of a new job's wall time
+        learns this service's speed from."""
+        rows = self.db.query("SELECT result FROM jobs WHERE status = 'succeeded' AND cached = 0 AND kind IS NULL "
+                             "AND result IS NOT NULL ORDER BY finished_at DESC LIMIT ?", [n])
+        return [json.loads(r["result"]) for r in rows]
 
     def counts(self) -> dict:
         """Jobs by status (ensemble members counted, their parent records not: they run nothing)."""

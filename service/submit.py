@@ -41,7 +41,8 @@ def new_record(store: Store, settings: Settings, scene, body, key: str | None = 
     h, version = scene.scene_hash(), engine.__version__
     record = {"id": new_job_id(), "status": "queued", "scene": scene.model_dump(mode="json"),
               "scene_hash": h, "engine_version": version, "preset": scene.preset,
-              "request": body, "idempotency_key": key, "end_time": scene.cap_time, "client": client}
+              "request": body, "idempotency_key": key, "end_time": scene.cap_time, "client": client,
+              "label": body.get("label") if isinstance(body, dict) else None}
     # a good earlier result is shared; a bad one is marked and the scene is simulated again
     shared = reuse_cached(store, h, version, settings.results_dir, record["id"]) if cache else None
     if shared is not None:
@@ -53,9 +54,8 @@ def new_record(store: Store, settings: Settings, scene, body, key: str | None = 
     return record
 
 
-def submit(store: Store, settings: Settings, body, key: str | None, client: str | None = None) -> tuple[dict, bool]:
-    """(job, replayed). With "ensemble": N, the job is an ensemble of N member jobs (engine.ensemble).
-    A new job that would pass settings.max_queued, or the client's max_queued_per_client, is 429."""
+def checked_scene(settings: Settings, body):
+    """(scene, members, dt) of a body within the service's limits; 422 ProblemError otherwise."""
     try:
         scene, members = build_scene(body)
         for sc in (members[:1] or [scene]):  # members differ only by their impact point
@@ -66,6 +66,29 @@ def submit(store: Store, settings: Settings, body, key: str | None, client: str 
     except SceneRejected as e:
         kind = "scene-too-large" if e.limit else "invalid-scene"
         raise ProblemError(422, kind, e.title, e.detail, errors=e.errors, limit=e.limit) from None
+    return scene, members, dt
+
+
+def cost(store: Store, settings: Settings, scene, members: list, dt: float) -> dict:
+    """The estimate of a checked scene on this service's workers (service.estimate)."""
+    from .estimate import estimate
+
+    return estimate(members[0] if members else scene, dt, len(members), store.recent_runs(), settings.threads)
+
+
+def scene_estimate(store: Store, settings: Settings, body) -> dict:
+    """POST /estimate: what POST /jobs would accept, priced, without queueing anything."""
+    return cost(store, settings, *checked_scene(settings, body))
+
+
+def submit(store: Store, settings: Settings, body, key: str | None, client: str | None = None,
+           priced: dict | None = None) -> tuple[dict, bool]:
+    """(job, replayed). With "ensemble": N, the job is an ensemble of N member jobs (engine.ensemble).
+    A new job that would pass settings.max_queued, or the client's max_queued_per_client, is 429.
+    priced: a dict that receives the scene's "estimate" (service.estimate)."""
+    scene, members, dt = checked_scene(settings, body)
+    if priced is not None:
+        priced["estimate"] = cost(store, settings, scene, members, dt)
     try:
         return _submit(store, settings, body, key, scene, members, client)
     except sqlite3.OperationalError as e:

@@ -18,6 +18,7 @@ import json
 import os
 import shutil
 from dataclasses import dataclass
+from datetime import datetime, timezone
 from pathlib import Path
 
 import h5py
@@ -27,6 +28,11 @@ from ..result import Result
 from .xdmf import write_xdmf, xdmf_path
 
 _GZ = dict(compression="gzip", compression_opts=4, shuffle=True)
+# the `units` attribute of each dataset, by its name (SI; "-" dimensionless, "1" a count or an index)
+UNITS = {"time": "s", "tip_z": "m", "velocity": "m/s", "contact_force": "N", "contact_points": "1",
+         "ke_projectile": "J", "ke_plate": "J", "elastic": "J", "plastic": "J", "broken": "J",
+         "contact_loss": "J", "balance_error": "-", "reference": "m", "fixed": "1", "clamped": "1",
+         "model_index": "1", "vertices": "1", "position": "m", "displacement": "m", "damage": "-"}
 # the fields of a snapshot, each in the model's group and in the plate's; vectors mirror with the points
 _VECTORS = ("position", "displacement", "velocity")
 
@@ -75,6 +81,7 @@ def write_result(result: Result, path: str | os.PathLike, xdmf: bool = True) -> 
                 g.create_dataset(name, data=getattr(snap, name), **_GZ)
             g.create_dataset("damage", data=snap.damage, **_GZ)
         _write_plate(f, result)
+        _describe(f, result)
     os.replace(tmp, path)
     if xdmf:
         write_xdmf(path)
@@ -103,6 +110,18 @@ def _write_plate(f: h5py.File, result: Result) -> None:
         for name in _VECTORS:
             _put(g, name, mirror_to_full(getattr(snap, name), None, sym)[0], f"/snapshots/{k}/{name}" if full else None)
         _put(g, "damage", np.tile(snap.damage, copies), f"/snapshots/{k}/damage" if full else None)
+
+
+def _describe(f: h5py.File, result: Result) -> None:
+    """Provenance and units, added once every dataset is written: the file's creation date and
+    engine version, and a `units` attribute on each dataset (a soft link shares its target's)."""
+    f.attrs["created"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    f.attrs["engine_version"] = result.engine_version
+
+    def label(name: str, obj) -> None:
+        if isinstance(obj, h5py.Dataset):
+            obj.attrs["units"] = UNITS.get(name.rsplit("/", 1)[-1], "-")
+    f.visititems(label)  # visits each object once, links to it not again
 
 
 def _put(group: h5py.Group, name: str, data: np.ndarray, link: str | None) -> None:

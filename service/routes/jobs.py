@@ -3,19 +3,20 @@ from __future__ import annotations
 
 import json
 from typing import Literal
+from urllib.parse import urlencode
 
 from fastapi import APIRouter, Depends, Header, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
 
 from ..access import PROBLEM, WRITE, WRITE_RESPONSES, client_of, json_or_no_body, require_json
-from ..deps import SettingsDep, StoreDep, WaitingDep
+from ..deps import SettingsDep, StoreDep, WaitingDep, WaitingManyDep
 from ..files import remove_job_files
 from ..lookup import load_job
 from ..problems import ProblemError
-from ..scenes import request_schema
+from ..scenes import MAX_LABEL, request_schema
 from ..store import STATUSES, TERMINAL
-from ..submit import submit
+from ..submit import scene_estimate, submit
 from ..views import view
 
 router = APIRouter()
@@ -41,30 +42,55 @@ CONFLICT = {409: {"description": "not in a state that allows this", **PROBLEM}}
 async def post_job(request: Request, settings: SettingsDep, store: StoreDep, waiting: WaitingDep,
                    idempotency_key: str | None = Header(None, min_length=1, max_length=255, pattern=KEY_PATTERN,
                                                            description="makes retries safe")):
+    body = await _json_body(request)
+    priced: dict = {}
+    job, replayed = await run_in_threadpool(submit, store, settings, body, idempotency_key,
+                                          client_of(request), priced)
+    headers = {"Location": f"/jobs/{job['id']}"}
+    if replayed:
+        headers["Idempotent-Replayed"] = "true"
+    shown = await run_in_threadpool(view, store, job, True, waiting)
+    shown["estimate"] = priced["estimate"]  # the 202 only: what the run will cost, before it runs
+    return JSONResponse(shown, status_code=202, headers=headers)
+
+
+async def _json_body(request: Request):
     require_json(request)
     raw = await request.body()
     try:
-        body = json.loads(raw, parse_constant=_reject_constant)
+        return json.loads(raw, parse_constant=_reject_constant)
     except (ValueError, RecursionError) as e:
         detail = f"the body is not valid JSON: {e}" if isinstance(e, json.JSONDecodeError) \
             else "the body is not valid JSON"
         raise ProblemError(400, "malformed-json", "Malformed JSON", detail) from None
-    job, replayed = await run_in_threadpool(submit, store, settings, body, idempotency_key,
-                                          client_of(request))
-    headers = {"Location": f"/jobs/{job['id']}"}
-    if replayed:
-        headers["Idempotent-Replayed"] = "true"
-    return JSONResponse(await run_in_threadpool(view, store, job, True, waiting), status_code=202,
-                        headers=headers)
+
+
+@router.post("/estimate", summary="What a job would cost, without queueing it",
+             responses={400: {"description": "malformed JSON", **PROBLEM},
+                        413: {"description": "body too large", **PROBLEM},
+                        415: {"description": "not JSON", **PROBLEM},
+                        422: {"description": "invalid scene or over a limit", **PROBLEM}},
+             openapi_extra={"requestBody": {"required": True, "content": {
+                 "application/json": {"schema": request_schema()}}}})
+async def post_estimate(request: Request, settings: SettingsDep, store: StoreDep) -> dict:
+    """The body of POST /jobs; the answer is its `estimate`: points, steps to the expected end and
+    to the cap, a wall-time range on this service's workers, and `large` for a scene far beyond
+    the presets."""
+    body = await _json_body(request)
+    return {"estimate": await run_in_threadpool(scene_estimate, store, settings, body)}
 
 
 @router.get("/jobs", summary="List jobs, newest first")
-def list_jobs(store: StoreDep, waiting: WaitingDep, status: Literal[STATUSES] | None = Query(None),  # type: ignore[valid-type]
-              limit: int = Query(50, ge=1, le=500), offset: int = Query(0, ge=0, le=MAX_OFFSET)) -> dict:
-    rows, total = store.list(status, limit, offset)
+def list_jobs(store: StoreDep, waiting: WaitingManyDep, status: Literal[STATUSES] | None = Query(None),  # type: ignore[valid-type]
+              limit: int = Query(50, ge=1, le=500), offset: int = Query(0, ge=0, le=MAX_OFFSET),
+              q: str | None = Query(None, min_length=1, max_length=MAX_LABEL,
+                                    description="only jobs with this text in their label, id, nose or preset")) -> dict:
+    rows, total = store.list(status, limit, offset, q)
     nxt = None
     if offset + len(rows) < total:
-        nxt = f"/jobs?limit={limit}&offset={offset + limit}" + (f"&status={status}" if status else "")
+        query = {"limit": limit, "offset": offset + limit, **({"status": status} if status else {}),
+                 **({"q": q} if q else {})}
+        nxt = "/jobs?" + urlencode(query)
     return {"jobs": [view(store, r, with_scene=False, waiting=waiting) for r in rows], "total": total, "limit": limit,
             "offset": offset, "next": nxt}
 

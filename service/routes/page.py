@@ -11,7 +11,6 @@ from fastapi.responses import FileResponse
 
 from ..problems import ProblemError
 
-
 # the checkout's top-level static/ (a source tree on PYTHONPATH, or an editable install)
 SOURCE_STATIC = Path(__file__).resolve().parents[2] / "static"
 

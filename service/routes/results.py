@@ -6,7 +6,9 @@ thread pool, off the event loop.
 """
 from __future__ import annotations
 
-from fastapi import APIRouter, Header
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Depends, Header, Query
 from fastapi.responses import FileResponse, PlainTextResponse, Response
 
 from engine.io.hdf5 import read_history, snapshot_times, xdmf_path
@@ -14,10 +16,24 @@ from engine.io.hdf5 import read_history, snapshot_times, xdmf_path
 from ..deps import PngsDep, StoreDep
 from ..lookup import finished_job, load_job, reading
 from ..problems import ProblemError
-from ..render import MEDIA_TYPES
+from ..render import DPI_RANGE, MEDIA_TYPES, SCHEMES, WIDTH_IN, Options
 from ..views import view
 
 router = APIRouter()
+
+
+def figure_options(
+        width_in: float | None = Query(None, ge=WIDTH_IN[0], le=WIDTH_IN[1],
+                                       description="figure width, inches (the height keeps the aspect); "
+                                                   "default: the fixed pixel size"),
+        dpi: int | None = Query(None, ge=DPI_RANGE[0], le=DPI_RANGE[1],
+                                description="resolution, dots per inch (PNG pixels; the rasters inside an SVG)"),
+        scheme: Literal[SCHEMES] = Query("light", description="colours: light, or dark as the lab page's dark mode"),  # type: ignore[valid-type]
+) -> Options:
+    return Options(width_in, dpi, scheme)
+
+
+FigureOptions = Annotated[Options, Depends(figure_options)]
 
 
 def prefers_text(accept: str) -> bool:
@@ -46,14 +62,14 @@ def _image(data: bytes, fmt: str) -> Response:
     return Response(data, media_type=MEDIA_TYPES[fmt], headers={"Cache-Control": "public, max-age=86400"})
 
 
-def _figure(store, pngs, job_id: str, kind: str, fmt: str) -> Response:
-    """A whole-run figure (velocity, energy), rendered once into the job's folder."""
+def _figure(store, pngs, job_id: str, kind: str, fmt: str, options: Options) -> Response:
+    """A whole-run figure (velocity, energy), rendered once (per options) into the job's folder."""
     job = finished_job(store, job_id)
     with reading(store, job_id):
-        return _image(pngs.get(job["id"], f"{kind}.{fmt}", kind, job["result_path"]), fmt)
+        return _image(pngs.get(job["id"], f"{kind}.{fmt}", kind, job["result_path"], None, options), fmt)
 
 
-def _snapshot(store, pngs, job_id: str, k: str, fmt: str) -> Response:
+def _snapshot(store, pngs, job_id: str, k: str, fmt: str, options: Options) -> Response:
     if not (k.isascii() and k.isdigit() and len(k) <= 9):  # not "²" (isdigit), nor 5000 digits (int() refuses)
         raise ProblemError(404, "snapshot-not-found", "Snapshot not found",
                            f"snapshot {k[:20]!r} does not exist: the index is a number 0, 1, ...")
@@ -65,7 +81,7 @@ def _snapshot(store, pngs, job_id: str, k: str, fmt: str) -> Response:
                            f"snapshot {k[:20]!r} does not exist; this job has snapshots 0..{n - 1}")
     i = int(k)
     with reading(store, job_id):
-        return _image(pngs.get(job["id"], f"snapshot-{i}.{fmt}", "snapshot", job["result_path"], i), fmt)
+        return _image(pngs.get(job["id"], f"snapshot-{i}.{fmt}", "snapshot", job["result_path"], i, options), fmt)
 
 
 def _media(fmt: str) -> dict:
@@ -112,26 +128,26 @@ def velocity(job_id: str, store: StoreDep) -> dict:
 
 @router.get("/jobs/{job_id}/velocity.png", summary="Velocity and contact force plot",
             response_class=Response, responses=_media("png"))
-def velocity_png(job_id: str, store: StoreDep, pngs: PngsDep):
-    return _figure(store, pngs, job_id, "velocity", "png")
+def velocity_png(job_id: str, store: StoreDep, pngs: PngsDep, options: FigureOptions):
+    return _figure(store, pngs, job_id, "velocity", "png", options)
 
 
 @router.get("/jobs/{job_id}/velocity.svg", summary="Velocity and contact force plot (SVG)",
             response_class=Response, responses=_media("svg"))
-def velocity_svg(job_id: str, store: StoreDep, pngs: PngsDep):
-    return _figure(store, pngs, job_id, "velocity", "svg")
+def velocity_svg(job_id: str, store: StoreDep, pngs: PngsDep, options: FigureOptions):
+    return _figure(store, pngs, job_id, "velocity", "svg", options)
 
 
 @router.get("/jobs/{job_id}/energy.png", summary="Energy ledger plot: what the sheet took, stacked",
             response_class=Response, responses=_media("png"))
-def energy_png(job_id: str, store: StoreDep, pngs: PngsDep):
-    return _figure(store, pngs, job_id, "energy", "png")
+def energy_png(job_id: str, store: StoreDep, pngs: PngsDep, options: FigureOptions):
+    return _figure(store, pngs, job_id, "energy", "png", options)
 
 
 @router.get("/jobs/{job_id}/energy.svg", summary="Energy ledger plot (SVG)",
             response_class=Response, responses=_media("svg"))
-def energy_svg(job_id: str, store: StoreDep, pngs: PngsDep):
-    return _figure(store, pngs, job_id, "energy", "svg")
+def energy_svg(job_id: str, store: StoreDep, pngs: PngsDep, options: FigureOptions):
+    return _figure(store, pngs, job_id, "energy", "svg", options)
 
 
 @router.get("/jobs/{job_id}/snapshots", summary="Damage snapshot times")
@@ -146,14 +162,14 @@ def snapshots(job_id: str, store: StoreDep) -> dict:
 
 @router.get("/jobs/{job_id}/snapshots/{k}.png", summary="Damage at snapshot k: top view and section",
             response_class=Response, responses=_media("png"))
-def snapshot_png(job_id: str, k: str, store: StoreDep, pngs: PngsDep):
-    return _snapshot(store, pngs, job_id, k, "png")
+def snapshot_png(job_id: str, k: str, store: StoreDep, pngs: PngsDep, options: FigureOptions):
+    return _snapshot(store, pngs, job_id, k, "png", options)
 
 
 @router.get("/jobs/{job_id}/snapshots/{k}.svg", summary="Damage at snapshot k: top view and section (SVG)",
             response_class=Response, responses=_media("svg"))
-def snapshot_svg(job_id: str, k: str, store: StoreDep, pngs: PngsDep):
-    return _snapshot(store, pngs, job_id, k, "svg")
+def snapshot_svg(job_id: str, k: str, store: StoreDep, pngs: PngsDep, options: FigureOptions):
+    return _snapshot(store, pngs, job_id, k, "svg", options)
 
 
 @router.get("/jobs/{job_id}/result.h5", summary="Fields as HDF5", response_class=FileResponse)
