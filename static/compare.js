@@ -1,16 +1,34 @@
-// Several jobs' velocity histories on one plot, with each job's outcome and v_r in a table.
+// Several jobs' velocity histories on one plot (its time axis spans the compared runs, first sample
+// to the last one of the longest), with each job's outcome and v_r in a table, downloadable as CSV.
 import { getJSON, problemText } from "./api.js";
 import { $, el, fixed, isNum, us } from "./fmt.js";
 import { plot } from "./plot.js";
 
 let shown = "";  // the ids on show, so that a late answer for an older set is dropped
 
-const label = (j) => `${j.nose} ${j.impact_velocity} m/s ${j.preset || ""} (${j.id.slice(0, 6)})`.replace("  ", " ");
+const label = (j) => (j.label ? `${j.label}: ` : "")
+  + `${j.nose} ${j.impact_velocity} m/s ${j.preset || ""} (${j.id.slice(0, 6)})`.replace("  ", " ");
+
+// a CSV field: quoted when it holds a comma, a quote or a line break
+const csvField = (v) => (/[",\n\r]/.test(String(v)) ? `"${String(v).replace(/"/g, '""')}"` : String(v));
+
+function csv(jobs) {
+  const head = ["job_id", "label", "nose", "impact_velocity_m_s", "preset", "outcome", "decided", "residual_velocity_m_s",
+                "uncertainty_m_s", "decided_time_s", "scene_hash"];
+  const rows = jobs.map((j) => {
+    const r = j.result;
+    return [j.id, j.label || "", j.nose, j.impact_velocity, j.preset || "", r.outcome, r.decided, r.residual_velocity,
+            isNum(r.residual_velocity_uncertainty) ? r.residual_velocity_uncertainty : "", isNum(r.decided_time) ? r.decided_time : "",
+            j.scene_hash];
+  });
+  return [head, ...rows].map((row) => row.map(csvField).join(",")).join("\r\n") + "\r\n";
+}
 
 export async function showCompare(ids) {
   const key = ids.join(",");
   shown = key;
   $("compare-error").hidden = true;
+  $("compare-csv").hidden = true;
   $("compare-plot").replaceChildren(el("p", { class: "muted", text: `Loading ${ids.length} jobs…` }));
   let jobs, hist;
   try {
@@ -39,4 +57,9 @@ export async function showCompare(ids) {
               el("td", { text: isNum(r.residual_velocity_uncertainty) ? fixed(r.residual_velocity_uncertainty, 2) : "none" }),
               el("td", { text: r.decided ? us(r.decided_time) : "not decided" }));
   }));
+  const link = $("compare-csv");
+  if (link.href.startsWith("blob:")) URL.revokeObjectURL(link.href);
+  link.href = URL.createObjectURL(new Blob([csv(jobs)], { type: "text/csv" }));
+  link.download = `compare-${ids.map((id) => id.slice(0, 6)).join("-")}.csv`;
+  link.hidden = false;
 }

@@ -37,6 +37,18 @@ export function duration(s) {
 const UNIT_TEXT = { "-": "dimensionless", "kg/m^3": "kg/m³", "Pa m^0.5": "Pa·m^½", deg: "°", dx: "lattice spacings" };
 export const unitText = (u) => UNIT_TEXT[u] || u;
 
+// the unit a field is shown in where SI is not how people think of it (mm, µs, g); the API stays SI.
+// scale: display value = SI value x scale
+const SHOWN = { m: ["mm", 1e3], s: ["µs", 1e6], kg: ["g", 1e3] };
+export function shownUnit(f) {
+  if (f.path === "numerics.dt") return { unit: "ns", scale: 1e9 };  // a time step is ns, a run is µs
+  const [unit, scale] = SHOWN[f.unit] || [f.unit, 1];
+  return { unit, scale };
+}
+// a display value back to SI, without the binary noise of the division (1.5 mm -> 0.0015 m)
+export const toSI = (x, scale) => (scale === 1 ? x : Number((x / scale).toPrecision(15)));
+export const fromSI = (x, scale) => (scale === 1 ? x : Number((x * scale).toPrecision(15)));
+
 // the seconds a running job still needs, from its own rate so far (server clocks only: no skew)
 export function timeLeft(job) {
   if (job.status !== "running" || !job.started_at || !job.updated_at || !(job.progress > 0.01)) return null;

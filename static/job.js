@@ -5,9 +5,11 @@ import { getJSON } from "./api.js";
 import { $, ACTIVE, duration, el, fixed, isNum, ms, short, timeLeft, us } from "./fmt.js";
 import { plot, strip } from "./plot.js";
 
-// the ledger's terms, bottom to top of the stacked plot (GET /jobs/{id}/velocity: energies)
-const ENERGY = [["ke_projectile", "projectile kinetic"], ["ke_plate", "plate kinetic"], ["elastic", "elastic (bonds)"],
-                ["plastic", "plastic work"], ["broken", "broken bonds"], ["contact_loss", "contact loss"]];
+// the ledger's terms, bottom to top of the stacked plot (GET /jobs/{id}/velocity: energies); names and
+// colours (lab.css --e0..--e5, by position here) are the figures' (service.render.LEDGER_STYLE)
+export const ENERGY = [["ke_projectile", "projectile kinetic"], ["ke_plate", "plate kinetic"], ["elastic", "elastic (bonds)"],
+                       ["plastic", "plastic work"], ["broken", "broken bonds"], ["contact_loss", "contact loss"]];
+const dark = () => window.matchMedia && window.matchMedia("(prefers-color-scheme: dark)").matches;
 
 let drawn = null;  // id of the job whose result is on show (an end event after a reload draws it once)
 let openapi = null;
@@ -21,6 +23,7 @@ export function resetJob(id) {
   $("job-id").textContent = id;
   $("job-status").textContent = "";
   $("job-scene").textContent = "";
+  $("job-label").hidden = true;
   $("result").hidden = true;
   $("running").hidden = true;
   $("job-error").hidden = true;
@@ -32,13 +35,16 @@ export function showScene(job) {
                  isNum(p.mass) && `${short(p.mass)} kg`, s.plate && `${short(s.plate.thickness * 1e3)} mm sheet`,
                  job.preset && `preset ${job.preset}`, isNum(n.dx) && `dx ${short(n.dx * 1e3)} mm`];
   $("job-scene").textContent = parts.filter(Boolean).join(" · ");
+  $("job-label").textContent = job.label || "";
+  $("job-label").hidden = !job.label;
 }
 
 function runningText(job) {
   if (job.status === "queued") return "Waiting in the queue" + (job.waiting_for ? `: ${job.waiting_for}` : ".");
   const left = timeLeft(job);
-  const cap = job.end_time ? ` of at most ${us(job.end_time, 0)}` : "";
-  return `${Math.round((job.progress || 0) * 100)} % · ${us(job.simulated_time)}${cap} simulated · `
+  const cap = job.end_time ? ` (at most ${us(job.end_time, 0)})` : "";
+  // the engine's progress is against the run's expected end (refined as it runs), not the cap
+  return `${Math.round((job.progress || 0) * 100)} % of the expected end · ${us(job.simulated_time)} simulated${cap} · `
          + (left === null ? "estimating the time left" : `about ${duration(left)} left`)
          + (job.cancel_requested ? " · cancel requested" : "");
 }
@@ -133,9 +139,13 @@ async function showHistory(job) {
   if (drawn !== job.id) return;  // another job was opened meanwhile
   const r = job.result;
   const markers = isNum(r.decided_time) ? [{ x: r.decided_time, label: `decided at ${us(r.decided_time)}` }] : [];
+  // the velocity axis fits the data (a 9 m/s drop is not a flat line); the contact force on the right, in kN,
+  // as the PNG has it
   plot($("velocity-plot"), {
     series: [{ label: "velocity", x: h.time, y: h.velocity }], xScale: 1e6, xLabel: "time (µs)",
-    yLabel: "projectile velocity (m/s)", yZero: true, markers, readout: velocityReadout,
+    yLabel: "projectile velocity (m/s)", markers,
+    right: { label: "contact force", x: h.time, y: h.contact_force.map((f) => f / 1e3), yLabel: "contact force (kN)", unit: "kN" },
+    readout: (hits, t, force) => velocityReadout(hits, t) + (force === undefined ? "" : ` · contact force ${fixed(force, 2)} kN`),
     label: `Projectile velocity against time: ${ms(h.velocity[0])} at impact, ${ms(h.velocity[h.velocity.length - 1])} at ${us(h.time[h.time.length - 1])}`
            + (markers.length ? `; the outcome was decided at ${us(r.decided_time)}` : "; undecided"),
   });
@@ -162,6 +172,10 @@ async function showSnapshots(job) {
   const s = await getJSON(`/jobs/${job.id}/snapshots`);
   if (drawn !== job.id) return;
   const snaps = s.snapshots, slider = $("snapshot-slider"), img = $("snapshot-png");
+  // the figures in the page's scheme; the next one is loaded off-screen and swapped in whole, so the
+  // frame never empties or jumps while the slider moves
+  const scheme = dark() ? "?scheme=dark" : "";
+  let wanted = null;
   slider.max = Math.max(0, snaps.length - 1);
   slider.disabled = snaps.length < 2;
   const showK = (k) => {
@@ -170,7 +184,12 @@ async function showSnapshots(job) {
     $("snapshot-label").textContent = text;
     slider.setAttribute("aria-valuetext", text);
     img.alt = `Damage at t = ${us(t.time)}: top view and section through the impact axis, damage 0 to 1`;
-    img.src = t.png;
+    const src = t.png + scheme;
+    wanted = src;
+    const next = new Image();
+    next.onload = () => { if (wanted === src) img.src = src; };
+    next.src = src;
+    if (!img.getAttribute("src")) img.src = src;
     // this snapshot's figure files (an SVG where the service offers one)
     $("snapshot-files").replaceChildren("This snapshot: ", el("a", { href: t.png, download: `${job.id}-snapshot-${k}.png`, text: "PNG" }),
                                         ...(t.svg ? [" · ", el("a", { href: t.svg, download: `${job.id}-snapshot-${k}.svg`, text: "SVG" })] : []));

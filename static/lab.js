@@ -1,19 +1,43 @@
 // pdimpact lab page: the entry point. The route is in the URL (#/jobs/ID, #/compare/ID,ID, #/ for a
-// new job), so a reload keeps the view and a link can be shared. The job on show is followed over
-// Server-Sent Events (GET /jobs/{id}/events) until it ends.
+// new job), so a reload keeps the view and a link can be shared; each route change scrolls to its
+// view and focuses its heading (on a phone the list sits below: the view must not stay off-screen).
+// The job on show is followed over Server-Sent Events (GET /jobs/{id}/events) until it ends; its end
+// is told in the tab title and, where the user allowed it, a browser notification.
 import { Problem, forgetToken, getJSON, problemText, showTokenState, write } from "./api.js";
 import { showCompare } from "./compare.js";
 import { $ } from "./fmt.js";
-import { fill, initForm, showErrors } from "./form.js";
+import { estimateText, fill, initForm, showErrors } from "./form.js";
 import { resetJob, showScene, update } from "./job.js";
 import { initJobs, refresh, setCurrent } from "./jobs.js";
 
 let source = null;   // the EventSource of the job on show
 let current = null;  // its id
 let scene = null;    // its scene and preset, for "New job from this scene"
+let routed = false;
+const estimates = new Map();  // id -> the estimate its 202 gave (this tab's own submissions)  // the first route is the page's load: it keeps the browser's scroll position
+const TITLE = document.title;
+const HEADINGS = { new: "new-title", job: "job-title", compare: "compare-title" };
 
 function view(name) {
   for (const v of ["new", "job", "compare"]) $(v).hidden = v !== name;
+  document.title = TITLE;
+  if (routed || location.hash.length > 2) {  // a route change, or a link straight to a job: go there
+    const h = $(HEADINGS[name]);
+    h.scrollIntoView({ block: "start" });
+    h.focus({ preventScroll: true });
+  }
+  routed = true;
+}
+
+// the tab title (and a notification, if allowed) once the job on show ends
+function tellEnd(job) {
+  const r = job.result || {};
+  const what = job.status === "succeeded"
+    ? (r.decided === false ? "UNDECIDED" : `${r.outcome}, v_r ${Number(r.residual_velocity).toFixed(1)} m/s`) : job.status;
+  document.title = `${job.status === "succeeded" ? "✓" : "✗"} ${what} · ${TITLE}`;
+  if (document.hidden && "Notification" in window && Notification.permission === "granted") {
+    try { new Notification(`pdimpact job ${job.id} ${job.status}`, { body: what, tag: job.id }); } catch { /* not offered here */ }
+  }
 }
 
 async function openJob(id) {
@@ -23,6 +47,9 @@ async function openJob(id) {
   view("job");
   resetJob(id);
   $("rerun").hidden = true;
+  const priced = estimates.get(id);
+  $("job-estimate").hidden = !priced;
+  if (priced) $("job-estimate").textContent = `Estimate before it ran: ${estimateText(priced)}`;
   let job;
   try { job = await getJSON(`/jobs/${id}`); }
   catch (e) {
@@ -40,7 +67,12 @@ async function openJob(id) {
   source = new EventSource(`/jobs/${id}/events`);
   const onEvent = (e) => { const j = JSON.parse(e.data); if (j && j.id === current) update(j); };
   source.addEventListener("progress", onEvent);
-  source.addEventListener("end", (e) => { onEvent(e); source.close(); source = null; refresh(); });
+  source.addEventListener("end", (e) => {
+    onEvent(e);
+    const j = JSON.parse(e.data);
+    if (j && j.id === current) tellEnd(j);
+    source.close(); source = null; refresh();
+  });
 }
 
 function route() {
@@ -65,6 +97,12 @@ async function submit(body) {
   const r = await write("/jobs", { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) });
   const data = await r.json().catch(() => ({ status: r.status, title: "No JSON answer" }));
   if (!r.ok) { showErrors(data); return; }
+  // asked once, on the user's own click: a notification when a job ends in a background tab
+  if ("Notification" in window && Notification.permission === "default") {
+    const asked = Notification.requestPermission();
+    if (asked && asked.catch) asked.catch(() => {});
+  }
+  if (data.estimate) estimates.set(data.id, data.estimate);
   location.hash = `#/jobs/${data.id}`;
   refresh();
 }

@@ -34,15 +34,20 @@ export function nearest(xs, x) {
  * plot(box, spec): draw into box (an element) and keep it drawn.
  * spec.series: [{label, x: [s], y: [...], colour (index, optional)}]; spec.stacked: areas summed bottom to top;
  * spec.xScale: factor for the x tick labels (1e6: s shown as µs); spec.xLabel, spec.yLabel;
- * spec.markers: [{x, label}]; spec.readout(hits, x): text for the cursor at x, hits [{label, x, y, i, ended}];
+ * spec.markers: [{x, label}]; spec.readout(hits, x, right): text for the cursor at x, hits [{label, x, y, i, ended}],
+ * right: the right-axis series' value there; spec.right: {label, x, y, yLabel} a series on an axis of its own on
+ * the right (the contact force beside the velocity); spec.yZero: the y axis reaches 0;
  * spec.label: what the plot shows, for screen readers.
  */
 export function plot(box, spec) {
   const xScale = spec.xScale || 1;
+  const right = spec.right && spec.right.x.length ? spec.right : null;
+  const mr = right ? 58 : M.right;  // room for the right axis' tick labels
   const series = spec.series.filter((s) => s.x.length > 0);
   const legend = el("ul", { class: "legend" });
   const colour = (s, k) => (s.colour === undefined ? k : s.colour);  // a series may keep its colour across plots
   series.forEach((s, k) => legend.append(el("li", {}, el("span", { class: `sw ${spec.stacked ? "a" : "s"}${colour(s, k)}` }), s.label)));
+  if (right) legend.append(el("li", {}, el("span", { class: "sw force-sw" }), right.label));
   for (const m of spec.markers || []) legend.append(el("li", {}, el("span", { class: "sw marker-sw" }), m.label));
   const readout = el("p", { class: "readout", "aria-live": "polite" },
                      "Point at the plot, or focus it and use the arrow keys, to read the values.");
@@ -63,6 +68,8 @@ export function plot(box, spec) {
   const xt = ticks(x0, x1).filter((t) => t >= x0 - 1e-12 * Math.abs(x1) && t <= x1 * (1 + 1e-12));
   const yt = ticks(Math.min(...ys), Math.max(...ys), 5);
   const [y0, y1] = [yt[0], yt[yt.length - 1]];
+  const rt = right ? ticks(Math.min(0, ...right.y), Math.max(...right.y), 5) : [];
+  const [r0, r1] = right ? [rt[0], rt[rt.length - 1]] : [0, 1];
   // the cursor steps along the series that reaches furthest (compared runs end at different times)
   const ref = series.reduce((a, s) => (s.x[s.x.length - 1] > a.x[a.x.length - 1] ? s : a), series[0]);
   let cursor = null;  // index into ref.x of the sample under the cursor
@@ -71,12 +78,20 @@ export function plot(box, spec) {
   function draw() {
     width = Math.max(260, holder.clientWidth || 600);
     const height = Math.round(Math.min(360, Math.max(220, width * 0.5)));
-    const pw = width - M.left - M.right, ph = height - M.top - M.bottom;
+    const pw = width - M.left - mr, ph = height - M.top - M.bottom;
     const px = (x) => M.left + ((x - x0) / (x1 - x0)) * pw;
     const py = (y) => M.top + (1 - (y - y0) / (y1 - y0)) * ph;
     const svg = svgEl("svg", { width, height, viewBox: `0 0 ${width} ${height}`, role: "img", tabindex: "0",
                                 "aria-label": spec.label, class: "chart" });
-    svg.dataset.x0 = x0; svg.dataset.x1 = x1;
+    svg.dataset.x0 = x0; svg.dataset.x1 = x1; svg.dataset.y0 = y0; svg.dataset.y1 = y1;
+    if (right) {
+      const pr = (y) => M.top + (1 - (y - r0) / (r1 - r0)) * ph;
+      for (const t of rt) svg.append(svgEl("text", { class: "tick right", x: M.left + pw + 6, y: pr(t) + 4, "text-anchor": "start" }, short(t)));
+      svg.append(svgEl("text", { class: "axis-label", x: 0, y: 0, "text-anchor": "middle",
+                                 transform: `translate(${width - 8} ${M.top + ph / 2}) rotate(90)` }, right.yLabel));
+      const d = right.x.map((x, i) => `${i ? "L" : "M"}${px(x).toFixed(1)},${pr(right.y[i]).toFixed(1)}`).join("");
+      svg.append(svgEl("path", { class: "force", d }));
+    }
     for (const t of yt) {
       svg.append(svgEl("line", { class: "grid", x1: M.left, x2: M.left + pw, y1: py(t), y2: py(t) }));
       svg.append(svgEl("text", { class: "tick", x: M.left - 6, y: py(t) + 4, "text-anchor": "end" }, short(t)));
@@ -128,7 +143,7 @@ export function plot(box, spec) {
       const at = px(x);
       cur.querySelector("line").setAttribute("x1", at); cur.querySelector("line").setAttribute("x2", at);
       cur.setAttribute("visibility", "visible");
-      readout.textContent = spec.readout(hits, x);
+      readout.textContent = spec.readout(hits, x, right ? right.y[nearest(right.x, x)] : undefined);
     };
     const fromPointer = (ev) => {
       const r = svg.getBoundingClientRect();
