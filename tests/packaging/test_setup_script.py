@@ -125,3 +125,15 @@ def test_serve_sets_up_without_the_test_extras_and_ci_runs_the_readme_test_comma
     assert commands == ["bash scripts/serve.sh", "bash scripts/test.sh"], commands  # two blocks, one each
     ci = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
     assert commands[1] in ci
+
+
+def test_the_quick_start_says_how_long_the_first_answer_takes_and_who_the_second_command_is_for():
+    """One line on the first answer's time, the second command marked for developers; the measured
+    timings live in docs/service.md, not in the quick start."""
+    readme = (ROOT / "README.md").read_text()
+    quick = readme[readme.index("## Quick start"):readme.index("## Submitting a job")]
+    first = [line for line in quick.splitlines() if line.startswith("First answer:")]
+    assert len(first) == 1 and "min" in first[0], first
+    assert "The second command is for developers" in quick
+    assert "82 s" not in quick and "First start" in quick
+    assert "## First start" in (ROOT / "docs" / "service.md").read_text()

@@ -136,7 +136,8 @@ with TestClient(create_app(settings, start_pool=False), base_url="http://127.0.0
 deck = files("pdimpact").joinpath("decks/lammps_plate_pmb.in").read_text()
 from engine.uncertainty import CALIBRATION_FILE
 from service.routes.page import STATIC_DIR
-print(json.dumps({{"static_installed": STATIC_DIR.resolve().is_relative_to(target), "page": page.status_code, "html": page.text[:200], "js": js.status_code,
+print(json.dumps({{"static_installed": STATIC_DIR.resolve().is_relative_to(target),
+                  "page": page.status_code, "html": page.text[:200], "js": js.status_code,
                   "deck": len(deck), "calibration": CALIBRATION_FILE.is_file(), "version": engine.__version__}}))
 """
     work = tmp_path / "elsewhere"

@@ -213,6 +213,7 @@ def test_the_form_has_every_scene_field_with_unit_and_the_presets_values(server,
     assert '"plate":{"thickness":0.0015}' in sent and '"numerics"' not in sent and '"preset":"tiny"' in sent
     page.click("#reset-form")
     open_section(page, "material")
+    page.evaluate("window.scrollTo(0, 0)")
     shot(page, "form.png")
     page.set_viewport_size(PHONE)
     assert no_sideways_scroll(page) <= PHONE["width"]
@@ -494,7 +495,7 @@ def test_the_dark_scheme_and_the_phone_form(server, browser, finished):
     pg.wait_for_function("(document.getElementById('snapshot-png').getAttribute('src') || '').endsWith('?scheme=dark')")
     pg.wait_for_function("document.getElementById('snapshot-png').naturalWidth > 0")
     assert pg.request.get(server.url + pg.get_attribute("#snapshot-png", "src")).status == 200
-    pg.evaluate("window.scrollTo(0, 0)")
+    pg.evaluate("document.getElementById('snapshot-slider').scrollIntoView({block: 'center'})")
     shot(pg, "finished-dark.png")
     ctx.close()
 
