@@ -1,14 +1,15 @@
 """What a scene will cost before it runs: points, steps to its expected end and to its cap, and a
 wall-time range on this service's workers (POST /estimate, and the "estimate" of POST /jobs).
 
-The wall time is work (points x steps) times seconds per point-step. The rate is learnt from this
-service's own finished runs (Store.recent_runs): the runs whose work is nearest the new scene's,
-since a small run's fixed costs (start, history, snapshots) make its rate per point-step higher.
-Before any run has finished here it is the benchmark figure of docs/performance.md, scaled by
-the worker's threads. A scene far beyond the presets is flagged `large`: LARGE_POINTS times the
-points of the preset it starts from (a 0.5 m span on `tiny`), or LARGE_WORK times the work of the
-largest preset. The lab page then asks before it submits (the service still accepts it within its
-limits).
+The wall time is steps x the cost of a step, and a step costs a fixed part (kernel calls, the
+contact search's set-up: it dominates a tiny plate) plus a part per point (the bonds: it dominates
+a standard one), cost(P) = STEP_S + POINT_STEP_S x P. Each of this service's own finished runs
+(Store.recent_runs) measures that cost at its own size; the runs nearest the new scene in points
+are scaled to its size along cost(P) and give the range. Before any run has finished here the
+benchmark figures alone give it, scaled by the worker's threads. A scene far beyond the presets is
+flagged `large`: LARGE_POINTS times the points of the preset it starts from (a 0.5 m span on
+`tiny`), or LARGE_WORK times the work of the largest preset. The lab page then asks before it
+submits (the service still accepts it within its limits).
 """
 from __future__ import annotations
 
@@ -20,14 +21,21 @@ from engine.solver.outcome import expected_duration
 
 from .scenes import model_points, run_steps
 
-# s per point-step on 2 threads: the standard full plate (86 k points) at 5.2-5.9 ms per step
-# (docs/performance.md), rounded up for the ledger, history and snapshots a service run also does
-BENCH_RATE_2_THREADS = 7e-8
-BENCH_SPREAD = (0.5, 3.0)   # the range around the benchmark figure: another machine, a busy one
-MEASURED_SPREAD = (0.8, 1.5)  # around the measured rates: load changes, runs differ
+# the cost of a step on 2 threads: the standard full plate (86 k points) at 5.2-5.9 ms per step
+# (docs/performance.md) gives the part per point, rounded up for the ledger and history a service
+# run also does; tiny (832 points) at about 1 ms per step on a busy 2-core machine the fixed part
+POINT_STEP_S = 7e-8
+STEP_S = 3e-4
+BENCH_SPREAD = (0.5, 3.0)     # the range around the benchmark figures: another machine, a busy one
+MEASURED_SPREAD = (0.8, 1.5)  # around the measured costs: load changes, runs differ
 NEAREST_RUNS = 5
 LARGE_WORK = 4.0     # work (points x steps, all members) over this many times the largest preset's
 LARGE_POINTS = 10.0  # points over this many times those of the preset the scene starts from
+
+
+def _step_cost(points: float, threads: int) -> float:
+    """The benchmark cost of one step of a model of that many points, s."""
+    return STEP_S + POINT_STEP_S * 2 / max(1, threads) * points
 
 
 def expected_steps(scene, dt: float) -> int:
@@ -66,23 +74,23 @@ def _beyond(scene, points: int, work: int) -> tuple[float, str | None]:
     return ratio, None
 
 
-def _rate(runs: list, work: int, threads: int) -> tuple[float, float, str]:
-    """(low, high) s per point-step and where they come from."""
-    rated = []
+def _per_step(runs: list, points: int, threads: int) -> tuple[float, float, str]:
+    """(low, high) cost of one step of a model of `points` points, s, and where it comes from."""
+    measured = []
     for r in runs:
         try:
-            w = int(r["n_points"]) * int(r["n_steps"])
-            if w > 0 and r["wall_time_s"] > 0:
-                rated.append((abs(math.log(w / work)), r["wall_time_s"] / w))
+            p, n, wall = int(r["n_points"]), int(r["n_steps"]), float(r["wall_time_s"])
         except (KeyError, TypeError, ValueError):
             continue
-    if rated:
-        near = [rate for _, rate in sorted(rated)[:NEAREST_RUNS]]
+        if p > 0 and n > 0 and wall > 0:  # this run's cost of a step, moved to the new size along cost(P)
+            measured.append((abs(math.log(p / points)), wall / n * _step_cost(points, threads) / _step_cost(p, threads)))
+    if measured:
+        near = [c for _, c in sorted(measured)[:NEAREST_RUNS]]
         return (min(near) * MEASURED_SPREAD[0], max(near) * MEASURED_SPREAD[1],
                 f"measured on this service's {len(near)} finished run(s) nearest in size")
-    base = BENCH_RATE_2_THREADS * 2 / max(1, threads)
+    base = _step_cost(points, threads)
     return (base * BENCH_SPREAD[0], base * BENCH_SPREAD[1],
-            f"benchmark figure for {threads} thread(s): no run has finished on this service yet")
+            f"benchmark figures for {threads} thread(s): no run has finished on this service yet")
 
 
 def estimate(scene, dt: float, members: int, runs: list, threads: int) -> dict:
@@ -90,15 +98,15 @@ def estimate(scene, dt: float, members: int, runs: list, threads: int) -> dict:
     points = model_points(scene)
     steps, cap_steps = expected_steps(scene, dt), run_steps(scene, dt)
     work = points * steps
-    lo, hi, basis = _rate(runs, work, threads)
+    lo, hi, basis = _per_step(runs, points, threads)
     runs_total = max(1, members)
     ratio, why = _beyond(scene, points, work * runs_total)
     return {
         "points": points, "members": runs_total, "time_step": dt,
         "expected_end_time": steps * dt, "steps_to_expected_end": steps, "steps_to_cap": cap_steps,
         # members run one after another on one worker at worst: the range is for all of them
-        "wall_time_s": {"low": lo * work * runs_total, "high": hi * work * runs_total},
-        "wall_time_to_cap_s": hi * points * cap_steps * runs_total,
+        "wall_time_s": {"low": lo * steps * runs_total, "high": hi * steps * runs_total},
+        "wall_time_to_cap_s": hi * cap_steps * runs_total,
         "basis": basis,
         "work_vs_largest_preset": ratio,
         "large": why is not None,

@@ -35,6 +35,7 @@ _JOB_COLUMNS = {
     # an ensemble is a parent record (kind 'ensemble', never claimed: its status and result are
     # derived from its members) and member jobs that name it as their parent
     "kind": str, "parent": str, "members": str,
+    "live": str,   # a running job's v(t) so far, JSON [[t s, v m/s], ...], written with the heartbeat
     "label": str,  # the submitter's free text (POST /jobs "label"): shown in listings, searched by GET /jobs?q=
     "client": str,  # who submitted it (remote address): the per-client admission cap counts by it
     # the result file as written (checked when read and before the cache shares it); a file
@@ -307,20 +308,25 @@ class Store:
             job_id = rows[0]["id"]
             db.execute(
                 "UPDATE jobs SET status = 'running', worker = ?, worker_pid = ?, lease_until = ?, "
-                "attempts = attempts + 1, progress = 0, simulated_time = 0, "
+                "attempts = attempts + 1, progress = 0, simulated_time = 0, live = NULL, "
                 "started_at = ?, updated_at = ? WHERE id = ? AND status = 'queued'",
                 [worker, pid, now + lease_s, now, now, job_id])
             self._log(db, job_id, "claimed", worker)
         return self.get(job_id)
 
     def heartbeat(self, job_id: str, worker: str, lease_s: float,
-                  progress: float | None = None, simulated_time: float | None = None) -> tuple[bool, bool]:
-        """Renew the lease (and record progress); returns (still owned, cancel requested)."""
+                  progress: float | None = None, simulated_time: float | None = None,
+                  live: list | None = None) -> tuple[bool, bool]:
+        """Renew the lease (and record progress, and the v(t) rows so far); returns (still owned,
+        cancel requested)."""
         now = time.time()
         sets, params = ["lease_until = ?", "updated_at = ?"], [now + lease_s, now]
         if progress is not None:
             sets += ["progress = ?", "simulated_time = ?"]
             params += [float(min(max(progress, 0.0), 1.0)), float(simulated_time or 0.0)]
+        if live is not None:
+            sets.append("live = ?")
+            params.append(json.dumps([[float(t), float(v)] for t, v in live]))
         cur = self.db.execute(f"UPDATE jobs SET {', '.join(sets)} WHERE id = ? AND worker = ? "
                               f"AND status = 'running'", params + [job_id, worker])
         if cur.rowcount == 0:

@@ -27,6 +27,9 @@ from .store import Store
 log = logging.getLogger("pdimpact.worker")
 
 
+LIVE_ROWS = 200  # the live v(t) keeps between this many and twice as many rows
+
+
 class StopFlag:
     """Set from a signal handler (a plain attribute: no locks that a handler could deadlock on)."""
 
@@ -48,6 +51,8 @@ class JobControl:
         self.stop_event, self.parent_pid = stop_event, parent_pid
         self.reason: str | None = None  # why the run must stop: cancel, shutdown, lost, orphan
         self._progress: tuple = (0.0, 0.0)  # (fraction, simulated time s), written by the callback
+        self._live: list = []  # [(time s, speed m/s)], the history rows so far, thinned (GET /jobs/{id}/live)
+        self._live_sent = 0    # rows in the store's copy
         self._done = threading.Event()
         self._thread = threading.Thread(target=self._beat, name=f"heartbeat-{job['id']}", daemon=True)
 
@@ -62,6 +67,16 @@ class JobControl:
     def progress(self, fraction: float, simulated_time: float) -> None:
         self._progress = (fraction, simulated_time)
 
+    __call__ = progress  # simulate() takes this object as its progress callback, for row() below
+
+    def row(self, time_s: float, speed: float) -> None:
+        """A history row of the running simulation: kept (every other one dropped past LIVE_ROWS)
+        for the heartbeat to write."""
+        self._live.append((time_s, speed))
+        if len(self._live) > 2 * LIVE_ROWS:
+            self._live = self._live[::2]
+            self._live_sent = 0
+
     def should_stop(self) -> bool:
         if self.reason is None and self.stop_event.is_set():
             self.reason = "shutdown"
@@ -74,7 +89,11 @@ class JobControl:
                 self.reason = "orphan"
                 return
             try:
-                owned, cancel = self.store.heartbeat(self.job["id"], self.worker_id, s.lease_s, *self._progress)
+                live = list(self._live)  # a copy: the simulation thread appends meanwhile
+                changed = len(live) != self._live_sent
+                owned, cancel = self.store.heartbeat(self.job["id"], self.worker_id, s.lease_s, *self._progress,
+                                                     live=live if changed else None)
+                self._live_sent = len(live)
             except Exception as e:  # a busy or locked database: try again at the next beat
                 log.warning("heartbeat for job %s failed: %s", self.job["id"], e)
                 continue
@@ -98,7 +117,7 @@ def run_job(store: Store, job: dict, worker_id: str, settings: Settings, stop_ev
         try:
             scene = Scene.model_validate(job["scene"])
             model = build_model(scene)
-            result = simulate(scene, progress=ctl.progress, should_stop=ctl.should_stop, model=model)
+            result = simulate(scene, progress=ctl, should_stop=ctl.should_stop, model=model)
         except Cancelled:
             if ctl.reason == "cancel":
                 persist(store.cancelled, job_id, worker_id)

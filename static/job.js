@@ -12,6 +12,8 @@ export const ENERGY = [["ke_projectile", "projectile kinetic"], ["ke_plate", "pl
 const dark = () => window.matchMedia && window.matchMedia("(prefers-color-scheme: dark)").matches;
 
 let drawn = null;  // id of the job whose result is on show (an end event after a reload draws it once)
+let live = { id: null, at: 0, busy: false };  // the running job's v(t): whose, when last asked, a request out
+const LIVE_EVERY_MS = 1000;
 let openapi = null;
 
 // figure routes other versions of the service may add; linked only where /openapi.json lists them
@@ -27,6 +29,26 @@ export function resetJob(id) {
   $("result").hidden = true;
   $("running").hidden = true;
   $("job-error").hidden = true;
+  $("live-plot").hidden = true;
+  $("live-plot").replaceChildren();
+  live = { id, at: 0, busy: false };
+}
+
+// v(t) as the run goes (GET /jobs/{id}/live, written with the worker's heartbeat), at most once a second
+async function showLive(job) {
+  const now = Date.now();
+  if (live.busy || live.id !== job.id || now - live.at < LIVE_EVERY_MS) return;
+  live.busy = true; live.at = now;
+  try {
+    const h = await getJSON(`/jobs/${job.id}/live`);
+    if (live.id !== job.id || !ACTIVE.has(h.status) || h.time.length < 2) return;
+    $("live-plot").hidden = false;
+    plot($("live-plot"), {
+      series: [{ label: "velocity so far", x: h.time, y: h.velocity }], xScale: 1e6, xLabel: "time (µs)",
+      yLabel: "projectile velocity (m/s)", readout: velocityReadout,
+      label: `Projectile velocity so far: ${ms(h.velocity[h.velocity.length - 1])} at ${us(h.time[h.time.length - 1])}`,
+    });
+  } catch { /* the next progress event asks again */ } finally { live.busy = false; }
 }
 
 export function showScene(job) {
@@ -59,6 +81,9 @@ export function update(job) {
     $("job-progress").value = job.progress || 0;
     $("job-time").textContent = runningText(job);
     $("cancel").disabled = !!job.cancel_requested;
+    if (job.status === "running" && !job.ensemble_members) showLive(job);
+  } else {
+    $("live-plot").hidden = true;
   }
   const err = $("job-error");
   if (job.error) err.textContent = `${job.error.title || "Failed"} (${job.error.status || "?"}): ${job.error.detail || ""}`;

@@ -23,7 +23,8 @@ from .stepper import Stepper
 
 # progress(fraction 0..1, simulated time s): the fraction is against the referee's expected end,
 # never decreases, and is 1.0 once, at the end. A progress object with a method
-# finished(outcome, decided_time_s, simulated_time_s) also hears how the run ended, after that.
+# finished(outcome, decided_time_s, simulated_time_s) also hears how the run ended, after that;
+# one with a method row(time_s, speed_m_s) hears each history row as it is recorded (a live v(t)).
 ProgressFn = Callable[[float, float], None]
 
 
@@ -121,10 +122,14 @@ def simulate(scene: Scene, progress: ProgressFn | None = None,
         schedule.begin(run.snapshot())
     setup_s = time.perf_counter() - t_setup
 
+    on_row = getattr(progress, "row", None)
+
     def record(force: float, n_contact: int) -> dict:
         e = run.ledger()
         rows.add({"time": run.time, "tip_z": run.tip_z, "velocity": run.speed, "contact_force": force,
                   "contact_points": n_contact / model.share, **e})
+        if on_row is not None:
+            on_row(run.time, run.speed)
         return e
 
     energy = record(0.0, 0)

@@ -100,6 +100,19 @@ def get_job(job_id: str, store: StoreDep, waiting: WaitingDep) -> dict:
     return view(store, load_job(store, job_id), waiting=waiting)
 
 
+@router.get("/jobs/{job_id}/live", summary="A running job's velocity history so far", responses=NOT_FOUND)
+def live_velocity(job_id: str, store: StoreDep) -> dict:
+    """The projectile's speed at each history row recorded so far (thinned to at most 400 rows),
+    written with the worker's heartbeat: v(t) while the job runs. Empty before it starts, for an
+    ensemble (see its members) and with the Dask executor (its tasks report progress only); a
+    finished job keeps its last rows (its full history: GET /jobs/{id}/velocity)."""
+    job = load_job(store, job_id)
+    rows = json.loads(job["live"]) if job.get("live") else []
+    return {"job_id": job_id, "status": view(store, job, with_scene=False)["status"],
+            "units": {"time": "s", "velocity": "m/s"},
+            "time": [r[0] for r in rows], "velocity": [r[1] for r in rows]}
+
+
 @router.post("/jobs/{job_id}/cancel", summary="Cancel a queued or running job",
              dependencies=[*WRITE, Depends(json_or_no_body)],
              responses={**WRITE_RESPONSES, **NOT_FOUND, **CONFLICT, 202: {"description": "cancel requested"}})

@@ -389,6 +389,9 @@ def test_a_running_job_shows_its_progress_and_is_cancelled_from_the_list(server,
     card.locator("progress").wait_for(state="visible")
     # the list polls (1.5 s while a job is active): its card catches up with the running state
     page.wait_for_function(f"/\\d+ %/.test(document.querySelector('.job-card[data-id=\"{job_id}\"] .state').textContent)")
+    # v(t) as it grows, from the worker's heartbeat
+    page.wait_for_selector("#live-plot svg path.line")
+    assert "velocity so far" in page.inner_text("#live-plot .legend")
     shot(page, "running.png")
     card.locator(".cancel-job").focus()
     page.keyboard.press("Enter")

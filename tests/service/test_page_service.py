@@ -13,7 +13,7 @@ import zlib
 
 import h5py
 import pytest
-from svc_helpers import assert_problem, long_job, tiny, wait_status
+from svc_helpers import assert_problem, long_job, tiny, wait_status, wait_until
 
 import engine
 from service.render import SNAPSHOT_SIZE
@@ -107,7 +107,7 @@ def test_the_estimate_counts_what_the_run_did(api, done):
     assert_problem(api.post("/estimate", content=b"{", headers={"content-type": "application/json"}), 400)
 
 
-def test_waiting_for_is_worked_out_once_per_listing(api):
+def test_waiting_for_is_worked_out_once_per_listing_and_a_running_job_shows_its_live_velocity(api):
     store = api.app.state.store
     first = api.post("/jobs", json=long_job(148.5)).json()["id"]
     wait_status(api, first, ("running",))
@@ -123,6 +123,16 @@ def test_waiting_for_is_worked_out_once_per_listing(api):
     assert {j["id"] for j in listed} >= set(queued)
     assert all(j["waiting_for"] == "all 1 worker(s) are running jobs; it starts when one is free" for j in listed)
     assert len(calls) == 1, calls
+    # while it runs, its v(t) so far (written with the heartbeat): times rising, the speed below impact
+    def live_rows():
+        got = api.get(f"/jobs/{first}/live").json()
+        assert got["status"] == "running", got["status"]
+        return got if len(got["time"]) >= 3 else None
+    got = wait_until(live_rows, 60, "the running job's live v(t)")
+    assert got["units"] == {"time": "s", "velocity": "m/s"}
+    assert got["time"] == sorted(got["time"]) and got["time"][0] == 0.0
+    assert all(0 < v <= 148.5 + 1e-9 for v in got["velocity"]) and got["velocity"][0] == pytest.approx(148.5)
+    assert api.get(f"/jobs/{queued[0]}/live").json()["time"] == []  # queued: nothing yet
     api.post(f"/jobs/{first}/cancel")
     for jid in queued:
         wait_status(api, jid, ("succeeded", "failed"))
