@@ -19,6 +19,7 @@ its metadata (PNG text chunks, SVG Dublin Core).
 """
 from __future__ import annotations
 
+import functools
 import io
 import json
 import os
@@ -34,7 +35,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
-from engine.io.hdf5 import mirror_to_full, read_history, read_result, read_snapshot, snapshot_times
+from engine.io.hdf5 import mirror_to_full, read_history, read_result, read_snapshot
 
 DPI = 100
 RASTER_DPI = 200               # point clouds inside an SVG
@@ -210,12 +211,21 @@ def _exaggeration(x_span: float, z_span: float, box_w: float, box_h: float) -> i
 
 
 def _layer_z_range(h5_path, layer: np.ndarray, sym: str) -> tuple[float, float]:
-    """Lowest and highest z of the section's points over all snapshots, m."""
+    """Lowest and highest z of the section's points over all snapshots, m (every snapshot's PNG
+    asks: read once per file and process, positions only)."""
+    stat = os.stat(h5_path)
+    return _z_range(str(h5_path), stat.st_mtime_ns, stat.st_size, layer.tobytes(), sym)
+
+
+@functools.lru_cache(maxsize=32)
+def _z_range(path: str, _mtime_ns: int, _size: int, layer_bytes: bytes, sym: str) -> tuple[float, float]:
+    layer = np.frombuffer(layer_bytes, dtype=bool)
     lo, hi = np.inf, -np.inf
-    for j in range(len(snapshot_times(h5_path))):
-        pos, _ = mirror_to_full(read_snapshot(h5_path, j).position, None, sym)
-        z = pos[layer, 2]
-        lo, hi = min(lo, float(z.min())), max(hi, float(z.max()))
+    with h5py.File(path, "r") as f:
+        for k in f["snapshots"]:
+            pos, _ = mirror_to_full(f["snapshots"][k]["position"][()], None, sym)
+            z = pos[layer, 2]
+            lo, hi = min(lo, float(z.min())), max(hi, float(z.max()))
     return lo, hi
 
 
