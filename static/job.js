@@ -133,10 +133,15 @@ function summaryRows(r) {
             ["steps", `${r.n_steps.toLocaleString("en")} of ${fixed(r.dt * 1e9, 2)} ns`],
             ["energy balance error", `${r.energy_balance_error.toExponential(2)} (worst ${r.energy_balance_error_max.toExponential(2)})`],
             ["max damage", fixed(r.max_damage, 2)], ["wall time", `${fixed(r.wall_time_s, 2)} s`], ["scene hash", r.scene_hash]);
+  if (isNum(r.rebound_velocity)) rows.splice(2, 0, ["speed at the end", `${ms(r.rebound_velocity)} (negative: moving back)`]);
+  if (r.outcome_confidence === "low") rows.splice(1, 0, ["outcome confidence", "LOW: outcome uncertain, run an ensemble"]);
   if (r.ensemble) {
     const e = r.ensemble;
-    rows.splice(5, 0, ["ensemble", `${e.members} lattice registrations: mean ${ms(e.mean)}, std ${ms(e.std)}, `
-                                   + `range ${fixed(e.min, 2)} to ${ms(e.max)}`]);
+    rows.splice(5, 0, ["ensemble", `${e.members} lattice registrations, ${e.perforated_members} perforated `
+                                   + `(probability ${fixed(e.perforation_probability, 2)}, 95 % interval `
+                                   + `${fixed(e.perforation_interval[0], 2)} to ${fixed(e.perforation_interval[1], 2)})`
+                                   + (e.perforated_members ? `; perforated members: mean ${ms(e.mean)}, std ${ms(e.std)}, `
+                                      + `range ${fixed(e.min, 2)} to ${ms(e.max)}` : "")]);
   }
   return rows;
 }
@@ -239,8 +244,8 @@ async function showDownloads(job) {
 async function showEnsemble(job) {
   const r = job.result, e = r.ensemble;
   strip($("spread-plot"), { values: e.residual_velocity, mean: e.mean, std: e.std, unit: "m/s",
-                            label: `Residual velocity of ${e.members} members: mean ${ms(e.mean)}, std ${ms(e.std)}, `
-                                   + `from ${ms(e.min)} to ${ms(e.max)}` });
+                            label: `Residual velocity of ${e.members} members (${e.perforated_members} perforated; `
+                                   + `mean of those ${ms(e.mean)}, std ${ms(e.std)}, from ${ms(e.min)} to ${ms(e.max)})` });
   $("members").replaceChildren("Members: ", ...(job.ensemble_members || []).flatMap((m, k) => [
     el("a", { href: `#/jobs/${m.id}`, text: `${k + 1}: ${isNum(m.residual_velocity) ? ms(m.residual_velocity) : m.status}` }), " "]));
   const members = job.ensemble_members || [];

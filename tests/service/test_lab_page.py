@@ -482,6 +482,19 @@ def test_an_undecided_job_says_so_in_large_type(server, page):
     assert page.locator("#velocity-plot svg .marker").count() == 0  # nothing was decided
 
 
+def test_a_rebound_at_the_limit_says_the_outcome_is_uncertain(server, page):
+    # tiny at 40 m/s rebounds on the symmetric lattice while a shifted one perforates (docs/results.md)
+    open_form(page, server.url)
+    job_id = submit_form(page, projectile__nose="hemispherical", projectile__impact_velocity=40)
+    wait_result(page)
+    r = server.client.get(f"/jobs/{job_id}").json()["result"]
+    assert r["outcome"] == "rebounded" and r["outcome_confidence"] == "low" and r["rebound_velocity"] < 0
+    assert page.inner_text("#outcome") == "REBOUNDED"
+    assert "outcome uncertain, run an ensemble" in page.inner_text("#summary")
+    assert "moving back" in page.inner_text("#summary")
+    assert "outcome uncertain: run an ensemble" in page.inner_text("#warnings")
+
+
 def test_the_dark_scheme_and_the_phone_form(server, browser, finished):
     ctx = browser.new_context(viewport=PHONE, color_scheme="dark")
     pg = ctx.new_page()
