@@ -506,11 +506,13 @@ def _precision_section(records) -> list:
             k = _disc(r)
             pairs[(k[:4] + k[5:], _case(r))][k[4]] = r["velocity_drop"]
     rows = [[_disc_label(k[:4] + ("mixed",) + k[4:]), f"{CASE_LABEL[c[0]]} {c[1]:g}", _fmt(p.get("float64"), 4),
-             _fmt(p.get("mixed"), 4), _fmt(p["mixed"] - p["float64"], 4) if len(p) == 2 else "-"]
+             _fmt(p.get("mixed"), 4), f"{p['mixed'] - p['float64']:.1e}" if len(p) == 2 else "-"]
             for (k, c), p in sorted(pairs.items())]
     if not rows:
         return []
-    return (["## Precision: bond weights in float32 (mixed, the default) against all float64", ""]
+    return (["## Precision: bond weights in float32 (mixed, the default) against all float64", "",
+             "Drops in m/s. Where the two agree to far below every u stated, float64 shares mixed's calibration "
+             "(engine.uncertainty.EQUIVALENT_PRECISION); float32 bond arithmetic was not measured here and has none.", ""]
             + _table(["discretisation", "case", "drop float64", "drop mixed", "difference"], rows) + [""])
 
 
