@@ -59,14 +59,28 @@ def _std(xs: list) -> float:
 CONFIDENCE = 0.95  # of the perforation probability's interval
 
 
+def _binomial_tail(k: int, n: int, p: float) -> float:
+    """P(X >= k) for X ~ Binomial(n, p)."""
+    return sum(math.comb(n, j) * p**j * (1.0 - p) ** (n - j) for j in range(k, n + 1))
+
+
+def _solve(f, target: float) -> float:
+    """p in [0, 1] with f(p) = target for f increasing in p, by bisection to the last bit."""
+    lo, hi = 0.0, 1.0
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if f(mid) < target else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
 def binomial_interval(k: int, n: int, level: float = CONFIDENCE) -> tuple[float, float]:
     """Clopper-Pearson interval of a probability from k successes in n trials (Clopper & Pearson 1934):
-    exact, never narrower than the level asks, and still an interval at k = 0 or k = n."""
-    from scipy.stats import beta
-
-    a = 1.0 - level
-    lo = 0.0 if k == 0 else float(beta.ppf(0.5 * a, k, n - k + 1))
-    hi = 1.0 if k == n else float(beta.ppf(1.0 - 0.5 * a, k + 1, n - k))
+    the p at which P(X >= k) and P(X <= k) are each (1 - level)/2; exact, never narrower than the
+    level asks, still an interval at k = 0 or k = n. Solved on the binomial sums (n <= MAX_MEMBERS),
+    so the web process needs no statistics library."""
+    a = 0.5 * (1.0 - level)
+    lo = 0.0 if k == 0 else _solve(lambda p: _binomial_tail(k, n, p), a)
+    hi = 1.0 if k == n else _solve(lambda p: _binomial_tail(k + 1, n, p), 1.0 - a)  # P(X <= k) = a
     return lo, hi
 
 

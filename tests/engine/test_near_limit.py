@@ -84,6 +84,13 @@ def test_clopper_pearson_against_its_closed_forms():
     lo, hi = binomial_interval(3, 10)
     lo2, hi2 = binomial_interval(7, 10)
     assert (lo, hi) == (pytest.approx(1.0 - hi2, abs=1e-12), pytest.approx(1.0 - lo2, abs=1e-12))
+    # the beta-quantile form of the same interval (scipy), to bisection's last bits
+    from scipy.stats import beta
+
+    for k, n in ((1, 4), (3, 4), (5, 16), (30, 64)):
+        lo, hi = binomial_interval(k, n)
+        assert lo == pytest.approx(beta.ppf(0.025, k, n - k + 1), abs=1e-12)
+        assert hi == pytest.approx(beta.ppf(0.975, k + 1, n - k), abs=1e-12)
     # and it covers: for p = 0.3, n = 10 the coverage is at least 95 % (exact binomial sum)
     p, n = 0.3, 10
     cover = sum(math.comb(n, k) * p**k * (1 - p) ** (n - k) for k in range(n + 1)
