@@ -69,7 +69,7 @@ def measure(name: str, env: dict, args, speed: list) -> dict:
                 times = [job_time(client, tiny()) for _ in range(args.jobs)]
                 jid = client.post("/jobs", json={"nose": "hemispherical", "impact_velocity": speed.pop(),
                                                  "preset": "standard"}).json()["id"]
-                wait(lambda: client.get(f"/jobs/{jid}").json()["simulated_time"] > 0, 300, "the standard job")
+                wait(lambda j=jid: client.get(f"/jobs/{j}").json()["simulated_time"] > 0, 300, "the standard job")
                 polls = stats(sample(client, f"/jobs/{jid}", args.requests))
                 running = client.get(f"/jobs/{jid}").json()["status"] == "running"
                 client.post(f"/jobs/{jid}/cancel")
