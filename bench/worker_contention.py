@@ -58,7 +58,8 @@ def measure(name: str, env: dict, args, speed: list) -> dict:
     out: dict = {"config": name}
     try:
         wait(lambda: client.get("/health").json()["workers"]["state"] == "running", 600, "the workers")
-        out["workers"] = client.get("/health").json()["workers"].get("threads_per_worker")
+        w = client.get("/health").json()["workers"]
+        out["workers"], out["threads_per_worker"] = len(w.get("processes") or []), w.get("threads_per_worker")
         tiny = lambda: {"nose": "conical", "impact_velocity": speed.pop(), "preset": "tiny"}  # noqa: E731
         job_time(client, tiny())  # first job of a worker: kernels loaded, not timed
         for phase, n_hogs in (("as_is", 0), ("two_hogs", 2)):
