@@ -265,10 +265,18 @@ def cmd_scene(args) -> int:
     return 0
 
 
+def _ip_list(raw: str) -> tuple:
+    from service.config import ip_list
+
+    return ip_list(raw)
+
+
 def cmd_serve(args) -> int:
     from service.server import serve
 
-    return serve(host=args.host, port=args.port, data=args.data, workers=args.workers, executor=args.executor)
+    ips = None if args.forwarded_allow_ips is None else _ip_list(args.forwarded_allow_ips)
+    return serve(host=args.host, port=args.port, data=args.data, workers=args.workers, executor=args.executor,
+                 forwarded_allow_ips=ips)
 
 
 def cmd_bench(args) -> int:
@@ -322,6 +330,9 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--workers", type=int, default=None, help="worker processes (default: $PDIMPACT_WORKERS or 1)")
     sv.add_argument("--executor", default=None, metavar="local|dask://HOST:PORT",
                     help="who runs the jobs (default: $PDIMPACT_EXECUTOR or local; docs/dask.md)")
+    sv.add_argument("--forwarded-allow-ips", default=None, metavar="IP,CIDR,...",
+                    help="proxies whose X-Forwarded-For/-Proto are trusted (default: $PDIMPACT_FORWARDED_ALLOW_IPS "
+                         "or none)")
     sv.set_defaults(func=cmd_serve)
     b = sub.add_parser("bench", help="kernel speed and speed-against-error benchmarks", epilog=EXAMPLES["bench"],
                        formatter_class=_Help, description="Kernel speed and speed-against-error benchmarks.")

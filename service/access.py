@@ -9,9 +9,11 @@ reads). Writes need `Authorization: Bearer <PDIMPACT_TOKEN>` once a token is set
 from __future__ import annotations
 
 import hmac
+import ipaddress
 
 from fastapi import Depends, Request
 
+from .edge import PEER
 from .http_errors import problem_response
 from .problems import ProblemError, problem_dict
 
@@ -81,6 +83,22 @@ async def json_or_no_body(request: Request) -> None:
         raise _unsupported("this route takes no body; a body without Content-Type is refused")
 
 
+WRITE_HEADER = "X-Requested-With"  # any value; what the lab page and the curl examples send
+
+
+async def require_write_intent(request: Request) -> None:
+    """Cancel and delete need a JSON content type, `X-Requested-With` or `Authorization`: none of
+    these can a cross-site page send without a CORS preflight (which the service never grants),
+    so a plain link, form or body-less fetch from another site cannot cancel or delete, token or not."""
+    h = request.headers
+    if is_json(media_type(request)) or h.get("x-requested-with", "").strip() or h.get("authorization", "").strip():
+        return
+    raise ProblemError(400, "write-header-required", "Write needs a header",
+                       f"{request.method} {request.url.path} changes a job: send the header {WRITE_HEADER} "
+                       f"(any value, e.g. {WRITE_HEADER}: curl), a JSON body (Content-Type: application/json) "
+                       f"or Authorization; a cross-site page cannot send any of them, so it cannot cancel or delete")
+
+
 def _bearer(request: Request) -> str | None:
     scheme, _, value = request.headers.get("authorization", "").strip().partition(" ")
     return value.strip() if scheme.lower() == "bearer" and value.strip() else None
@@ -103,13 +121,29 @@ async def require_token(request: Request) -> None:
 
 
 def client_of(request: Request) -> str:
-    """The identity the per-client queue cap counts by: the remote address."""
-    return request.client.host if request.client else "unknown"
+    """The identity the per-client queue cap counts by: the remote address, or what a trusted
+    proxy (PDIMPACT_FORWARDED_ALLOW_IPS) forwarded; always a valid address in its normal form,
+    so garbage from a proxy counts as the proxy itself."""
+    for peer in (request.client, request.scope.get(PEER)):
+        host = peer[0] if peer else None
+        try:
+            return str(ipaddress.ip_address(host))
+        except (TypeError, ValueError):
+            continue
+    return "0.0.0.0"  # no address at all (a test transport): one shared key
 
 
 WRITE = [Depends(require_token)]  # dependencies= of every route that creates, cancels or deletes
+CHANGE = [Depends(require_write_intent)]  # and of cancel and delete, whose requests have no JSON body
+# the header as OpenAPI documents it (required for a request without a JSON body, which these are)
+WRITE_HEADER_PARAM = {"parameters": [{"name": WRITE_HEADER, "in": "header", "required": True,
+                                      "schema": {"type": "string", "minLength": 1, "pattern": r"^[\x21-\x7e]+$"},
+                                      "description": "any value: proves the request is not a cross-site one "
+                                                     "(or send a JSON body, or Authorization)"}]}
 
 # documented answers of the write routes, for OpenAPI (responses=)
 PROBLEM = {"content": {"application/problem+json": {"schema": {"type": "object"}}}}
 WRITE_RESPONSES = {401: {"description": "no or wrong bearer token (PDIMPACT_TOKEN set)", **PROBLEM},
                    415: {"description": "not JSON", **PROBLEM}}
+CHANGE_RESPONSES = {**WRITE_RESPONSES, 400: {"description": "no X-Requested-With, JSON body or Authorization",
+                                             **PROBLEM}}

@@ -12,12 +12,14 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 from fastapi.concurrency import run_in_threadpool
 from fastapi.staticfiles import StaticFiles
+from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 
 import engine
 
 from . import body_limit, http_errors, openapi_doc
 from .access import HostAllowList
 from .config import Settings
+from .edge import Edge, KeepPeer
 from .executor import create_executor
 from .methods import HeadAndOptions
 from .png_cache import PngCache
@@ -55,7 +57,11 @@ def create_app(settings: Settings, start_pool: bool = True) -> FastAPI:
     http_errors.install(app)
     body_limit.install(app, settings.max_body_bytes)
     app.add_middleware(HeadAndOptions)  # HEAD as GET without a body, OPTIONS 204 with Allow
-    app.add_middleware(HostAllowList, hosts=settings.hosts)  # outermost: a foreign Host gets nothing else
+    app.add_middleware(HostAllowList, hosts=settings.hosts)  # a foreign Host gets nothing else
+    if settings.forwarded_allow_ips:  # uvicorn's own rules, for the named proxies only (service.edge)
+        app.add_middleware(ProxyHeadersMiddleware, trusted_hosts=list(settings.forwarded_allow_ips))
+        app.add_middleware(KeepPeer)
+    app.add_middleware(Edge)  # outermost: frame headers, Range units, problem+json for every error
     if page.STATIC_DIR.is_dir():
         app.mount("/static", StaticFiles(directory=page.STATIC_DIR), name="static")
     for module in (page, health, jobs, events, results):  # in this order: paths match first to last

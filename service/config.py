@@ -6,6 +6,7 @@ the module is cheap to load in every process (web, supervisor, workers).
 from __future__ import annotations
 
 import importlib.util
+import ipaddress
 import os
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
@@ -48,6 +49,13 @@ def _token(raw: str) -> str:
 
 
 _token.__name__ = "a token"
+
+def ip_list(raw: str) -> tuple:
+    """A comma list of IP addresses and networks (CIDR), or `*`; checked in Settings.checked."""
+    return tuple(h.strip() for h in raw.split(",") if h.strip())
+
+
+ip_list.__name__ = "a comma list of IP addresses or networks"
 
 LOOPBACK_HOSTS = ("localhost", "127.0.0.1", "::1")
 EXECUTOR_FORMS = "'local' (worker processes of this service) or 'dask://HOST:PORT' (a running Dask scheduler)"
@@ -115,6 +123,9 @@ class Settings:
     busy_timeout_s: float = 15.0       # SQLite busy timeout; past it a route answers 503 store-unavailable
     executor: str = "local"            # who runs the jobs: EXECUTOR_FORMS (docs/dask.md)
     worker_nice: int = 10              # local workers' niceness: they yield the CPU to the web process
+    # proxies (addresses, CIDR networks, `*`) whose X-Forwarded-For/-Proto are believed; () = none,
+    # so no client can pick its own address (and dodge the per-client cap) by sending the header
+    forwarded_allow_ips: tuple = ()
 
     @property
     def dask_address(self) -> str | None:
@@ -172,6 +183,7 @@ class Settings:
             busy_timeout_s=_env(env, "BUSY_TIMEOUT_S", float, cls.busy_timeout_s),
             executor=_env(env, "EXECUTOR", _token, cls.executor),
             worker_nice=_env(env, "WORKER_NICE", int, cls.worker_nice),
+            forwarded_allow_ips=_env(env, "FORWARDED_ALLOW_IPS", ip_list, ()),
         )
         given = {k: v for k, v in overrides.items() if v is not None}
         if "data" in given:
@@ -207,6 +219,13 @@ class Settings:
             problems.append(f"worker_nice {self.worker_nice} must be in 0..19 (0: the web process's priority)")
         if self.min_free_bytes < 0 or self.busy_timeout_s <= 0:
             problems.append("min_free_bytes must be >= 0 and busy_timeout_s > 0")
+        for ip in self.forwarded_allow_ips:
+            if ip != "*":
+                try:
+                    ipaddress.ip_network(ip, strict=False)
+                except ValueError:
+                    problems.append(f"PDIMPACT_FORWARDED_ALLOW_IPS (--forwarded-allow-ips): {ip!r} is not an IP "
+                                    f"address or network (e.g. 10.0.0.5, 10.0.0.0/8, ::1, or * for any)")
         try:
             if dask_address(self.executor) is not None and importlib.util.find_spec("distributed") is None:
                 problems.append(f"PDIMPACT_EXECUTOR (--executor) {self.executor!r} needs Dask distributed: "

@@ -29,7 +29,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from .config import Settings
-from .faults import FAULTS, disk_low
+from .faults import FAULTS, disk_low, result_room, space_wait
 from .outcome import persist, record_result, share_cached
 from .pool import lock_data_folder, pid_alive
 from .store import Store
@@ -333,7 +333,7 @@ class DaskExecutor:
                 continue
             self._n += 1
             token = f"dask-{self.instance}:{self._n}@{address}"
-            job = self.store.claim(token, os.getpid(), s.lease_s)
+            job = self.store.claim(token, os.getpid(), s.lease_s, result_room(s.data, s.min_free_bytes))
             if job is None:
                 return
             if share_cached(self.store, job, token, s):
@@ -369,6 +369,9 @@ class DaskExecutor:
         if free is not None:
             return (f"the data folder has {free} bytes free, below PDIMPACT_MIN_FREE_BYTES ({s.min_free_bytes}); "
                     f"no job is sent to Dask until space is freed")
+        room = space_wait(self.store, s.data, s.min_free_bytes, job)
+        if room is not None:
+            return room
         if not self.workers:
             return f"no Dask worker is connected to the scheduler at {self.address}"
         ready = self._ready()

@@ -66,6 +66,29 @@ def disk_low(folder: Path, min_free_bytes: int) -> int | None:
     return free if (free < min_free_bytes or free == 0) else None
 
 
+def result_room(folder: Path, min_free_bytes: int) -> int | None:
+    """Bytes the data folder can give result files: its free space above the minimum (None if
+    unknown)."""
+    free = disk_free(folder)
+    return None if free is None else free - min_free_bytes
+
+
+def space_wait(store, folder: Path, min_free_bytes: int, job: dict) -> str | None:
+    """Why a queued job waits for room for its result, in words, or None when it fits."""
+    from .store import SPACE_MARGIN
+
+    room = result_room(folder, min_free_bytes)
+    need = int((job.get("need_bytes") or 0) * SPACE_MARGIN)
+    if room is None or not need:
+        return None
+    left = int(room - store.reserved())
+    if need <= left:
+        return None
+    return (f"its result needs about {need} bytes (estimate with margin) and the data folder has room for "
+            f"{max(left, 0)} beside the running jobs' results and PDIMPACT_MIN_FREE_BYTES ({min_free_bytes}); "
+            f"it stays queued and starts once space is freed")
+
+
 def is_disk_full(exc: BaseException) -> bool:
     """An error that means 'no space': ENOSPC/EDQUOT/EFBIG, or SQLite's 'database or disk is full'
     (also HDF5's wrapped messages, which keep the OS text)."""

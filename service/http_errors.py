@@ -13,7 +13,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from .faults import insufficient_storage, is_disk_full, store_problem
-from .problems import PROBLEM_JSON, ProblemError, problem_dict
+from .problems import PROBLEM_JSON, ProblemError, problem_dict, public_problem
 
 log = logging.getLogger("pdimpact.service")
 
@@ -59,14 +59,14 @@ async def _store(request: Request, exc: sqlite3.OperationalError):
     """A locked, busy or full database: 503 with Retry-After (never a 500)."""
     log.warning("store error on %s %s: %s", request.method, request.url.path, exc)
     p = store_problem(exc)
-    return problem_response(p.body, request, p.headers)
+    return problem_response(public_problem(p.body), request, p.headers)
 
 
 async def _os_error(request: Request, exc: OSError):
     if is_disk_full(exc):  # no space for a file the route writes: 507, retry once space is freed
         log.warning("disk full on %s %s: %s", request.method, request.url.path, exc)
         p = insufficient_storage(f"the data folder is full ({exc.strerror or exc}); retry once space is freed")
-        return problem_response(p.body, request, p.headers)
+        return problem_response(public_problem(p.body), request, p.headers)
     return await _crash(request, exc)
 
 

@@ -6,7 +6,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 from .integrity import ResultCorrupt, mark_bad, verify
-from .problems import ProblemError
+from .problems import ProblemError, public_text
 from .store import Store, is_job_id
 
 
@@ -24,7 +24,7 @@ def load_job(store: Store, job_id: str) -> dict:
 
 def corrupt(job_id: str, reason: str) -> ProblemError:
     return ProblemError(410, "result-corrupt", "Result file corrupt",
-                        f"the result file of job {job_id} is corrupt or truncated ({reason}); it is not "
+                        f"the result file of job {job_id} is corrupt or truncated ({public_text(reason)}); it is not "
                         f"served and never reused: submit the scene again to simulate it afresh",
                         job_id=job_id)
 

@@ -55,13 +55,27 @@ def problem_for(exc: BaseException, job_id: str) -> dict:
 def write_failed(exc: BaseException, settings: Settings, free: int | None) -> dict:
     """The problem a job ends with when its result file cannot be written (free: the bytes free
     in the data folder when it failed, before the partial file was removed)."""
-    where = f"{free} bytes free in the data folder {settings.data}" if free is not None else str(settings.data)
+    # never the folder's absolute path: job errors are public (any GET returns them)
+    where = f"{free} bytes free in the data folder" if free is not None else "the data folder"
     if is_disk_full(exc) or (free is not None and (free < settings.min_free_bytes or free == 0)):
         return problem_dict(507, "insufficient-storage", "Insufficient storage",
                             f"writing the result file failed: {exc} ({where}); free space and submit "
                             f"the scene again", free_bytes=free)
     return problem_dict(500, "result-write-failed", "Result not written",
                         f"writing the result file failed: {type(exc).__name__}: {exc} ({where})")
+
+
+def _folder_bytes(folder: Path | None) -> int:
+    """Bytes the files in folder take (a partial result before it is removed)."""
+    if folder is None:
+        return 0
+    total = 0
+    for p in folder.rglob("*"):
+        try:
+            total += p.stat().st_blocks * 512 if p.is_file() else 0
+        except OSError:
+            pass
+    return total
 
 
 def share_cached(store: Store, job: dict, worker_id: str, settings: Settings) -> bool:
@@ -94,11 +108,19 @@ def record_result(store: Store, job: dict, worker_id: str, settings: Settings, s
         folder = target.parent
         path = write(target)
         size, digest = fingerprint(path)
-    except Exception as e:  # full disk, I/O error: the job fails with the reason, the worker lives
+    except Exception as e:  # full disk, I/O error: the worker lives
         log.error("job %s: writing the result failed: %s", job_id, e)
         free = disk_free(settings.data)
+        written = _folder_bytes(folder)
         if folder is not None:
             shutil.rmtree(folder, ignore_errors=True)  # the partial file: give the space back
+        if is_disk_full(e) or (free is not None and free < settings.min_free_bytes):
+            # no room is not the job's fault: back to the queue uncounted, needing more room than
+            # it found (what it wrote and what was left), so it is claimed again only once that
+            # much is free; never failed for good (a rerun costs its run time, not the result)
+            need = max(job.get("need_bytes") or 0, written + (free or 0) + 1)
+            persist(store.release, job_id, worker_id, need, f"no room for its result: {need} bytes needed")
+            return "queued"
         persist(store.fail, job_id, worker_id, write_failed(e, settings, free))
         return "failed"
     if persist(store.succeed, job_id, worker_id, summary, str(path), result_size=size, result_sha256=digest):

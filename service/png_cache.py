@@ -7,6 +7,8 @@ request's thread only waits for the file."""
 from __future__ import annotations
 
 import multiprocessing
+import os
+import signal
 import threading
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -14,6 +16,7 @@ from pathlib import Path
 
 from . import render
 from .files import png_path
+from .lifeline import tie_to_parent
 
 
 def render_file(path: str, kind: str, h5_path: str, k: int | None) -> bytes:
@@ -21,6 +24,12 @@ def render_file(path: str, kind: str, h5_path: str, k: int | None) -> bytes:
     format is the path's suffix, png or svg)."""
     fmt = Path(path).suffix.lstrip(".")
     return render.cached_png(Path(path), lambda: render.render(kind, fmt, h5_path, k))
+
+
+def _render_init(service_pid: int) -> None:
+    """A render process ends with the service, even a SIGKILLed one (service.lifeline; no kernel
+    parent-death signal: the pool starts processes from request threads, which come and go)."""
+    tie_to_parent(service_pid, signal.SIGKILL, kernel=False)
 
 
 class PngCache:
@@ -34,7 +43,8 @@ class PngCache:
     def _executor(self) -> ProcessPoolExecutor:
         with self._guard:
             if self._pool is None:  # spawned (no fork of a threaded server), started on first use
-                self._pool = ProcessPoolExecutor(self.slots, mp_context=multiprocessing.get_context("spawn"))
+                self._pool = ProcessPoolExecutor(self.slots, mp_context=multiprocessing.get_context("spawn"),
+                                                 initializer=_render_init, initargs=(os.getpid(),))
             return self._pool
 
     def get(self, job_id: str, name: str, kind: str, h5_path: str, k: int | None = None) -> bytes:

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from .config import Settings
-from .faults import FAULTS, disk_low
+from .faults import FAULTS, disk_low, space_wait
 from .store import Store
 
 log = logging.getLogger("pdimpact.pool")
@@ -60,7 +60,7 @@ def lock_data_folder(data: Path):
 def warm_command(settings: Settings) -> tuple[list, dict]:
     """Command and environment of the warm-up: one tiny simulation in a fresh interpreter, so that
     Numba compiles and caches every kernel once."""
-    env = {**os.environ, "NUMBA_NUM_THREADS": str(settings.threads),
+    env = {**os.environ, "NUMBA_NUM_THREADS": str(settings.threads), "PDIMPACT_PARENT_PID": str(os.getpid()),
            "PYTHONPATH": os.pathsep.join([str(_ROOT)] + [p for p in [os.environ.get("PYTHONPATH")] if p])}
     return [sys.executable, "-m", "service.warm"], env
 
@@ -248,6 +248,9 @@ class WorkerPool:
         if free is not None:
             return (f"the data folder has {free} bytes free, below PDIMPACT_MIN_FREE_BYTES ({s.min_free_bytes}); "
                     f"workers claim nothing until space is freed")
+        room = space_wait(self.store, s.data, s.min_free_bytes, job)
+        if room is not None:
+            return room
         if any(p is None or not p.is_alive() for p in self._procs):
             return "a worker process is being restarted"
         return queue_reason(self.store, job, s.workers, "worker")

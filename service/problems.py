@@ -7,6 +7,7 @@ side (responses, exception handlers) is service.http_errors.
 """
 from __future__ import annotations
 
+import re
 from http import HTTPStatus
 
 PROBLEM_JSON = "application/problem+json"
@@ -22,6 +23,23 @@ def problem_dict(status: int, kind: str | None, title: str | None = None, detail
         out["detail"] = detail
     out.update({k: v for k, v in extra.items() if v is not None})
     return out
+
+
+# an absolute path in a message (an OS or HDF5 error's file name): public details show its last part
+_ABS_PATH = re.compile(r"(?<![\w.~/-])/(?!(?:jobs|static|docs|openapi|health|presets|scene-fields)\b)"
+                       r"(?:[^\s'\"(),;/]+/)+([^\s'\"(),;/]*)")  # the service's own routes are not files
+
+
+def public_text(text: str) -> str:
+    """text without absolute paths (each becomes its last part): details are public, the data
+    folder's location is not anyone's business; the log keeps the full message."""
+    return _ABS_PATH.sub(lambda m: m.group(1) or "<folder>", text)
+
+
+def public_problem(problem: dict | None) -> dict | None:
+    if not problem or not isinstance(problem.get("detail"), str):
+        return problem
+    return {**problem, "detail": public_text(problem["detail"])}
 
 
 class ProblemError(Exception):

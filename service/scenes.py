@@ -255,3 +255,35 @@ def check_run_limits(scene: Scene, dt: float, max_steps: int, max_snapshot_bytes
                f"most {most} snapshots, a larger numerics.dx or a smaller plate.span_diameter")
         raise _too_large(msg, "numerics.snapshots", {"le": most},
                          {"max_snapshot_bytes": max_snapshot_bytes, "snapshot_bytes": b})
+
+
+# bytes the result file takes per point and snapshot before compression, as engine.io.hdf5.raw_bytes
+# counts them (position, displacement, velocity: 3 float64 each; damage: float64)
+RESULT_POINT_BYTES = 3 * 8 * 3 + 8
+
+
+def result_bytes(scene: Scene) -> int:
+    """The most the job's HDF5 file needs while it is written, bytes, from the scene alone: the
+    bound engine.io.hdf5.write_result checks before it writes (snapshots of the model and, mirrored
+    from a quarter or half model, of the whole plate; the points' static arrays; 1 MiB of headers),
+    plus the history columns. Workers claim a job only when this fits the data folder."""
+    n, plate_n = model_points(scene), estimated_points(scene)
+    copies = 0 if resolve_symmetry(scene) == "full" else 1  # a full model's plate is links
+    k = scene.numerics.snapshots + 1
+    history = (scene.numerics.history_points + 1) * 16 * 8
+    return (n + copies * plate_n) * RESULT_POINT_BYTES * k + (plate_n + n) * 48 + history + 2**20
+
+
+def check_impact(scene: Scene) -> None:
+    """Refuse an impact too slow to matter: a nose that cannot advance one lattice spacing before
+    the cap does nothing the lattice resolves (and speeds near float64's smallest, 1e-320 m/s,
+    would only end in the engine's energy guard, whose advice is about the time step)."""
+    v, dx, cap = scene.projectile.impact_velocity, scene.numerics.dx, scene.cap_time
+    lowest = dx / cap
+    if v < lowest:
+        cap_name = "numerics.end_time" if scene.numerics.end_time is not None else "numerics.max_time"
+        msg = (f"impact_velocity ({v:.4g} m/s) moves the nose less than one lattice spacing (numerics.dx = "
+               f"{dx:g} m) before the cap ({cap_name} = {cap:g} s): nothing the model resolves would happen; "
+               f"use at least {lowest:.4g} m/s (up to 1500), a longer {cap_name} or a smaller numerics.dx")
+        raise SceneRejected(msg, [{"field": "impact_velocity", "message": msg,
+                                   "allowed": {"ge": lowest, "le": 1500.0}}])

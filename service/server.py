@@ -8,13 +8,31 @@ requests, the lifespan stops the pool (running jobs go back to the queue) and se
 """
 from __future__ import annotations
 
+import json
 import logging
 import sys
 from pathlib import Path
 
+import h11
 import uvicorn
+from uvicorn.protocols.http.h11_impl import H11Protocol
 
 from .config import Settings
+
+
+class ProblemH11Protocol(H11Protocol):
+    """uvicorn's h11 protocol whose own 400 (a request h11 cannot parse: bad request line, bad
+    header, too large) is problem+json like every other error, not text/plain."""
+
+    def send_400_response(self, msg: str) -> None:
+        body = json.dumps({"type": "about:blank", "title": "Bad Request", "status": 400,
+                           "detail": msg}).encode()
+        event = h11.Response(status_code=400, reason=b"Bad Request", headers=[
+            (b"content-type", b"application/problem+json"), (b"content-length", str(len(body)).encode()),
+            (b"connection", b"close")])
+        for out in (event, h11.Data(data=body), h11.EndOfMessage()):
+            self.transport.write(self.conn.send(out))
+        self.transport.close()
 
 
 def serve(host: str | None = None, port: int | None = None, data: str | Path | None = None,
@@ -36,8 +54,11 @@ def serve(host: str | None = None, port: int | None = None, data: str | Path | N
     except RuntimeError as e:
         sys.stderr.write(f"pdimpact serve: {e}\n")
         return 1
+    # uvicorn's own X-Forwarded-For handling is off: it trusts 127.0.0.1 by default, so any local
+    # client could pick its address; the app applies it for PDIMPACT_FORWARDED_ALLOW_IPS only
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=settings.log_level,
-                            access_log=False, timeout_graceful_shutdown=10, lifespan="on")
+                            access_log=False, timeout_graceful_shutdown=10, lifespan="on",
+                            proxy_headers=False, forwarded_allow_ips=[], http=ProblemH11Protocol)
     server = uvicorn.Server(config)
     app.state.server = server  # lets long SSE streams end when shutdown begins
     cores = settings.workers * settings.threads

@@ -39,7 +39,13 @@ _JOB_COLUMNS = {
     # the result file as written (checked when read and before the cache shares it); a file
     # found bad gets result_corrupt (the reason) and is never shared again
     "result_size": int, "result_sha256": str, "result_corrupt": str,
+    # bytes its result file needs while written (service.scenes.result_bytes; raised after a write
+    # that ran out of room): a worker claims the job only when this fits the data folder
+    "need_bytes": int,
 }
+# claims keep this share of room beyond each job's estimate (the estimate is an upper bound of the
+# arrays; this covers the sidecar, the database's growth and figures rendered meanwhile)
+SPACE_MARGIN = 1.25
 _JSON_COLUMNS = ("result", "error", "request", "scene", "members")
 
 
@@ -109,6 +115,7 @@ class Store:
                 db["events"].create({"id": int, "job_id": str, "at": float, "kind": str,
                                      "worker": str, "detail": str}, pk="id")
                 db["events"].create_index(["job_id"])
+        self.prune_groups()
         return self
 
     class _Tx:
@@ -271,9 +278,12 @@ class Store:
                 raise QueueFull(scope, limit, n, adding)
 
     # -- worker side -----------------------------------------------------------------------
-    def claim(self, worker: str, pid: int, lease_s: float) -> dict | None:
+    def claim(self, worker: str, pid: int, lease_s: float, room: int | None = None) -> dict | None:
         """Atomically take the oldest queued job, skipping scenes another worker is running now
-        (the duplicate then finds that run's result in the cache instead of running again)."""
+        (the duplicate then finds that run's result in the cache instead of running again).
+        room: bytes the data folder can give results (free space above the minimum); then only a
+        job whose need_bytes (x SPACE_MARGIN) fits beside what the running jobs will write is
+        taken, so no job runs only to find no room for its result."""
         now = time.time()
         with self._write() as db:
             # a queued job with a cancel request (put back by an older version) is cancelled, never run
@@ -281,10 +291,13 @@ class Store:
                 db.execute("UPDATE jobs SET status = 'cancelled', finished_at = ?, updated_at = ? WHERE id = ?",
                            [now, now, r["id"]])
                 self._log(db, r["id"], "cancelled", worker, "cancel requested while it was queued again")
+            fits, params = "", []
+            if room is not None:
+                fits, params = " AND COALESCE(need_bytes, 0) * ? <= ?", [SPACE_MARGIN, room - self.reserved(db)]
             rows = list(db.query(
                 "SELECT id FROM jobs j WHERE status = 'queued' AND kind IS NULL AND NOT EXISTS ("
                 " SELECT 1 FROM jobs r WHERE r.status = 'running' AND r.scene_hash = j.scene_hash"
-                " AND r.engine_version = j.engine_version) ORDER BY created_at, rowid LIMIT 1"))
+                f" AND r.engine_version = j.engine_version){fits} ORDER BY created_at, rowid LIMIT 1", params))
             if not rows:
                 return None
             job_id = rows[0]["id"]
@@ -295,6 +308,23 @@ class Store:
                 [worker, pid, now + lease_s, now, now, job_id])
             self._log(db, job_id, "claimed", worker)
         return self.get(job_id)
+
+    def reserved(self, db=None) -> float:
+        """Room the running jobs' results will take (x SPACE_MARGIN), bytes."""
+        row = list((db or self.db).query("SELECT COALESCE(SUM(need_bytes), 0) AS b FROM jobs "
+                                         "WHERE status = 'running' AND kind IS NULL"))[0]
+        return row["b"] * SPACE_MARGIN
+
+    def space_blocked(self, room: int) -> dict | None:
+        """The oldest queued job whose result cannot fit in room (beside the running jobs'), with
+        `need` and `room_left` (bytes), or None when every queued job fits."""
+        left = room - self.reserved()
+        row = self._one("SELECT id, need_bytes FROM jobs WHERE status = 'queued' AND kind IS NULL "
+                        "AND COALESCE(need_bytes, 0) * ? > ? ORDER BY created_at, rowid LIMIT 1",
+                        [SPACE_MARGIN, left])
+        if row is None:
+            return None
+        return {"id": row["id"], "need": int(row["need_bytes"] * SPACE_MARGIN), "room_left": int(left)}
 
     def heartbeat(self, job_id: str, worker: str, lease_s: float,
                   progress: float | None = None, simulated_time: float | None = None) -> tuple[bool, bool]:
@@ -347,9 +377,11 @@ class Store:
     def cancelled(self, job_id: str, worker: str) -> bool:
         return self._finish(job_id, worker, "cancelled", "cancelled")
 
-    def release(self, job_id: str, worker: str) -> bool:
-        """Give a running job back to the queue (service shutdown); the claim does not count. A job
-        whose cancel was requested is never put back: it ends cancelled."""
+    def release(self, job_id: str, worker: str, need_bytes: int | None = None, why: str = "") -> bool:
+        """Give a running job back to the queue (service shutdown, no room for its result); the
+        claim does not count. need_bytes raises the job's space estimate (never lowers it), so it
+        is claimed again only once that much room is back. A job whose cancel was requested is
+        never put back: it ends cancelled."""
         now = time.time()
         with self._write() as db:
             cur = db.execute(
@@ -361,10 +393,11 @@ class Store:
                 return True
             cur = db.execute(
                 "UPDATE jobs SET status = 'queued', worker = NULL, worker_pid = NULL, lease_until = NULL, "
-                "attempts = max(attempts - 1, 0), progress = 0, simulated_time = 0, updated_at = ? "
-                "WHERE id = ? AND worker = ? AND status = 'running'", [now, job_id, worker])
+                "attempts = max(attempts - 1, 0), progress = 0, simulated_time = 0, updated_at = ?, "
+                "need_bytes = max(COALESCE(need_bytes, 0), ?) "
+                "WHERE id = ? AND worker = ? AND status = 'running'", [now, need_bytes or 0, job_id, worker])
             if cur.rowcount:
-                self._log(db, job_id, "released", worker)
+                self._log(db, job_id, "released", worker, why)
         return cur.rowcount == 1
 
     # -- client side -----------------------------------------------------------------------
@@ -390,8 +423,8 @@ class Store:
         members = list(members)
         with self._write() as db:
             row = self._one("SELECT * FROM jobs WHERE id = ?", [job_id])
-            if row is None or (row["kind"] is None and row["status"] not in TERMINAL):
-                return None
+            if row is None or (row["kind"] is None and row["status"] not in TERMINAL) or row["parent"] is not None:
+                return None  # a group member goes only with its group
             for m in members:
                 r = self._one("SELECT status FROM jobs WHERE id = ? AND parent = ?", [m, job_id])
                 if r is not None and r["status"] not in TERMINAL:
@@ -402,6 +435,29 @@ class Store:
             db.execute("DELETE FROM jobs WHERE id = ?", [job_id])
             self._log(db, job_id, "deleted")
         return self._decode(row)
+
+    def freeze_group_result(self, job_id: str, result: dict) -> dict:
+        """Record an ensemble's aggregate the first time it is reported; returns the one recorded
+        (an earlier one wins), so what a client once read never changes."""
+        with self._write() as db:
+            db.execute("UPDATE jobs SET result = ?, updated_at = ? WHERE id = ? AND kind = 'ensemble' "
+                       "AND result IS NULL", [json.dumps(result), time.time(), job_id])
+        row = self.get(job_id)
+        return row["result"] if row and row["result"] is not None else result
+
+    def prune_groups(self) -> list:
+        """Delete ensembles none of whose members exist any more (left by older versions, which
+        deleted members one by one): such a group would stay queued for ever. Returns their ids."""
+        gone = []
+        with self._write() as db:
+            for r in list(db.query("SELECT id, members FROM jobs WHERE kind = 'ensemble'")):
+                ids = json.loads(r["members"] or "[]")
+                if ids and not self._one(f"SELECT 1 AS x FROM jobs WHERE id IN ({','.join('?' * len(ids))}) "
+                                         f"LIMIT 1", ids):
+                    db.execute("DELETE FROM jobs WHERE id = ?", [r["id"]])
+                    self._log(db, r["id"], "deleted", None, "its members were all gone")
+                    gone.append(r["id"])
+        return gone
 
     # -- supervisor side -------------------------------------------------------------------
     def running(self) -> list:

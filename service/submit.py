@@ -11,7 +11,7 @@ from .faults import check_space, insufficient_storage, is_disk_full
 from .files import remove_job_files
 from .integrity import reuse_cached
 from .problems import ProblemError
-from .scenes import SceneRejected, build_scene, check_limits, check_run_limits, check_time_step
+from .scenes import SceneRejected, build_scene, check_impact, check_limits, check_run_limits, check_time_step, result_bytes
 from .store import QueueFull, Store, new_job_id
 
 RETRY_AFTER_S = 30  # what a 429 asks a client to wait: queued work drains at minutes per standard job
@@ -41,7 +41,8 @@ def new_record(store: Store, settings: Settings, scene, body, key: str | None = 
     h, version = scene.scene_hash(), engine.__version__
     record = {"id": new_job_id(), "status": "queued", "scene": scene.model_dump(mode="json"),
               "scene_hash": h, "engine_version": version, "preset": scene.preset,
-              "request": body, "idempotency_key": key, "end_time": scene.cap_time, "client": client}
+              "request": body, "idempotency_key": key, "end_time": scene.cap_time, "client": client,
+              "need_bytes": result_bytes(scene)}
     # a good earlier result is shared; a bad one is marked and the scene is simulated again
     shared = reuse_cached(store, h, version, settings.results_dir, record["id"]) if cache else None
     if shared is not None:
@@ -58,6 +59,7 @@ def submit(store: Store, settings: Settings, body, key: str | None, client: str 
     A new job that would pass settings.max_queued, or the client's max_queued_per_client, is 429."""
     try:
         scene, members = build_scene(body)
+        check_impact(scene)
         for sc in (members[:1] or [scene]):  # members differ only by their impact point
             check_limits(sc, settings.max_points, settings.max_end_time)
         dt = check_time_step(scene)

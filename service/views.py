@@ -1,9 +1,11 @@
 """The public JSON of job records (contract keys first: docs/service.md)."""
 from __future__ import annotations
 
+import sqlite3
 from collections.abc import Callable
 from datetime import datetime, timezone
 
+from .problems import public_problem
 from .store import TERMINAL, Store
 
 
@@ -24,7 +26,7 @@ def job_view(row: dict, with_scene: bool = True, waiting: Waiting | None = None)
     out = {
         "id": jid, "status": row["status"], "progress": row["progress"] or 0.0,
         "result": row["result"] if row["status"] == "succeeded" else None,
-        "error": row["error"],
+        "error": public_problem(row["error"]),
         "simulated_time": row["simulated_time"] or 0.0, "end_time": row["end_time"],
         "cached": row["cached"], "cached_from": row["cached_from"],
         "cancel_requested": row["cancel_requested"], "attempts": row["attempts"] or 0, "worker": row["worker"],
@@ -69,7 +71,7 @@ def ensemble_view(row: dict, members: list, with_scene: bool = True, waiting: Wa
     n = max(len(members), 1)
     out["progress"] = sum((m["progress"] or 0.0) for m in members) / n
     out["simulated_time"] = max([m["simulated_time"] or 0.0 for m in members], default=0.0)
-    out["error"] = next((m["error"] for m in members if m["status"] == "failed"), None)
+    out["error"] = public_problem(next((m["error"] for m in members if m["status"] == "failed"), None))
     out["cancel_requested"] = any(m["cancel_requested"] for m in members)
     out["started_at"] = _iso(min([m["started_at"] for m in members if m["started_at"]], default=None))
     done = [m["finished_at"] for m in members if m["finished_at"]]
@@ -78,8 +80,9 @@ def ensemble_view(row: dict, members: list, with_scene: bool = True, waiting: Wa
     out["ensemble_members"] = [{"id": m["id"], "status": m["status"], "progress": m["progress"] or 0.0,
                                 "residual_velocity": (m["result"] or {}).get("residual_velocity")
                                 if m["status"] == "succeeded" else None} for m in members]
-    out["result"] = (aggregate(Scene.model_validate(row["scene"]), [m["result"] for m in members])
-                     if status == "succeeded" else None)
+    out["result"] = None
+    if status == "succeeded":  # the aggregate first reported is kept (service.store.freeze_group_result)
+        out["result"] = row["result"] or aggregate(Scene.model_validate(row["scene"]), [m["result"] for m in members])
     base = f"/jobs/{row['id']}"
     out["links"] = {"self": base, "events": f"{base}/events", "cancel": f"{base}/cancel",
                     "members": [f"/jobs/{m['id']}" for m in members]}
@@ -92,5 +95,11 @@ def view(store: Store, row: dict, with_scene: bool = True, waiting: Waiting | No
     """The JSON of any record: an ensemble reads its members from the store. waiting: the
     executor's waiting_for, or None (then `waiting_for` is null)."""
     if row.get("kind") == "ensemble":
-        return ensemble_view(row, store.members(row["id"]), with_scene, waiting)
+        out = ensemble_view(row, store.members(row["id"]), with_scene, waiting)
+        if out["status"] == "succeeded" and row.get("result") is None:
+            try:
+                out["result"] = store.freeze_group_result(row["id"], out["result"])
+            except sqlite3.Error:  # a read must not fail on a busy store: the next one records it
+                pass
+        return out
     return job_view(row, with_scene, waiting)

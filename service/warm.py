@@ -9,6 +9,11 @@ import time
 
 
 def main() -> int:
+    import signal
+
+    from .lifeline import tie_from_env
+
+    tie_from_env(signal.SIGKILL)  # nothing to clean up: end with the service, however it ends
     t0 = time.perf_counter()
     from engine import preset, simulate
 

@@ -20,7 +20,8 @@ import threading
 import time
 
 from .config import Settings
-from .faults import disk_low
+from .faults import disk_low, result_room
+from .lifeline import tie_to_parent
 from .outcome import persist, problem_for, record_result, share_cached
 from .store import Store
 
@@ -125,6 +126,9 @@ def worker_main(settings: Settings, index: int, instance: str, parent_pid: int) 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl+C reaches the whole group: the parent decides
     stop_event = StopFlag()
     signal.signal(signal.SIGTERM, stop_event.set)
+    # a SIGKILLed service cannot stop us: its death is a SIGTERM too (even while the engine
+    # imports and compiles, before the claim loop's own check of the parent)
+    tie_to_parent(parent_pid, signal.SIGTERM)
     logging.basicConfig(level=settings.log_level.upper(), stream=sys.stderr,
                         format=f"%(asctime)s worker-{index} %(levelname)s %(message)s")
     import engine  # noqa: F401  (loads the compiled kernels from the Numba cache)
@@ -144,7 +148,9 @@ def worker_main(settings: Settings, index: int, instance: str, parent_pid: int) 
             continue
         low_logged = False
         try:
-            job = store.claim(worker_id, os.getpid(), settings.lease_s)
+            # only a job whose result fits the room left: the others wait queued (waiting_for)
+            job = store.claim(worker_id, os.getpid(), settings.lease_s,
+                              result_room(settings.data, settings.min_free_bytes))
         except Exception as e:  # locked database under load: back off and retry
             log.warning("claim failed: %s", e)
             job = None

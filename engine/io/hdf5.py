@@ -26,7 +26,13 @@ import numpy as np
 from ..result import Result
 from .xdmf import write_xdmf, xdmf_path
 
-_GZ = dict(compression="gzip", compression_opts=4, shuffle=True)
+# fletcher32: a checksum per chunk, so a read of a damaged chunk fails (OSError) instead of
+# returning wrong numbers; every dataset is chunked (gzip needs it, the small ones ask for it)
+_GZ = dict(compression="gzip", compression_opts=4, shuffle=True, fletcher32=True)
+_CHECKED = dict(chunks=True, fletcher32=True)
+# HDF5 1.10 object headers carry checksums too: a flipped attribute (a snapshot's time, the
+# summary) fails to open instead of being read wrong; readers need HDF5 >= 1.10 (2017)
+_LIBVER = ("v110", "latest")
 # the fields of a snapshot, each in the model's group and in the plate's; vectors mirror with the points
 _VECTORS = ("position", "displacement", "velocity")
 
@@ -53,7 +59,7 @@ def write_result(result: Result, path: str | os.PathLike, xdmf: bool = True) -> 
         raise OSError(errno.ENOSPC, f"No space left on device: {path.name} needs up to {need:,} bytes, "
                                     f"{free:,} are free in {path.parent}")
     tmp = path.with_name(path.name + ".part")
-    with h5py.File(tmp, "w") as f:
+    with h5py.File(tmp, "w", libver=_LIBVER) as f:
         f.attrs["summary"] = json.dumps(result.summary())
         f.attrs["scene"] = result.scene.canonical_json()
         f.attrs["symmetry"] = result.symmetry
@@ -95,7 +101,7 @@ def _write_plate(f: h5py.File, result: Result) -> None:
     plate.create_dataset("model_index", data=np.tile(np.arange(n, dtype=np.int64), copies), **_GZ)
     # the XDMF topology: one vertex cell per point
     plate.create_dataset("vertices", data=np.arange(len(reference), dtype=np.int64).reshape(-1, 1), **_GZ)
-    plate.create_dataset("time", data=np.array([s.time for s in result.snapshots], dtype=np.float64))
+    plate.create_dataset("time", data=np.array([s.time for s in result.snapshots], dtype=np.float64), **_CHECKED)
     snaps = plate.create_group("snapshots")
     for k, snap in enumerate(result.snapshots):
         g = snaps.create_group(str(k))

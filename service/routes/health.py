@@ -46,9 +46,16 @@ def health(settings: SettingsDep, store: StoreDep, pool: PoolDep) -> dict:
                        f"minimum of {settings.min_free_bytes}: new jobs are refused (507)"})
     try:
         queue = store.counts()
+        blocked = store.space_blocked(free - settings.min_free_bytes) if free is not None else None
     except Exception as e:  # a read that fails is a store fault too; /health still answers
         FAULTS.record("store", str(e))
-        queue = None
+        queue, blocked = None, None
+    if blocked is not None:  # a queued job waits: its result would not fit beside the others'
+        causes.append({"cause": "no-room-for-results", "detail": f"queued job {blocked['id']} needs about "
+                       f"{blocked['need']} bytes for its result and the data folder has room for "
+                       f"{max(blocked['room_left'], 0)} (above PDIMPACT_MIN_FREE_BYTES); it waits until space is freed",
+                       "job_id": blocked["id"], "need_bytes": blocked["need"],
+                       "room_bytes": max(blocked["room_left"], 0)})
     recent = FAULTS.recent()
     for kind, name in (("store", "store-errors"), ("supervisor", "supervisor-errors")):
         if kind in recent:

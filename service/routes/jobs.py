@@ -8,7 +8,17 @@ from fastapi import APIRouter, Depends, Header, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
 
-from ..access import PROBLEM, WRITE, WRITE_RESPONSES, client_of, json_or_no_body, require_json
+from ..access import (
+    CHANGE,
+    CHANGE_RESPONSES,
+    PROBLEM,
+    WRITE,
+    WRITE_HEADER_PARAM,
+    WRITE_RESPONSES,
+    client_of,
+    json_or_no_body,
+    require_json,
+)
 from ..deps import SettingsDep, StoreDep, WaitingDep
 from ..files import remove_job_files
 from ..lookup import load_job
@@ -23,6 +33,22 @@ router = APIRouter()
 
 def _reject_constant(name: str):
     raise ValueError(f"{name} is not valid JSON")
+
+
+class _DuplicateKey(Exception):  # not a ValueError: that is malformed JSON (400)
+    def __init__(self, key: str):
+        self.key = key
+
+
+def _unique_keys(pairs: list) -> dict:
+    """A JSON object whose keys are unique: json keeps the last of a repeated key silently
+    (`"preset":"standard","preset":"tiny"` would run tiny)."""
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise _DuplicateKey(k)
+        out[k] = v
+    return out
 
 
 MAX_OFFSET = 1_000_000_000  # far past any real listing; larger values would overflow SQLite's integers
@@ -44,7 +70,12 @@ async def post_job(request: Request, settings: SettingsDep, store: StoreDep, wai
     require_json(request)
     raw = await request.body()
     try:
-        body = json.loads(raw, parse_constant=_reject_constant)
+        body = json.loads(raw, parse_constant=_reject_constant, object_pairs_hook=_unique_keys)
+    except _DuplicateKey as e:
+        key = e.key[:100]
+        msg = f"{key} is given more than once in the same JSON object; give each field once"
+        raise ProblemError(422, "invalid-scene", "Invalid scene", msg,
+                           errors=[{"field": key, "message": msg, "allowed": "one value"}]) from None
     except (ValueError, RecursionError) as e:
         detail = f"the body is not valid JSON: {e}" if isinstance(e, json.JSONDecodeError) \
             else "the body is not valid JSON"
@@ -74,11 +105,23 @@ def get_job(job_id: str, store: StoreDep, waiting: WaitingDep) -> dict:
     return view(store, load_job(store, job_id), waiting=waiting)
 
 
+def _whole_group(job: dict, action: str) -> None:
+    """A member of an ensemble is cancelled or deleted only with its group: one member gone would
+    change the group's answer (its mean) behind the back of whoever read it."""
+    group = job.get("parent")
+    if group:
+        raise ProblemError(409, "job-in-group", "Job belongs to a group",
+                           f"job {job['id']} is a member of ensemble {group}: {action} the ensemble "
+                           f"(/jobs/{group}), which acts on all its members", group=group,
+                           links={"group": f"/jobs/{group}"})
+
+
 @router.post("/jobs/{job_id}/cancel", summary="Cancel a queued or running job",
-             dependencies=[*WRITE, Depends(json_or_no_body)],
-             responses={**WRITE_RESPONSES, **NOT_FOUND, **CONFLICT, 202: {"description": "cancel requested"}})
+             dependencies=[*WRITE, Depends(json_or_no_body), *CHANGE], openapi_extra=WRITE_HEADER_PARAM,
+             responses={**CHANGE_RESPONSES, **NOT_FOUND, **CONFLICT, 202: {"description": "cancel requested"}})
 def cancel_job(job_id: str, store: StoreDep):
     job = load_job(store, job_id)
+    _whole_group(job, "cancel")
     shown = view(store, job)
     if shown["status"] in ("succeeded", "failed"):
         raise ProblemError(409, "job-finished", "Job already finished",
@@ -95,9 +138,11 @@ def cancel_job(job_id: str, store: StoreDep):
 
 
 @router.delete("/jobs/{job_id}", status_code=204, summary="Delete a finished job and its files",
-               dependencies=WRITE, responses={401: WRITE_RESPONSES[401], **NOT_FOUND, **CONFLICT})
+               dependencies=[*WRITE, *CHANGE], openapi_extra=WRITE_HEADER_PARAM,
+               responses={401: WRITE_RESPONSES[401], 400: CHANGE_RESPONSES[400], **NOT_FOUND, **CONFLICT})
 def delete_job(job_id: str, settings: SettingsDep, store: StoreDep):
     job = load_job(store, job_id)
+    _whole_group(job, "delete")
     status = view(store, job)["status"]
     members = job.get("members") or []
     if status not in TERMINAL or store.delete(job_id, members) is None:

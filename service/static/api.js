@@ -24,7 +24,8 @@ export async function getJSON(url) {
 
 export async function write(url, options = {}) {
   const send = () => {
-    const headers = { ...(options.headers || {}) };
+    // cancel and delete need it (docs/service.md): a cross-site page cannot send it
+    const headers = { "X-Requested-With": "pdimpact-lab", ...(options.headers || {}) };
     const token = sessionStorage.getItem(TOKEN_KEY);
     if (token) headers["Authorization"] = `Bearer ${token}`;
     return fetch(url, { ...options, headers });

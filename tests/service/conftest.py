@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from svc_helpers import LiveServer, make_settings, wait_workers
+from svc_helpers import WRITE_HEADERS, LiveServer, make_settings, wait_workers
 
 from service.app import create_app
 
@@ -17,7 +17,7 @@ def api(tmp_path_factory):
     """TestClient over the app with one real worker process."""
     data = tmp_path_factory.mktemp("api") / "data"
     app = create_app(make_settings(data, workers=1))
-    with TestClient(app, raise_server_exceptions=False) as client:
+    with TestClient(app, raise_server_exceptions=False, headers=WRITE_HEADERS) as client:
         wait_workers(client)
         yield client
 
@@ -27,7 +27,7 @@ def bare(tmp_path_factory):
     """TestClient over the app without workers: validation and routing only (jobs stay queued)."""
     data = tmp_path_factory.mktemp("bare") / "data"
     with TestClient(create_app(make_settings(data, workers=0), start_pool=False),
-                    raise_server_exceptions=False) as client:
+                    raise_server_exceptions=False, headers=WRITE_HEADERS) as client:
         yield client
 
 

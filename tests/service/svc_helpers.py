@@ -30,6 +30,8 @@ SUMMARY_KEYS = {"nose", "impact_velocity", "residual_velocity", "perforated", "o
                 "decided_time", "discretisation", "warnings"}
 STARTUP_S = 300.0  # a cold Numba cache compiles for ~10-30 s; a busy CI box can take longer
 JOB_S = 180.0      # upper bound on one tiny job, including a possible first compile
+# what a script sends with cancel and delete (any value): a cross-site page cannot (docs/service.md)
+WRITE_HEADERS = {"X-Requested-With": "pdimpact-tests"}
 
 
 def tiny(nose: str = "conical", v: float = 150.0, **sections) -> dict:
@@ -111,7 +113,7 @@ class LiveServer:
         self.proc: subprocess.Popen | None = None
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        self.client = httpx.Client(base_url=self.url, timeout=30.0)
+        self.client = httpx.Client(base_url=self.url, timeout=30.0, headers=WRITE_HEADERS)
 
     def start(self) -> LiveServer:
         env = {**os.environ, "PDIMPACT_THREADS": str(self.threads), "PDIMPACT_HEARTBEAT_S": "0.25",

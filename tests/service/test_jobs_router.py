@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
-from svc_helpers import assert_problem, make_settings, tiny
+from svc_helpers import WRITE_HEADERS, assert_problem, make_settings, tiny
 
 from service import http_errors
 from service.routes import jobs
@@ -20,7 +20,7 @@ def client(tmp_path):
     app.state.settings, app.state.store = settings, Store(settings.db_path).init()
     http_errors.install(app)
     app.include_router(jobs.router)
-    with TestClient(app, raise_server_exceptions=False) as c:
+    with TestClient(app, raise_server_exceptions=False, headers=WRITE_HEADERS) as c:
         yield c
     app.state.store.close()
 

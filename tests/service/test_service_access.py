@@ -12,7 +12,7 @@ import json
 
 import httpx
 import pytest
-from svc_helpers import LiveServer, assert_problem, tiny
+from svc_helpers import WRITE_HEADERS, LiveServer, assert_problem, tiny
 
 TOKEN = "s3cret-token-for-tests"
 JSON = {"content-type": "application/json"}
@@ -45,7 +45,8 @@ def guarded(tmp_path_factory):
 
 def client_from(server: LiveServer, address: str) -> httpx.Client:
     """A client whose connections come from another loopback address (another remote address)."""
-    return httpx.Client(base_url=server.url, timeout=30.0, transport=httpx.HTTPTransport(local_address=address))
+    return httpx.Client(base_url=server.url, timeout=30.0, transport=httpx.HTTPTransport(local_address=address),
+                        headers=WRITE_HEADERS)
 
 
 def post(client, body, headers=JSON):

@@ -3,14 +3,14 @@ null once the job runs or ends. Real app, real SQLite, real worker process and w
 from __future__ import annotations
 
 from fastapi.testclient import TestClient
-from svc_helpers import JOB_S, STARTUP_S, long_job, make_settings, tiny, wait_status, wait_until
+from svc_helpers import JOB_S, STARTUP_S, WRITE_HEADERS, long_job, make_settings, tiny, wait_status, wait_until
 
 from service.app import create_app
 
 
 def test_a_job_posted_during_the_warm_up_says_it_waits_for_the_compile(tmp_path):
     app = create_app(make_settings(tmp_path / "data", workers=1, warm=True))
-    with TestClient(app, raise_server_exceptions=False) as c:
+    with TestClient(app, raise_server_exceptions=False, headers=WRITE_HEADERS) as c:
         posted = c.post("/jobs", json=tiny("conical", 131.0)).json()
         state_after = c.get("/health").json()["workers"]["state"]
         # the warm-up subprocess needs seconds (interpreter, numba, one simulation): still warming
@@ -26,7 +26,7 @@ def test_a_job_posted_during_the_warm_up_says_it_waits_for_the_compile(tmp_path)
 
 def test_busy_workers_and_no_workers(tmp_path):
     app = create_app(make_settings(tmp_path / "data", workers=1))
-    with TestClient(app, raise_server_exceptions=False) as c:
+    with TestClient(app, raise_server_exceptions=False, headers=WRITE_HEADERS) as c:
         wait_until(lambda: c.get("/health").json()["workers"]["state"] == "running", STARTUP_S, "the worker")
         first = c.post("/jobs", json=long_job(132.0)).json()["id"]
         wait_status(c, first, ("running",))
@@ -36,6 +36,6 @@ def test_busy_workers_and_no_workers(tmp_path):
         c.post(f"/jobs/{first}/cancel")
         assert wait_status(c, second["id"], ("succeeded", "failed"))["status"] == "succeeded"
     app = create_app(make_settings(tmp_path / "data2", workers=0))
-    with TestClient(app, raise_server_exceptions=False) as c:
+    with TestClient(app, raise_server_exceptions=False, headers=WRITE_HEADERS) as c:
         job = c.post("/jobs", json=tiny("blunt", 134.0)).json()
         assert "runs no workers" in job["waiting_for"] and "PDIMPACT_WORKERS=0" in job["waiting_for"]
