@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator
+from concurrent.futures import BrokenExecutor
 from contextlib import contextmanager
 
 from .integrity import ResultCorrupt, mark_bad, verify
@@ -62,10 +63,13 @@ def finished_job(store: Store, job_id: str, full: bool = False) -> dict:
 
 @contextmanager
 def reading(store: Store, job_id: str) -> Iterator[None]:
-    """Around reads of a verified file: an h5py read error (a damaged chunk) is corruption too."""
+    """Around reads of a verified file: an h5py read error (a chunk whose fletcher32 checksum
+    fails: OSError; an object header whose checksum fails: KeyError or RuntimeError) is corruption too."""
     try:
         yield
-    except (OSError, KeyError) as e:
+    except (OSError, KeyError, RuntimeError) as e:
+        if isinstance(e, BrokenExecutor):  # the render pool failed, not the file
+            raise
         if isinstance(e, FileNotFoundError):
             raise missing(job_id) from None
         mark_bad(store, job_id, f"{type(e).__name__}: {e}")
