@@ -1,5 +1,6 @@
 """Faults against a real `pdimpact serve` on 127.0.0.1 (uvicorn, worker processes, SQLite): a full
-disk (a real 16 MiB tmpfs as the data folder; skipped where it cannot be mounted), a corrupt
+disk (a real 16 MiB tmpfs as the data folder; skipped where it cannot be mounted; more in
+test_service_hardening.py), a corrupt
 result file, and a store held locked by another connection. No mocks."""
 from __future__ import annotations
 
@@ -60,7 +61,7 @@ def fill(folder, leave: int):
     return path
 
 
-def test_full_disk_fails_the_job_refuses_posts_and_recovers(small_disk, live):
+def test_full_disk_keeps_the_job_queued_refuses_posts_and_recovers(small_disk, live):
     # live after small_disk: the server stops before the tmpfs is unmounted
     server = live(workers=1, data=small_disk, env={"PDIMPACT_MIN_FREE_BYTES": str(MIN_FREE)})
     c = server.client
@@ -69,13 +70,13 @@ def test_full_disk_fails_the_job_refuses_posts_and_recovers(small_disk, live):
     h5_size = os.path.getsize(result_path(server, first["id"]))
     assert h5_size > 4 * MIN_FREE, h5_size
 
-    # room for the database, not for the result file: the write fails, the job fails with why
+    # room for the database, not for the result file: the job is accepted and waits, unclaimed
+    # (it would run only to find no room: issue 21), saying why
     filler = fill(small_disk, leave=h5_size // 2)
-    job = wait_status(c, submit(c, tiny("conical", 139.0, **BIG))["id"], ("succeeded", "failed"))
-    assert job["status"] == "failed", job
-    err = job["error"]
-    assert err["type"].endswith(":insufficient-storage") and err["status"] == 507, err
-    assert "writing the result file failed" in err["detail"] and "bytes free" in err["detail"], err
+    job = submit(c, tiny("conical", 139.0, **BIG))
+    wait_until(lambda: "no-room-for-results" in causes(c), 10, "/health to report no room for results")
+    job = c.get(f"/jobs/{job['id']}").json()
+    assert job["status"] == "queued" and "its result needs about" in job["waiting_for"], job
     assert c.get("/health").json()["queue"]["running"] == 0
 
     # below the minimum: /health degraded, POST 507 with Retry-After, the rest still answers
@@ -88,14 +89,16 @@ def test_full_disk_fails_the_job_refuses_posts_and_recovers(small_disk, live):
     assert body["type"].endswith(":insufficient-storage") and int(r.headers["retry-after"]) > 0
     assert c.get(f"/jobs/{first['id']}").status_code == 200
     assert c.get(f"/jobs/{first['id']}/velocity").status_code == 200
-    assert c.delete(f"/jobs/{job['id']}").status_code in (204, 503)  # never a 500
+    assert c.delete(f"/jobs/{first['id']}").status_code in (204, 503)  # never a 500
 
-    # space comes back: accepted again, and a job runs to success; the pool never stopped
+    # space comes back: accepted again, the waiting job and a new one run once each; the pool never stopped
     filler.unlink()
     filler2.unlink()
-    wait_until(lambda: "low-disk" not in causes(c), 10, "/health to drop the low-disk cause")
+    wait_until(lambda: not {"low-disk", "no-room-for-results"} & causes(c), 10, "/health to recover")
     again = wait_status(c, submit(c, tiny("conical", 138.0))["id"], ("succeeded", "failed"))
     assert again["status"] == "succeeded", again
+    job = wait_status(c, job["id"], ("succeeded", "failed"))
+    assert job["status"] == "succeeded" and job["attempts"] == 1, job
     workers = c.get("/health").json()["workers"]
     assert workers["state"] == "running" and workers["supervisor_alive"], workers
     assert all(p["alive"] for p in workers["processes"]), workers
