@@ -369,3 +369,50 @@ def test_public_details_name_no_absolute_path(tmp_path):
     shown = job_view(row)["error"]["detail"]
     assert "secret-place" not in shown and str(tmp_path) not in shown, shown
     assert "0123456789abcdef.h5.part" in shown and "12345 bytes free" in shown, shown
+
+
+# -- 1, the code both executors share (service.store.claim, service.outcome.record_result) ---
+def _queued(store, job_id: str, need: int | None, t: float) -> None:
+    store.insert({"id": job_id, "scene": {}, "scene_hash": job_id, "engine_version": "x", "need_bytes": need,
+                  "created_at": t})
+
+
+def test_claims_take_only_jobs_whose_result_fits_beside_the_running_ones(tmp_path):
+    from service.store import SPACE_MARGIN, Store
+
+    store = Store(tmp_path / "jobs.sqlite").init()
+    _queued(store, "00000000000000a1", 4_000_000, 1.0)
+    _queued(store, "00000000000000a2", 1_000_000, 2.0)
+    room = int(4_000_000 * SPACE_MARGIN)
+    assert store.claim("w1", 1, 30, room=room - 1)["id"] == "00000000000000a2"  # the big one waits
+    assert store.space_blocked(room - 1)["id"] == "00000000000000a1"
+    # the running job's result is reserved: the big one no longer fits even in its own room
+    assert store.claim("w2", 2, 30, room=room) is None
+    assert store.claim("w2", 2, 30, room=room + int(1_000_000 * SPACE_MARGIN))["id"] == "00000000000000a1"
+    assert store.space_blocked(0) is None  # nothing queued
+
+
+def test_the_dask_write_path_without_room_releases_uncounted(small_disk):
+    """record_result with the Dask executor's writer (the task's bytes) on a real full tmpfs."""
+    from svc_helpers import make_settings
+
+    from service.dask_runner import write_returned
+    from service.outcome import record_result
+    from service.store import Store
+
+    settings = make_settings(small_disk, workers=0, min_free_bytes=MIN_FREE)
+    store = Store(settings.db_path).init()
+    _queued(store, "00000000000000b1", None, 1.0)  # no estimate (a record from an older version)
+    job = store.claim("dask-x:1@w", os.getpid(), 30, room=10**9)
+    filler = fill(small_disk, leave=MIN_FREE + 2**20)
+    status = record_result(store, job, "dask-x:1@w", settings, {"simulated_time": 0.0},
+                           lambda target: write_returned(target, b"\1" * (3 * 2**20)))
+    assert status == "queued"
+    row = store.get(job["id"])
+    assert row["status"] == "queued" and row["attempts"] == 0 and row["error"] is None, row
+    assert row["need_bytes"] > 2**20, row  # more than the room it found
+    assert [e["kind"] for e in store.events(job["id"])] == ["submitted", "claimed", "released"]
+    assert not (settings.results_dir / job["id"]).exists() or not any((settings.results_dir / job["id"]).rglob("*.h5*"))
+    assert store.claim("w", 1, 30, room=shutil.disk_usage(small_disk).free - MIN_FREE) is None  # waits
+    filler.unlink()
+    assert store.claim("w", 1, 30, room=shutil.disk_usage(small_disk).free - MIN_FREE)["id"] == job["id"]
