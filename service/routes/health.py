@@ -23,6 +23,7 @@ from engine.scene import MIN_DT_FRACTION
 
 from ..deps import PoolDep, SettingsDep, StoreDep
 from ..faults import FAULTS, RECENT_S
+from ..problems import public_text
 
 router = APIRouter()
 
@@ -64,6 +65,11 @@ def health(settings: SettingsDep, store: StoreDep, pool: PoolDep) -> dict:
                            f"last: {f['message']}", "count": f["count"]})
     workers = pool.status()
     causes += pool.causes()
+    # public: the OS and SQLite messages in here may name files of the data folder
+    causes = [{**c, "detail": public_text(c["detail"])} for c in causes]
+    for k in ("last_error", "warm_up"):
+        if isinstance(workers.get(k), str):
+            workers[k] = public_text(workers[k])
     return {"status": "degraded" if causes else "ok", "causes": causes, "executor": settings.executor,
             "engine_version": engine.__version__, "queue": queue, "workers": workers, "disk": disk,
             "limits": {"max_points": settings.max_points, "max_end_time": settings.max_end_time,
