@@ -34,7 +34,7 @@ def _disk(settings) -> dict:
         return {"free_bytes": u.free, "total_bytes": u.total, "min_free_bytes": settings.min_free_bytes}
     except OSError as e:
         return {"free_bytes": None, "total_bytes": None, "min_free_bytes": settings.min_free_bytes,
-                "error": str(e)}
+                "error": public_text(str(e))}
 
 
 @router.get("/health", summary="Service, queue and worker status; ok or degraded with causes")
