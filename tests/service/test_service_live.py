@@ -93,14 +93,18 @@ def test_crash_restart_mid_queue_finishes_every_job_once(live):
                                                      for v in (181, 182)]
     wait_progress(first.client, ids[0], 0.02)
     orphans = first.worker_pids()
-    first.stop(signal.SIGKILL)  # the service dies; its worker notices and stops by itself
+    first.stop(signal.SIGKILL)  # the service dies; its worker is told (service.lifeline) and stops
     wait_until(lambda: not any(_alive(p) for p in orphans), 30, "the orphaned worker to exit")
     second = live(workers=1, data=first.data)
     for jid in ids:
         wait_status(second.client, jid, ("succeeded",), timeout=JOB_S)
     succeeded_once(second, ids)
+    # the worker released its job as at a shutdown (not the job's fault: not counted); had it
+    # died first, the new instance would have requeued it, counted
     job = second.client.get(f"/jobs/{ids[0]}").json()
-    assert job["attempts"] == 2 and "requeued" in second.events(ids[0])
+    events = second.events(ids[0])
+    assert events.count("claimed") == 2 and ("released" in events) != ("requeued" in events), events
+    assert job["attempts"] == (1 if "released" in events else 2), (job, events)
 
 
 def _alive(pid: int) -> bool:
