@@ -29,7 +29,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from .config import Settings
-from .faults import FAULTS, disk_low
+from .faults import FAULTS, disk_low, result_room, room_reasons
 from .outcome import persist, record_result, share_cached
 from .pool import lock_data_folder, pid_alive
 from .store import Store
@@ -333,7 +333,7 @@ class DaskExecutor:
                 continue
             self._n += 1
             token = f"dask-{self.instance}:{self._n}@{address}"
-            job = self.store.claim(token, os.getpid(), s.lease_s)
+            job = self.store.claim(token, os.getpid(), s.lease_s, result_room(s.data, s.min_free_bytes))
             if job is None:
                 return
             if share_cached(self.store, job, token, s):
@@ -365,7 +365,10 @@ class DaskExecutor:
         fixed = self._waiting_state()
         if fixed is not None:
             return lambda job: fixed
-        return queue_reasons(self.store, len(self._ready()), "Dask worker")
+        s = self.settings
+        room = room_reasons(self.store, s.data, s.min_free_bytes)
+        queue = queue_reasons(self.store, len(self._ready()), "Dask worker")
+        return lambda job: room(job) or queue(job)
 
     def _waiting_state(self) -> str | None:
         """Why no queued job can be sent now, whichever it is; None when a worker is ready."""

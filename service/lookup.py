@@ -3,10 +3,11 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator
+from concurrent.futures import BrokenExecutor
 from contextlib import contextmanager
 
 from .integrity import ResultCorrupt, mark_bad, verify
-from .problems import ProblemError
+from .problems import ProblemError, public_text
 from .store import Store, is_job_id
 
 
@@ -24,7 +25,7 @@ def load_job(store: Store, job_id: str) -> dict:
 
 def corrupt(job_id: str, reason: str) -> ProblemError:
     return ProblemError(410, "result-corrupt", "Result file corrupt",
-                        f"the result file of job {job_id} is corrupt or truncated ({reason}); it is not "
+                        f"the result file of job {job_id} is corrupt or truncated ({public_text(reason)}); it is not "
                         f"served and never reused: submit the scene again to simulate it afresh",
                         job_id=job_id)
 
@@ -62,10 +63,13 @@ def finished_job(store: Store, job_id: str, full: bool = False) -> dict:
 
 @contextmanager
 def reading(store: Store, job_id: str) -> Iterator[None]:
-    """Around reads of a verified file: an h5py read error (a damaged chunk) is corruption too."""
+    """Around reads of a verified file: an h5py read error (a chunk whose fletcher32 checksum
+    fails: OSError; an object header whose checksum fails: KeyError or RuntimeError) is corruption too."""
     try:
         yield
-    except (OSError, KeyError) as e:
+    except (OSError, KeyError, RuntimeError) as e:
+        if isinstance(e, BrokenExecutor):  # the render pool failed, not the file
+            raise
         if isinstance(e, FileNotFoundError):
             raise missing(job_id) from None
         mark_bad(store, job_id, f"{type(e).__name__}: {e}")

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from .config import Settings
-from .faults import FAULTS, disk_low
+from .faults import FAULTS, disk_low, room_reasons
 from .store import Store
 
 log = logging.getLogger("pdimpact.pool")
@@ -60,7 +60,7 @@ def lock_data_folder(data: Path):
 def warm_command(settings: Settings) -> tuple[list, dict]:
     """Command and environment of the warm-up: one tiny simulation in a fresh interpreter, so that
     Numba compiles and caches every kernel once."""
-    env = {**os.environ, "NUMBA_NUM_THREADS": str(settings.threads),
+    env = {**os.environ, "NUMBA_NUM_THREADS": str(settings.threads), "PDIMPACT_PARENT_PID": str(os.getpid()),
            "PYTHONPATH": os.pathsep.join([str(_ROOT)] + [p for p in [os.environ.get("PYTHONPATH")] if p])}
     return [sys.executable, "-m", "service.warm"], env
 
@@ -241,7 +241,12 @@ class WorkerPool:
         from .executor import queue_reasons
 
         fixed = self._waiting_state()
-        return (lambda job: fixed) if fixed is not None else queue_reasons(self.store, self.settings.workers, "worker")
+        if fixed is not None:
+            return lambda job: fixed
+        s = self.settings
+        room = room_reasons(self.store, s.data, s.min_free_bytes)
+        queue = queue_reasons(self.store, self.settings.workers, "worker")
+        return lambda job: room(job) or queue(job)
 
     def _waiting_state(self) -> str | None:
         """Why no queued job can start now, whichever it is; None when the pool is ready."""

@@ -23,6 +23,7 @@ from engine.scene import MIN_DT_FRACTION
 
 from ..deps import PoolDep, SettingsDep, StoreDep
 from ..faults import FAULTS, RECENT_S
+from ..problems import public_text
 
 router = APIRouter()
 
@@ -33,7 +34,7 @@ def _disk(settings) -> dict:
         return {"free_bytes": u.free, "total_bytes": u.total, "min_free_bytes": settings.min_free_bytes}
     except OSError as e:
         return {"free_bytes": None, "total_bytes": None, "min_free_bytes": settings.min_free_bytes,
-                "error": str(e)}
+                "error": public_text(str(e))}
 
 
 @router.get("/health", summary="Service, queue and worker status; ok or degraded with causes")
@@ -46,9 +47,16 @@ def health(settings: SettingsDep, store: StoreDep, pool: PoolDep) -> dict:
                        f"minimum of {settings.min_free_bytes}: new jobs are refused (507)"})
     try:
         queue = store.counts()
+        blocked = store.space_blocked(free - settings.min_free_bytes) if free is not None else None
     except Exception as e:  # a read that fails is a store fault too; /health still answers
         FAULTS.record("store", str(e))
-        queue = None
+        queue, blocked = None, None
+    if blocked is not None:  # a queued job waits: its result would not fit beside the others'
+        causes.append({"cause": "no-room-for-results", "detail": f"queued job {blocked['id']} needs about "
+                       f"{blocked['need']} bytes for its result and the data folder has room for "
+                       f"{max(blocked['room_left'], 0)} (above PDIMPACT_MIN_FREE_BYTES); it waits until space is freed",
+                       "job_id": blocked["id"], "need_bytes": blocked["need"],
+                       "room_bytes": max(blocked["room_left"], 0)})
     recent = FAULTS.recent()
     for kind, name in (("store", "store-errors"), ("supervisor", "supervisor-errors")):
         if kind in recent:
@@ -57,6 +65,11 @@ def health(settings: SettingsDep, store: StoreDep, pool: PoolDep) -> dict:
                            f"last: {f['message']}", "count": f["count"]})
     workers = pool.status()
     causes += pool.causes()
+    # public: the OS and SQLite messages in here may name files of the data folder
+    causes = [{**c, "detail": public_text(c["detail"])} for c in causes]
+    for k in ("last_error", "warm_up"):
+        if isinstance(workers.get(k), str):
+            workers[k] = public_text(workers[k])
     return {"status": "degraded" if causes else "ok", "causes": causes, "executor": settings.executor,
             "engine_version": engine.__version__, "queue": queue, "workers": workers, "disk": disk,
             "limits": {"max_points": settings.max_points, "max_end_time": settings.max_end_time,
