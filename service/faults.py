@@ -73,14 +73,10 @@ def result_room(folder: Path, min_free_bytes: int) -> int | None:
     return None if free is None else free - min_free_bytes
 
 
-def space_wait(store, folder: Path, min_free_bytes: int, job: dict) -> str | None:
-    """Why a queued job waits for room for its result, in words, or None when it fits."""
-    return room_reasons(store, folder, min_free_bytes)(job)
-
-
 def room_reasons(store, folder: Path, min_free_bytes: int):
-    """space_wait of any number of queued jobs from one look at the disk and the running jobs'
-    reservations (read on the first job asked about)."""
+    """Why each queued job waits for room for its result (in words; None when it fits), for any
+    number of jobs from one look at the disk and the running jobs' reservations (read on the first
+    job asked about)."""
     from .store import SPACE_MARGIN
 
     left: list = []
