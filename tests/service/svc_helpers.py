@@ -27,7 +27,8 @@ SUMMARY_KEYS = {"nose", "impact_velocity", "residual_velocity", "perforated", "o
                 "max_damage", "preset", "dx", "engine_version", "scene_hash",
                 "decided", "velocity_drop", "residual_velocity_uncertainty", "uncertainty_method",
                 "energy_balance_error_max", "first_contact_time", "last_contact_time",
-                "decided_time", "discretisation", "warnings"}
+                "decided_time", "discretisation", "warnings", "rebound_velocity", "outcome_confidence",
+                "footprint_damage"}
 STARTUP_S = 300.0  # a cold Numba cache compiles for ~10-30 s; a busy CI box can take longer
 JOB_S = 180.0      # upper bound on one tiny job, including a possible first compile
 # what a script sends with cancel and delete (any value): a cross-site page cannot (docs/service.md)
