@@ -182,12 +182,14 @@ def uncertainty(result) -> tuple[float | None, str]:
 
 
 def domain_warning(result) -> str | None:
-    """The warning of a calibrated result outside the calibration's domain, naming what differs."""
+    """The warning of a perforation whose uncertainty is not a calibrated figure: no calibration for
+    its lattice, or outside the calibration's domain (naming what differs)."""
     if not (result.decided and result.perforated):
         return None
     cal = calibration(result.scene)
     if cal is None:
-        return None
+        return ("no calibration for this lattice (its dx, horizon, bond law or precision): the residual velocity "
+                "has no stated uncertainty; use a calibrated preset, or compare with a finer lattice")
     diff = domain_differences(result.scene, result.velocity_drop, cal)
     if not diff:
         return None

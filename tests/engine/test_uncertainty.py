@@ -79,6 +79,9 @@ def test_the_key_carries_dx_and_the_horizon():
     assert scene.layers == 4 and calibration(scene) is None
     u, method = uncertainty(result(scene, 12.0))
     assert u is None and "not calibrated" in method
+    from engine.uncertainty import domain_warning
+
+    assert "no calibration for this lattice" in domain_warning(result(scene, 12.0))  # loud, not only a null
 
 
 def test_a_bond_law_or_precision_without_a_measured_calibration_has_none():
