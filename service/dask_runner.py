@@ -29,7 +29,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from .config import Settings
-from .faults import FAULTS, disk_low, result_room, room_reasons
+from .faults import FAULTS, disk_low, result_room
 from .outcome import persist, record_result, share_cached
 from .pool import lock_data_folder, pid_alive
 from .store import Store
@@ -358,17 +358,10 @@ class DaskExecutor:
         return self.waiting_reasons()(job)
 
     def waiting_reasons(self):
-        """waiting_for of any number of queued jobs from one look at the cluster, the disk and the
-        running jobs (GET /jobs lists many)."""
-        from .executor import queue_reasons
+        """waiting_for of any number of queued jobs from one look at the cluster (GET /jobs lists many)."""
+        from .executor import waiting_reasons
 
-        fixed = self._waiting_state()
-        if fixed is not None:
-            return lambda job: fixed
-        s = self.settings
-        room = room_reasons(self.store, s.data, s.min_free_bytes)
-        queue = queue_reasons(self.store, len(self._ready()), "Dask worker")
-        return lambda job: room(job) or queue(job)
+        return waiting_reasons(self._waiting_state(), self.store, self.settings, len(self._ready()), "Dask worker")
 
     def _waiting_state(self) -> str | None:
         """Why no queued job can be sent now, whichever it is; None when a worker is ready."""

@@ -40,6 +40,20 @@ class Executor(Protocol):
         """waiting_for of many queued jobs, from one look at the executor (GET /jobs)."""
 
 
+def waiting_reasons(fixed: str | None, store: Store, settings: Settings, slots: int,
+                    what: str) -> Callable[[dict], str | None]:
+    """An executor's waiting_reasons: its own state (`fixed`, None when it is ready) for every job,
+    else per job the room for its result, then the queue (slots of kind `what`): the disk and the
+    running jobs looked at once for all the jobs asked about."""
+    from .faults import room_reasons
+
+    if fixed is not None:
+        return lambda job: fixed
+    room = room_reasons(store, settings.data, settings.min_free_bytes)
+    queue = queue_reasons(store, slots, what)
+    return lambda job: room(job) or queue(job)
+
+
 def create_executor(settings: Settings, store: Store) -> Executor:
     if settings.dask_address is not None:
         from .dask_runner import DaskExecutor  # imports distributed only when asked for

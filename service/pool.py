@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from .config import Settings
-from .faults import FAULTS, disk_low, room_reasons
+from .faults import FAULTS, disk_low
 from .store import Store
 
 log = logging.getLogger("pdimpact.pool")
@@ -236,17 +236,10 @@ class WorkerPool:
         return self.waiting_reasons()(job)
 
     def waiting_reasons(self):
-        """waiting_for of any number of queued jobs from one look at the pool, the disk and the
-        running jobs (GET /jobs lists many)."""
-        from .executor import queue_reasons
+        """waiting_for of any number of queued jobs from one look at the pool (GET /jobs lists many)."""
+        from .executor import waiting_reasons
 
-        fixed = self._waiting_state()
-        if fixed is not None:
-            return lambda job: fixed
-        s = self.settings
-        room = room_reasons(self.store, s.data, s.min_free_bytes)
-        queue = queue_reasons(self.store, self.settings.workers, "worker")
-        return lambda job: room(job) or queue(job)
+        return waiting_reasons(self._waiting_state(), self.store, self.settings, self.settings.workers, "worker")
 
     def _waiting_state(self) -> str | None:
         """Why no queued job can start now, whichever it is; None when the pool is ready."""

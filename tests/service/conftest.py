@@ -1,6 +1,8 @@
 """Fixtures for the service tests: a TestClient with a real worker, one without, live servers."""
 from __future__ import annotations
 
+import os
+import shutil
 import signal
 import subprocess
 from pathlib import Path
@@ -49,3 +51,17 @@ def live(tmp_path):
             s.proc.kill()
             s.proc.wait(10)
         s.client.close()
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 16 MiB tmpfs mounted as the data folder (needs root and mount rights: skipped otherwise)."""
+    data = tmp_path / "data"
+    data.mkdir()
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("mounting a tmpfs needs root")
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16m", "tmpfs", str(data)], capture_output=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode(errors='replace').strip()}")
+    yield data
+    subprocess.run(["umount", "-l", str(data)], capture_output=True)

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
 import time
+import uuid
 from collections.abc import Callable
 from pathlib import Path
 
@@ -164,3 +166,21 @@ class LiveServer:
 
 def dumps(body: dict) -> bytes:
     return json.dumps(body).encode()
+
+
+def causes(client) -> set:
+    r = client.get("/health")
+    assert r.status_code == 200, r.text
+    return {c["cause"] for c in r.json()["causes"]}
+
+
+def fill(folder, leave: int):
+    """Allocate a filler file so that about `leave` bytes stay free; returns its path."""
+    path = folder / f"filler-{uuid.uuid4().hex[:6]}"
+    size = shutil.disk_usage(folder).free - leave
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT, 0o600)
+    try:
+        os.posix_fallocate(fd, 0, max(size, 4096))
+    finally:
+        os.close(fd)
+    return path

@@ -5,14 +5,10 @@ result file, and a store held locked by another connection. No mocks."""
 from __future__ import annotations
 
 import os
-import shutil
 import sqlite3
-import subprocess
 import time
-import uuid
 
-import pytest
-from svc_helpers import assert_problem, tiny, wait_status, wait_until
+from svc_helpers import assert_problem, causes, fill, tiny, wait_status, wait_until
 
 BIG = {"numerics": {"snapshots": 10}}  # ~3 MB of HDF5 for a tiny plate (whole plate too): room to fill around it
 MIN_FREE = 256 * 1024
@@ -29,36 +25,6 @@ def result_path(server, job_id: str) -> str:
         return conn.execute("SELECT result_path FROM jobs WHERE id = ?", [job_id]).fetchone()[0]
 
 
-def causes(client) -> set:
-    r = client.get("/health")
-    assert r.status_code == 200, r.text
-    return {c["cause"] for c in r.json()["causes"]}
-
-
-@pytest.fixture
-def small_disk(tmp_path):
-    """A 16 MiB tmpfs mounted as the data folder (needs root and mount rights: skipped otherwise)."""
-    data = tmp_path / "data"
-    data.mkdir()
-    if os.geteuid() != 0 or shutil.which("mount") is None:
-        pytest.skip("mounting a tmpfs needs root")
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16m", "tmpfs", str(data)], capture_output=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode(errors='replace').strip()}")
-    yield data
-    subprocess.run(["umount", "-l", str(data)], capture_output=True)
-
-
-def fill(folder, leave: int):
-    """Allocate a filler file so that about `leave` bytes stay free; returns its path."""
-    path = folder / f"filler-{uuid.uuid4().hex[:6]}"
-    size = shutil.disk_usage(folder).free - leave
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT, 0o600)
-    try:
-        os.posix_fallocate(fd, 0, max(size, 4096))
-    finally:
-        os.close(fd)
-    return path
 
 
 def test_full_disk_keeps_the_job_queued_refuses_posts_and_recovers(small_disk, live):

@@ -23,12 +23,11 @@ import struct
 import subprocess
 import sys
 import time
-import uuid
 
 import h5py
 import httpx
 import pytest
-from svc_helpers import JOB_S, assert_problem, long_job, tiny, wait_status, wait_until
+from svc_helpers import JOB_S, assert_problem, causes, fill, long_job, tiny, wait_status, wait_until
 
 BIG = {"numerics": {"snapshots": 10}}  # ~3 MB of HDF5 on a tiny plate; its estimate is ~5 MB
 MIN_FREE = 256 * 1024
@@ -44,34 +43,6 @@ def db(server) -> sqlite3.Connection:
     return sqlite3.connect(server.data / "jobs.sqlite")
 
 
-def causes(client) -> set:
-    return {c["cause"] for c in client.get("/health").json()["causes"]}
-
-
-@pytest.fixture
-def small_disk(tmp_path):
-    """A 16 MiB tmpfs as the data folder (needs root and mount rights: skipped otherwise)."""
-    data = tmp_path / "data"
-    data.mkdir()
-    if os.geteuid() != 0 or shutil.which("mount") is None:
-        pytest.skip("mounting a tmpfs needs root")
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16m", "tmpfs", str(data)], capture_output=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode(errors='replace').strip()}")
-    yield data
-    subprocess.run(["umount", "-l", str(data)], capture_output=True)
-
-
-def fill(folder, leave: int):
-    """A filler file that leaves about `leave` bytes free; returns its path."""
-    path = folder / f"filler-{uuid.uuid4().hex[:6]}"
-    size = shutil.disk_usage(folder).free - leave
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT, 0o600)
-    try:
-        os.posix_fallocate(fd, 0, max(size, 4096))
-    finally:
-        os.close(fd)
-    return path
 
 
 def claims(server, job_id: str) -> int:
