@@ -19,25 +19,40 @@ LEDGER_TERMS = ("ke_projectile", "ke_plate", "elastic", "plastic", "broken", "co
 
 
 def ledger(model: Model, stencil: Stencil, field: Field, bonds: BondState, body: Body,
-           scratch: np.ndarray) -> dict:
+           scratch: np.ndarray, elastic: bool = True) -> dict:
     """The terms of LEDGER_TERMS, J, and the balance errors against the impact energy E0 =
     1/2 M v0^2: balance_error |E0 - sum| / E0, mechanical_error the same without the contact loss.
-    scratch: (n,) float64."""
+    scratch: (n,) float64. elastic=False skips the one full bond pass (elastic_energy) and returns
+    the other terms only, without the errors: the time loop books the elastic energy at its own
+    cadence (timeloop.LEDGER_STEPS) and closes such rows with close()."""
     volume, density = model.points.volume, model.scene.material.density
-    projectile_mass, impact_velocity = model.scene.projectile.mass, model.scene.projectile.impact_velocity
+    projectile_mass = model.scene.projectile.mass
     scale = 1.0 / model.share
-    # ghosts are current: the loop fills them after the last change of the displacement
-    elastic_energy(stencil, bonds, field.uc, volume, scratch)
     m_pt = density * volume
     e = {
         "ke_projectile": 0.5 * projectile_mass * body.state[P_VZ] ** 2,
         "ke_plate": scale * 0.5 * m_pt * float(np.sum(field.v * field.v)),
-        "elastic": scale * float(np.sum(scratch)),
         "plastic": scale * float(np.sum(bonds.e_plastic)),
         "broken": scale * float(np.sum(bonds.e_broken)),
         "contact_loss": scale * body.state[P_LOSS],
     }
-    e0 = 0.5 * projectile_mass * impact_velocity ** 2
+    if not elastic:
+        return e
+    # ghosts are current: the loop fills them after the last change of the displacement
+    elastic_energy(stencil, bonds, field.uc, volume, scratch)
+    e["elastic"] = scale * float(np.sum(scratch))
+    return close(e, impact_energy(model))
+
+
+def impact_energy(model: Model) -> float:
+    """E0 = 1/2 M v0^2 of the whole projectile, J."""
+    p = model.scene.projectile
+    return 0.5 * p.mass * p.impact_velocity ** 2
+
+
+def close(e: dict, e0: float) -> dict:
+    """Adds the balance errors of the terms in e (all of LEDGER_TERMS) against E0 = e0, J:
+    balance_error |E0 - sum| / E0, mechanical_error the same without the contact loss."""
     total = sum(e[k] for k in LEDGER_TERMS)
     e["balance_error"] = abs(e0 - total) / e0
     e["mechanical_error"] = abs(e0 - (total - e["contact_loss"])) / e0

@@ -104,9 +104,10 @@ class Stepper:
         return n_in
 
     # --- what the state says -----------------------------------------------------------------
-    def ledger(self) -> dict:
-        """Energies of the whole plate, J, and the balance errors (solver.ledger)."""
-        return _ledger.ledger(self.model, self.stencil(), self.field, self.bonds, self.body, self._energy)
+    def ledger(self, elastic: bool = True) -> dict:
+        """Energies of the whole plate, J, and the balance errors (solver.ledger; elastic=False:
+        the terms but the elastic energy, which takes a full bond pass, and no errors)."""
+        return _ledger.ledger(self.model, self.stencil(), self.field, self.bonds, self.body, self._energy, elastic)
 
     def damage(self) -> np.ndarray:
         """(n,) 1 - intact / initial bonds per node (0 off material)."""
@@ -159,10 +160,11 @@ class Stepper:
         mat = self.model.points.material
         return (self.model.points.kind[mat] == CLAMP).astype(np.uint8)
 
-    def check(self, energy: dict) -> None:
+    def check(self, energy: dict | None) -> None:
         """Guards after a chunk: raises SimulationError, saying what to change, on a non-finite
         state, a point faster than the stability limit, or an energy balance error over
-        numerics.max_energy_error. energy: this state's ledger."""
+        numerics.max_energy_error. energy: this state's ledger (None: not booked on this chunk,
+        the energy test waits for the next booked one)."""
         m, f = self.model, self.field
         where = f"at step {self.steps} (t = {self.time * 1e6:.2f} us)"
         if not (np.isfinite(self.body.state).all() and np.isfinite(f.u).all() and np.isfinite(f.v).all()):
@@ -174,7 +176,7 @@ class Stepper:
                 f"a point moves at {vmax:.4g} m/s {where}, over the stability limit dx/(4 dt) = {vlim:.4g} m/s: "
                 f"lower numerics.dt_safety")
         lim = m.scene.numerics.max_energy_error
-        if energy["balance_error"] > lim:
+        if energy is not None and energy["balance_error"] > lim:
             raise SimulationError(
                 f"energy balance error {energy['balance_error']:.3g} over numerics.max_energy_error = {lim} {where}: "
                 f"lower numerics.dt_safety or use a finer numerics.dx")

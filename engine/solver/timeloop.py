@@ -16,10 +16,12 @@ from ..physics.constants import DUCTILE
 from ..physics.nose import nose_length
 from ..result import HISTORY_FIELDS, History, Result, Snapshot
 from ..scene import Scene
+from .ledger import LEDGER_TERMS, close, impact_energy
 from .outcome import Referee, Verdict
 from .snapshots import SnapshotSchedule
 from .state import P_IMPULSE
 from .stepper import Stepper
+from .threads import ThreadChoice
 
 # progress(fraction 0..1, simulated time s): the fraction is against the referee's expected end,
 # never decreases, and is 1.0 once, at the end. A progress object with a method
@@ -27,20 +29,57 @@ from .stepper import Stepper
 ProgressFn = Callable[[float, float], None]
 
 
+# The elastic energy (a full bond pass, solver.forces.elastic_energy) is booked on a history row
+# only when at least this many steps have passed since the last row that booked it, and on the
+# last row; the other ledger terms are cheap and booked on every row. A row in between takes the
+# elastic energy interpolated linearly in time between the booked rows around it (its balance
+# errors follow from its terms), and the energy guard and the worst balance error of the result
+# look only at booked rows. Chosen so that the ledger's pass costs at most ~1/16 of a force pass
+# per step (a coarse run records a row every 2 steps: the pass took 25 % of its time).
+LEDGER_STEPS = 16
+_INTERPOLATED = ("elastic", "balance_error")  # None on a row until booked
+
+
 class HistoryRows:
     """History rows, one per chunk of steps; past 2 x `target` rows, neighbouring pairs merge (the
     later state, the mean contact force) and the chunk doubles, so a run that goes on long keeps
-    between `target` and 2 x `target` rows."""
+    between `target` and 2 x `target` rows. A row added without the elastic energy (its
+    _INTERPOLATED fields None) is completed when the next booked row comes (fill)."""
 
-    def __init__(self, target: int, chunk: int):
-        self.target, self.chunk = target, chunk
+    def __init__(self, target: int, chunk: int, e0: float = 1.0):
+        self.target, self.chunk, self.e0 = target, chunk, e0
         self.cols = {k: [] for k in HISTORY_FIELDS}
 
     def add(self, row: dict) -> None:
         for k in HISTORY_FIELDS:
-            self.cols[k].append(row[k])
+            self.cols[k].append(row.get(k))
+        if row.get("elastic") is not None:
+            self._fill()
         if len(self.cols["time"]) >= 2 * self.target:
             self._merge()
+
+    def replace_last(self, energy: dict) -> None:
+        """The last row's ledger again, now with every term (the state has not changed since)."""
+        for k in HISTORY_FIELDS:
+            if k in energy:
+                self.cols[k][-1] = energy[k]
+        self._fill()
+
+    def _fill(self) -> None:
+        """Completes the rows between the last two booked rows (unbooked rows only ever trail)."""
+        el, t = self.cols["elastic"], self.cols["time"]
+        b = len(el) - 1
+        a = b - 1
+        while a >= 0 and el[a] is None:
+            a -= 1
+        if a < 0 or a == b - 1:
+            return
+        for i in range(a + 1, b):
+            e = {k: self.cols[k][i] for k in LEDGER_TERMS if k != "elastic"}
+            e["elastic"] = el[a] + (el[b] - el[a]) * (t[i] - t[a]) / (t[b] - t[a])
+            close(e, self.e0)
+            for k in _INTERPOLATED:
+                self.cols[k][i] = e[k]
 
     def _merge(self) -> None:
         t = self.cols["time"]
@@ -105,26 +144,43 @@ def simulate(scene: Scene, progress: ProgressFn | None = None,
     at least every poll_s of wall time within a chunk that takes longer (it is then advanced in
     parts with the same arithmetic, so the results do not depend on the callbacks or the clock);
     should_stop() returning True raises Cancelled."""
+    threads_before = numba.get_num_threads()
+    try:
+        return _simulate(scene, progress, should_stop, model, poll_s)
+    finally:  # the thread count is this thread's setting: leave it as found
+        numba.set_num_threads(threads_before)
+
+
+def _simulate(scene: Scene, progress: ProgressFn | None, should_stop: Callable[[], bool] | None,
+              model: Model | None, poll_s: float) -> Result:
     t_setup = time.perf_counter()
-    if scene.numerics.threads:
-        numba.set_num_threads(min(scene.numerics.threads, numba.config.NUMBA_NUM_THREADS))
     model = model or build_model(scene)
+    threads = ThreadChoice(scene.numerics.threads, model.n_bonds)
+    threads.count()
     run = Stepper(model)
     num, proj = scene.numerics, scene.projectile
     dt, n_cap = model.dt, model.n_steps
     referee = Referee(proj.impact_velocity, nose_length(proj.nose, 0.5 * proj.diameter, proj.cone_angle_deg),
                       scene.plate.thickness, scene.cap_time, run.cleared)
     n_expected = max(1, int(referee.expected / dt))
-    rows = HistoryRows(num.history_points, max(1, n_expected // num.history_points))
+    rows = HistoryRows(num.history_points, max(1, n_expected // num.history_points), impact_energy(model))
     schedule = SnapshotSchedule(num.snapshots)
     if num.snapshots:
         schedule.begin(run.snapshot())
     setup_s = time.perf_counter() - t_setup
 
-    def record(force: float, n_contact: int) -> dict:
-        e = run.ledger()
+    booked = [0]  # the step of the last row that booked the elastic energy
+
+    def record(force: float, n_contact: int) -> dict | None:
+        """A history row of the state now; returns the whole ledger where this row books the
+        elastic energy (LEDGER_STEPS), else None."""
+        full = run.steps == 0 or run.steps - booked[0] >= LEDGER_STEPS
+        e = run.ledger(elastic=full)
         rows.add({"time": run.time, "tip_z": run.tip_z, "velocity": run.speed, "contact_force": force,
                   "contact_points": n_contact / model.share, **e})
+        if not full:
+            return None
+        booked[0] = run.steps
         return e
 
     energy = record(0.0, 0)
@@ -153,11 +209,16 @@ def simulate(scene: Scene, progress: ProgressFn | None = None,
         stop_if_asked()
         n = min(rows.chunk, n_cap - run.steps)
         impulse_before = run.body.state[P_IMPULSE]
+        threads.count()
+        t_chunk = time.perf_counter()
         n_contact = parts.advance(n) if parts is not None else run.advance(n)
+        threads.observe(n, time.perf_counter() - t_chunk)
         impulse = (run.body.state[P_IMPULSE] - impulse_before) / model.share  # whole projectile, N s
-        energy = record(impulse / (n * dt), n_contact)
-        e_max = max(e_max, energy["balance_error"])
-        run.check(energy)
+        e = record(impulse / (n * dt), n_contact)
+        if e is not None:
+            energy = e
+            e_max = max(e_max, energy["balance_error"])
+        run.check(e)
         left = int((referee.estimated_end(run.time, run.tip_z, run.speed) - run.time) / dt)
         if schedule.wants(run.steps, run.contact_times[0] >= 0.0, left):
             schedule.offer(run.steps, run.snapshot(), left)
@@ -165,6 +226,11 @@ def simulate(scene: Scene, progress: ProgressFn | None = None,
         if verdict is not None:
             break
         report()
+    if booked[0] != run.steps:  # the last row books the elastic energy too
+        energy = run.ledger()
+        rows.replace_last(energy)
+        e_max = max(e_max, energy["balance_error"])
+        run.check(energy)
     wall = time.perf_counter() - t0
     t_end = run.time
     if verdict is None:

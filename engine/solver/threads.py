@@ -1,0 +1,102 @@
+"""How many Numba threads a run uses: chosen so that N threads never lose to one.
+
+Every parallel region of a step (the kick-drift, the two colours of the force pass, the closing
+kick) waits for its slowest thread. On a core shared with other work one thread is always the
+slowest, and on the project's 2-core machine under load 2 threads took 1.5-4x the time of one
+(docs/performance.md). The choice:
+
+- numerics.threads given: that count, always (capped at Numba's pool).
+- a model below AUTO_MIN_BONDS directed bonds: 1 thread. At that size a step is short and its
+  per-region overhead and the barrier waits outweigh the split (coarse full plate idle: 1.2x
+  for 2 threads on a whole run; loaded: 2 threads 3-20x slower).
+- larger: measured. The first chunks alternate the largest count and 1 (N, 1, N, 1, each a
+  window of at least PROBE_S of wall time), the faster per step wins (N only when it is at least
+  MARGIN faster), and every RECHECK_S of wall time one window runs at the other count and the
+  choice is made again from the latest window of each.
+
+The results do not depend on the choice: the force pass is bit-identical across thread splits
+(tests/engine/test_kernel_paths.py), and the other parallel loops are element-wise or, in
+elastic_energy, add to each node in an order the split does not change.
+"""
+from __future__ import annotations
+
+import os
+
+import numba
+
+AUTO_MIN_BONDS = 1_000_000  # directed bonds: below, one thread
+PROBE_S = 0.05              # wall seconds of one probe window at least
+RECHECK_S = 5.0             # wall seconds between two checks of the choice
+MARGIN = 0.95               # N threads are kept only when their step takes under MARGIN x one thread's
+
+
+def available_threads() -> int:
+    """Threads a run may use: Numba's pool, capped at the cores this process may run on."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return max(1, min(numba.config.NUMBA_NUM_THREADS, cores))
+
+
+class ThreadChoice:
+    """The thread count of each chunk of a run: `count()` before a chunk, `observe(steps, wall_s)`
+    after it. requested: numerics.threads (None: choose); n_bonds: the model's directed bonds."""
+
+    def __init__(self, requested: int | None, n_bonds: int, most: int | None = None):
+        most = available_threads() if most is None else most
+        self.most = most
+        if requested:
+            self.fixed: int | None = min(requested, numba.config.NUMBA_NUM_THREADS)
+        elif most <= 1 or n_bonds < AUTO_MIN_BONDS:
+            self.fixed = 1
+        else:
+            self.fixed = None
+        self.current = self.fixed or most
+        self._plan = [] if self.fixed else [most, 1, most, 1]  # probe windows still to run
+        self._acc = {most: [0, 0.0], 1: [0, 0.0]}    # this probe window: steps, wall
+        self._latest: dict = {}                      # count -> s per step of its latest window
+        self._since = 0.0                            # wall since the last choice
+        self.switches = 0                            # times the choice changed (for the bench)
+
+    @property
+    def measuring(self) -> bool:
+        return bool(self._plan)
+
+    def count(self) -> int:
+        """The thread count for the next chunk (also set as Numba's count for this thread)."""
+        n = self._plan[0] if self._plan else self.current
+        if numba.get_num_threads() != n:
+            numba.set_num_threads(n)
+        return n
+
+    def observe(self, steps: int, wall_s: float) -> None:
+        """A chunk of `steps` steps took wall_s at the count count() gave."""
+        if self.fixed:
+            return
+        if not self._plan:
+            self._since += wall_s
+            self._latest[self.current] = wall_s / max(steps, 1)
+            if self._since >= RECHECK_S:  # one window at the other count, then one at this one
+                other = 1 if self.current != 1 else self.most
+                self._plan = [other, self.current]
+            return
+        c = self._plan[0]
+        acc = self._acc[c]
+        acc[0] += steps
+        acc[1] += wall_s
+        if acc[1] < PROBE_S:
+            return
+        self._latest[c] = acc[1] / acc[0]
+        self._acc[c] = [0, 0.0]
+        self._plan.pop(0)
+        if not self._plan:
+            self._decide()
+
+    def _decide(self) -> None:
+        t1, tn = self._latest.get(1), self._latest.get(self.most)
+        best = self.most if (t1 is not None and tn is not None and tn < MARGIN * t1) else 1
+        if best != self.current:
+            self.switches += 1
+        self.current = best
+        self._since = 0.0
