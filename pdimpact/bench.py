@@ -275,6 +275,13 @@ def main(args) -> int:
         for path in run_accuracy(args):
             print(f"wrote {path}")
         return 0
+    if getattr(args, "throughput", False):
+        from pdimpact.throughput import run_throughput
+
+        res = run_throughput(args)
+        if args.json:
+            print(json.dumps(res))
+        return 0
     if args.costs:
         res = run_costs()
         print(json.dumps(res) if args.json else "\n".join(f"{k:28s} {v}" for k, v in res.items()))

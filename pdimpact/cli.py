@@ -60,7 +60,8 @@ examples:
   pdimpact bench --json                              # step throughput on the standard plate
   pdimpact bench --preset coarse --steps 100 --no-lammps
   pdimpact bench --accuracy --report-only            # rebuild docs/accuracy.md from the stored runs
-  pdimpact bench --stability --stability-grid coarse""",
+  pdimpact bench --stability --stability-grid coarse
+  pdimpact bench --throughput --baseline ../main      # ms/step, whole runs, groups: A/B against another tree""",
 }
 
 
@@ -209,7 +210,8 @@ def cmd_simulate(args) -> int:
 
 def _simulate_ensemble(scene, args) -> int:
     from engine import SceneError
-    from engine.ensemble import member_scenes, simulate_ensemble
+    from engine.ensemble import member_scenes
+    from engine.ensemble_pool import simulate_ensemble_parallel
     from engine.io.hdf5 import write_result
     from engine.model import check_time_step, stable_dt_bound
 
@@ -221,7 +223,9 @@ def _simulate_ensemble(scene, args) -> int:
         check_time_step(scene, stable_dt_bound(scene))
     except SceneError as e:
         _fail(str(e))
-    out, rc = _guarded(lambda bar: simulate_ensemble(scene, args.ensemble, progress=bar))
+    if args.workers is not None and args.workers < 1:
+        _fail("--workers: at least 1")
+    out, rc = _guarded(lambda bar: simulate_ensemble_parallel(scene, args.ensemble, args.workers, progress=bar))
     if rc is not None:
         return rc
     summary, results = out
@@ -308,6 +312,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--ensemble", type=int, metavar="N",
                    help="run N members with the lattice shifted under the impact axis (full plate) and report "
                         "their mean, spread and the uncertainty with it (2 to 64)")
+    s.add_argument("--workers", type=int, metavar="P",
+                   help="with --ensemble: members run side by side in P processes of one thread each (default: "
+                        "one per core; 1: one after the other, each with the engine's thread choice)")
     s.set_defaults(func=cmd_simulate)
     sc = sub.add_parser("scene", help="print the fully resolved scene as JSON",
                         description="Print the fully resolved scene (every field, SI units) as JSON.",
@@ -343,6 +350,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--costs", action="store_true",
                    help="time the models of an 8-member standard ensemble and of the dx = 0.125 mm run and "
                         "project what they take here")
+    b.add_argument("--throughput", action="store_true",
+                   help="per preset ms/step at 1 and 2 threads, whole runs, an 8-member ensemble and a coarse V50 "
+                        "study, as loaded and with two CPU-bound processes beside (minutes; pdimpact/throughput.py)")
+    b.add_argument("--baseline", metavar="DIR",
+                   help="with --throughput: also run every item on the tree in DIR, alternating, and give the ratios")
+    b.add_argument("--standard", action="store_true", help="with --throughput: add the standard preset's items")
+    b.add_argument("--no-burners", action="store_true", help="with --throughput: skip the runs beside two CPU-bound processes")
+    b.add_argument("--no-v50", action="store_true", help="with --throughput: skip the V50 study")
     b.add_argument("--threads", type=int, help="Numba threads (default: all cores)")
     b.add_argument("--steps", type=int, default=200, help="time steps to time (speed benchmark)")
     b.add_argument("--repeats", type=int, default=3,

@@ -30,13 +30,28 @@ RECHECK_S = 5.0             # wall seconds between two checks of the choice
 MARGIN = 0.95               # N threads are kept only when their step takes under MARGIN x one thread's
 
 
-def available_threads() -> int:
-    """Threads a run may use: Numba's pool, capped at the cores this process may run on."""
+_limit: int | None = None  # set by limit(): a process that runs one of several jobs side by side
+
+
+def limit(n: int | None) -> None:
+    """Caps the threads an automatic choice may use in this process (None: no cap)."""
+    global _limit
+    _limit = n
+
+
+def available_cores() -> int:
+    """Cores this process may run on."""
     try:
-        cores = len(os.sched_getaffinity(0))
+        return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):
-        cores = os.cpu_count() or 1
-    return max(1, min(numba.config.NUMBA_NUM_THREADS, cores))
+        return os.cpu_count() or 1
+
+
+def available_threads() -> int:
+    """Threads a run may use: Numba's pool, capped at the cores this process may run on (and at
+    limit())."""
+    n = min(numba.config.NUMBA_NUM_THREADS, available_cores())
+    return max(1, min(n, _limit) if _limit else n)
 
 
 class ThreadChoice:

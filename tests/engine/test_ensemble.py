@@ -96,3 +96,17 @@ def test_a_registered_lattice_runs_the_full_model_and_refuses_the_quarter():
         preset("tiny", numerics={"registration": [0.3, 0.1], "symmetry": "quarter"})
     with pytest.raises(ValueError, match="numerics.registration"):
         preset("tiny", numerics={"registration": [0.6, 0.0]})
+
+
+def test_members_side_by_side_are_the_serial_members(four, tiny_hemi_150):
+    from engine.ensemble_pool import simulate_ensemble_parallel
+
+    summary, results = four
+    par_summary, par = simulate_ensemble_parallel(tiny_hemi_150.scene, 4, workers=2)
+    assert [r.residual_velocity for r in par] == [r.residual_velocity for r in results]
+    for a, b in zip(par, results):
+        assert a.n_steps == b.n_steps and a.decided_time == b.decided_time and a.scene == b.scene
+        for k in a.history.columns:
+            assert np.array_equal(a.history[k], b.history[k]), k
+    drop = ("wall_time_s", "bond_updates_per_s")
+    assert {k: v for k, v in par_summary.items() if k not in drop} == {k: v for k, v in summary.items() if k not in drop}
