@@ -358,6 +358,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--standard", action="store_true", help="with --throughput: add the standard preset's items")
     b.add_argument("--no-burners", action="store_true", help="with --throughput: skip the runs beside two CPU-bound processes")
     b.add_argument("--no-v50", action="store_true", help="with --throughput: skip the V50 study")
+    b.add_argument("--only", action="append", metavar="ITEM",
+                   help="with --throughput: only items matching kind[:preset[:nose[:velocity]]] "
+                        "(kinds: step, run, ensemble, v50)")
     b.add_argument("--threads", type=int, help="Numba threads (default: all cores)")
     b.add_argument("--steps", type=int, default=200, help="time steps to time (speed benchmark)")
     b.add_argument("--repeats", type=int, default=3,

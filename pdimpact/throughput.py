@@ -139,7 +139,17 @@ def items(args) -> list:
     if args.standard:
         out += [{"item": "run", "preset": "standard", "nose": "hemispherical", "velocity": 100.0},
                 {"item": "ensemble", "preset": "standard", "velocity": 100.0, "members": 8}]
+    only = getattr(args, "only", None)
+    if only:  # e.g. "step", "run:coarse:hemispherical:180"
+        out = [s for s in out if any(_matches(s, o) for o in only)]
     return out
+
+
+def _matches(spec: dict, pattern: str) -> bool:
+    """An item matches "kind[:preset[:nose[:velocity]]]"."""
+    want = pattern.split(":")
+    have = [spec["item"], spec.get("preset", ""), spec.get("nose", ""), f"{spec.get('velocity', '')}"]
+    return all(w == h or (i == 3 and h and float(w) == float(h)) for i, (w, h) in enumerate(zip(want, have)))
 
 
 def run_throughput(args) -> dict:
