@@ -357,6 +357,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --throughput: also run every item on the tree in DIR, alternating, and give the ratios")
     b.add_argument("--standard", action="store_true", help="with --throughput: add the standard preset's items")
     b.add_argument("--no-burners", action="store_true", help="with --throughput: skip the runs beside two CPU-bound processes")
+    b.add_argument("--burners-only", action="store_true",
+                   help="with --throughput: only the runs beside two CPU-bound processes")
     b.add_argument("--no-v50", action="store_true", help="with --throughput: skip the V50 study")
     b.add_argument("--only", action="append", metavar="ITEM",
                    help="with --throughput: only items matching kind[:preset[:nose[:velocity]]] "

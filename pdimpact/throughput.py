@@ -155,7 +155,8 @@ def _matches(spec: dict, pattern: str) -> bool:
 def run_throughput(args) -> dict:
     here = str(Path(__file__).resolve().parents[1])
     trees = [("new", here)] + ([("baseline", str(Path(args.baseline).resolve()))] if args.baseline else [])
-    conditions = ["as loaded"] + ([] if args.no_burners else ["2 CPU-bound beside"])
+    conditions = ([] if getattr(args, "burners_only", False) else ["as loaded"]) + \
+        ([] if args.no_burners else ["2 CPU-bound beside"])
     report = []
     for cond in conditions:
         for spec in items(args):
