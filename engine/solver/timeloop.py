@@ -256,12 +256,16 @@ def _simulate(scene: Scene, progress: ProgressFn | None, should_stop: Callable[[
         v_r = 0.0
     t_first, t_last = run.contact_times
     detached_mass, largest_piece_mass = run.detached()
+    history = rows.history()
+    # the worst over the run: the booked rows, and the rows between them, whose elastic energy is
+    # interpolated (an estimate, counted so that the figure stays an upper bound of the history's)
+    e_max = max(e_max, float(np.max(history["balance_error"])))
     return Result(
         scene=scene, symmetry=model.symmetry, outcome=verdict.outcome, decided=verdict.decided,
         decided_time=verdict.time, residual_velocity=float(v_r),
         first_contact_time=t_first if t_first >= 0 else None,
         last_contact_time=t_last if t_last >= 0 else None,
-        history=rows.history(), snapshots=snapshots, fixed=run.fixed(),
+        history=history, snapshots=snapshots, fixed=run.fixed(),
         reference=np.ascontiguousarray(model.points.x[:, mat].T),
         n_points=len(mat), n_bonds=model.n_bonds, n_steps=run.steps, dt=dt,
         dt_stable=model.dt_stable,
