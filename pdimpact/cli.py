@@ -6,6 +6,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import get_args
 
 
 class _Parser(argparse.ArgumentParser):
@@ -298,9 +299,10 @@ def cmd_bench(args) -> int:
 
 def _add_scene_args(p, with_projectile: bool = True):
     from engine.presets import PRESET_NAMES
+    from engine.scene import Nose
 
     if with_projectile:
-        p.add_argument("--nose", choices=["hemispherical", "conical", "blunt"],
+        p.add_argument("--nose", choices=get_args(Nose),
                        help="projectile nose (default: the preset's, hemispherical)")
         p.add_argument("--velocity", type=float, metavar="M/S", help="impact velocity, m/s (default: the preset's, 100)")
     p.add_argument("--preset", choices=PRESET_NAMES, default="standard",
@@ -314,6 +316,7 @@ def _add_scene_args(p, with_projectile: bool = True):
 
 def build_parser() -> argparse.ArgumentParser:
     from engine import __version__
+    from engine.scene import Numerics, Symmetry
 
     ap = _Parser(prog="pdimpact", description="Peridynamic perforation of thin sheets by rigid projectiles",
                  epilog=EXAMPLES["pdimpact"], formatter_class=_Help)
@@ -357,7 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "engine/calibration.json")
     b.add_argument("--study", action="append", metavar="NAME",
                    help="with --accuracy: only these studies (m-ladder, registered, registration, velocity-scan, "
-                        "dx-ladder, coarse, presets, precision)")
+                        "dx-ladder, coarse, presets, precision; reference-ladder, the long one, only when named)")
     b.add_argument("--stability", action="store_true",
                    help="run the numerical hard cases the store (docs/stability/runs.jsonl) lacks on coarse, with "
                         "the time-step sensitivity, and on the standard grid, then write docs/stability.md")
@@ -386,8 +389,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--repeats", type=int, default=3,
                    help="timed blocks of --steps, alternating with LAMMPS; the fastest of each counts")
     b.add_argument("--preset", default="standard", help="the plate to time")
-    b.add_argument("--symmetry", choices=["full", "half", "quarter"], default="full", help="the model to time")
-    b.add_argument("--precision", choices=["float64", "mixed", "float32"], help="bond precision (default: the scene's)")
+    b.add_argument("--symmetry", choices=[s for s in get_args(Symmetry) if s != "auto"], default="full",
+                   help="the model to time")
+    b.add_argument("--precision", choices=get_args(Numerics.model_fields["precision"].annotation),
+                   help="bond precision (default: the scene's)")
     b.add_argument("--no-lammps", action="store_true", help="skip the LAMMPS side-by-side run")
     b.add_argument("--out", default="docs", help="folder for the accuracy table and PNG")
     b.set_defaults(func=cmd_bench)
