@@ -95,7 +95,10 @@ def test_a_write_without_room_puts_the_job_back_uncounted(small_disk, live):
     wait_until(lambda: "released" in server.events(job["id"]), JOB_S, "the job to be put back")
     back = c.get(f"/jobs/{job['id']}").json()
     assert back["status"] == "queued" and back["error"] is None and back["attempts"] == 0, back
-    assert "its result needs about" in back["waiting_for"], back
+    # it waits for room: for its result, or (the database's write-ahead log grew into the megabyte
+    # left, as it can on a busy machine) for the minimum free space; either way it is not claimed
+    wf = back["waiting_for"]
+    assert "its result needs about" in wf or "below PDIMPACT_MIN_FREE_BYTES" in wf, back
     assert "failed" not in server.events(job["id"])
     filler.unlink()
     done = wait_status(c, job["id"], ("succeeded", "failed"))
