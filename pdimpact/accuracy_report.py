@@ -49,8 +49,10 @@ def _member(r) -> bool:
 
 
 def centred(records) -> list:
-    """The canonical runs: decided, not registration-study members."""
-    return [r for r in records if _ok(r) and not _member(r)]
+    """The canonical runs: decided, not registration-study members, and of the paper's projectile
+    (a held-out case, a 45 degree cone or an off-centre axis, is keyed by nose and speed like a
+    paper case and must not stand in for one)."""
+    return [r for r in records if _ok(r) and not _member(r) and not (r.get("overrides") or {}).get("projectile")]
 
 
 def reference(records) -> dict:
