@@ -1,13 +1,20 @@
 """pdimpact engine: bond-based peridynamic perforation of a thin sheet by a rigid projectile.
 
-`simulate` (and with it Numba and the kernels) is imported on first use, so that a process that
-only validates scenes (the web front of the service) stays light.
+`simulate(scene)` discretises and runs a scene; `run_model(model)` runs one built already
+(engine.model.build_model). They (and with them Numba and the kernels) are imported on first use,
+so that a process that only validates scenes (the web front of the service) stays light.
 """
-from .version import __version__  # noqa: I001  (first: the modules below read it)
+from typing import TYPE_CHECKING
+
 from .errors import Cancelled, SceneError, SimulationError
 from .presets import PRESET_NAMES, preset
 from .result import History, Result, Snapshot
 from .scene import Material, Numerics, Plate, Projectile, Scene
+from .version import __version__
+
+if TYPE_CHECKING:  # what __getattr__ returns, for the type checker
+    from .ensemble import simulate_ensemble
+    from .solver.timeloop import run_model, simulate
 
 
 def __getattr__(name: str):
@@ -15,6 +22,10 @@ def __getattr__(name: str):
         from .solver.timeloop import simulate
 
         return simulate
+    if name == "run_model":
+        from .solver.timeloop import run_model
+
+        return run_model
     if name == "simulate_ensemble":
         from .ensemble import simulate_ensemble
 
@@ -22,5 +33,5 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'engine' has no attribute {name!r}")
 
 
-__all__ = ["simulate", "simulate_ensemble", "preset", "PRESET_NAMES", "Scene", "Plate", "Material", "Projectile", "Numerics",
-           "Result", "History", "Snapshot", "SceneError", "SimulationError", "Cancelled", "__version__"]
+__all__ = ["simulate", "run_model", "simulate_ensemble", "preset", "PRESET_NAMES", "Scene", "Plate", "Material",
+           "Projectile", "Numerics", "Result", "History", "Snapshot", "SceneError", "SimulationError", "Cancelled", "__version__"]

@@ -15,6 +15,7 @@ import math
 from collections.abc import Callable
 
 from .scene import Scene, with_overrides
+from .uncertainty import calibration, domain_differences, undecided_method
 
 MAX_MEMBERS = 64
 _PLASTIC = 1.32471795724474602596  # plastic number: the R2 sequence (Roberts 2018)
@@ -86,8 +87,6 @@ def binomial_interval(k: int, n: int, level: float = CONFIDENCE) -> tuple[float,
 
 def _residual_uncertainty(scene: Scene, v0: float, perf: list, n: int) -> tuple[float | None, str]:
     """u of the mean residual velocity of the perforated members, and how it was obtained."""
-    from .uncertainty import calibration, domain_differences
-
     k = len(perf)
     if k == 0:
         return 0.0, f"none needed: no member of {n} perforated, the residual velocity is 0 by definition"
@@ -116,8 +115,6 @@ def aggregate(scene: Scene, summaries: list) -> dict:
     the perforation probability is perforated / N with its binomial interval, the residual velocity
     the mean of the perforated members only (a member that stopped has no residual velocity to
     average in), the outcome `mixed` where members disagree."""
-    from .uncertainty import undecided_method
-
     n = len(summaries)
     v = [s["residual_velocity"] for s in summaries]
     outcomes = sorted({s["outcome"] for s in summaries})

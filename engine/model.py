@@ -164,7 +164,7 @@ def build_model(scene: Scene, symmetry: str | None = None) -> Model:
         raise SceneError(f"a {sym} model needs a scene mirror-symmetric about its planes: use 'full'")
     dx = scene.effective_dx
     const = scene_constants(scene)
-    points = plate_points(scene.plate.span_shape, scene.plate.span_diameter, scene.plate.thickness,
+    points = plate_points(scene.plate.span_shape, scene.plate.span_diameter, scene.layers,
                           dx, scene.family_reach, mirror_x=(sym == "quarter"), mirror_y=(sym != "full"))
     offs = make_offsets(dx, scene.horizon_factor_used, scene.numerics.volume_correction, scene.numerics.family)
     bonds = build_bonds(points, offs, const.micromodulus, scene.material.youngs_modulus,

@@ -5,8 +5,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .columns import HISTORY_FIELDS as HISTORY_FIELDS  # the history's column names (re-exported)
+from .physics.constants import bulk_modulus, ductile_fracture_energy
 from .scene import Scene
-from .solver.outcome import QUIET_WINDOW
+from .solver.stop_rule import QUIET_WINDOW
 from .uncertainty import domain_warning, near_ballistic_limit, uncertainty
 
 # A run that stopped came close when its footprint damage (Stepper.footprint_damage) reached this:
@@ -16,26 +18,10 @@ from .uncertainty import domain_warning, near_ballistic_limit, uncertainty
 # ensemble; a missed one, a wrong outcome stated as certain.
 CLOSE_FOOTPRINT_DAMAGE = 0.2
 
-# History columns, units in the name where not obvious; energies are of the whole plate, J.
-HISTORY_FIELDS = (
-    "time",              # s
-    "tip_z",             # projectile tip height, m (plate back face at 0, top face at thickness)
-    "velocity",          # projectile speed along the flight direction (-z), m/s
-    "contact_force",     # axial force of the sheet on the projectile, mean over the interval, N
-    "contact_points",    # points relocated in the last step of the interval
-    "ke_projectile",     # J
-    "ke_plate",          # J
-    "elastic",           # elastic bond energy, J
-    "plastic",           # plastic dissipation, J
-    "broken",            # energy lost with broken bonds, J
-    "contact_loss",      # energy the relocation contact dissipated, J
-    "balance_error",     # |E0 - sum| / E0, -
-)
-
 
 @dataclass(frozen=True)
 class History:
-    columns: dict  # name -> 1-D float64 array, names from HISTORY_FIELDS
+    columns: dict  # name -> 1-D float64 array, names and units: engine.columns.HISTORY
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.columns[name]
@@ -64,7 +50,7 @@ class Snapshot:
 class Result:
     scene: Scene
     symmetry: str                 # 'full', 'half' or 'quarter' (model actually run)
-    outcome: str                  # perforated, embedded, rebounded, undecided (engine.solver.outcome)
+    outcome: str                  # perforated, embedded, rebounded, undecided (engine.solver.stop_rule)
     decided: bool                 # False when the cap came before the outcome was settled
     decided_time: float | None  # s, when the stop rule settled the outcome (None: undecided)
     residual_velocity: float      # m/s: perforated: final speed; undecided: speed at the cap (an upper
@@ -194,8 +180,6 @@ class Result:
 
 def discretisation(scene: Scene, symmetry: str, ultimate_stretch: float | None) -> dict:
     """What ran: lattice, horizon, family, precision, model share, and the bond law's break point."""
-    from .physics.constants import bulk_modulus, ductile_fracture_energy
-
     n = scene.numerics
     out = {
         "dx": scene.effective_dx, "layers": scene.layers, "horizon": scene.horizon,

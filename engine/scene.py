@@ -12,8 +12,6 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from .discretization.layers import layer_count
-
 Nose = Literal["hemispherical", "conical", "blunt"]
 BondLaw = Literal["ductile", "brittle"]
 SpanShape = Literal["disc", "square"]
@@ -38,6 +36,11 @@ MAX_HORIZON_FACTOR = 8.0
 # steps grow as 1/dt (dt = 1e-15 s on tiny would be ~1e12 steps, a run that never ends). It
 # admits a 20x finer step than the bound for time-step studies.
 MIN_DT_FRACTION = 0.05
+
+
+def layer_count(thickness: float, dx: float) -> int:
+    """Whole lattice layers nearest to thickness / dx (at least one)."""
+    return max(1, round(thickness / dx))
 
 
 class _Frozen(BaseModel):

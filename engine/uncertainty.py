@@ -15,9 +15,27 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
-from .scene import Material, Plate, Projectile
+from .scene import Material, Plate, Projectile, Scene
 from .version import __version__
+
+
+class Answer(Protocol):
+    """What this module reads of a run's answer: engine.result.Result has it (and reads this module's
+    figures in its summary), so the dependency runs one way, result -> uncertainty."""
+
+    @property
+    def scene(self) -> Scene: ...
+
+    @property
+    def decided(self) -> bool: ...
+
+    @property
+    def perforated(self) -> bool: ...
+
+    @property
+    def velocity_drop(self) -> float: ...
 
 
 @dataclass(frozen=True)
@@ -84,14 +102,14 @@ def _load(path: Path = CALIBRATION_FILE) -> dict:
 CALIBRATIONS: dict = _load()
 
 
-def calibration_key(scene) -> tuple:
+def calibration_key(scene: Scene) -> tuple:
     m = scene.material
     return lattice_key(scene.layers, scene.effective_dx, scene.horizon, scene.numerics.family,
                        scene.numerics.precision, m.bond_law,
                        scene.ultimate_stretch if m.bond_law == "ductile" else None)
 
 
-def calibration(scene) -> Calibration | None:
+def calibration(scene: Scene) -> Calibration | None:
     """The scene's calibration: measured on its lattice, or carried over from an equivalent precision."""
     key = calibration_key(scene)
     cal = CALIBRATIONS.get(key)
@@ -112,7 +130,7 @@ def _differs(section: str, value, default, fields) -> list:
     return [f"{section}.{f}" for f in fields if getattr(value, f) != getattr(default, f)]
 
 
-def domain_differences(scene, drop: float | None = None, cal: Calibration | None = None) -> list:
+def domain_differences(scene: Scene, drop: float | None = None, cal: Calibration | None = None) -> list:
     """What sets this scene apart from the calibration runs, in words naming the fields (empty: inside)."""
     p, base = scene.projectile, Projectile()
     out = []
@@ -143,7 +161,7 @@ def domain_differences(scene, drop: float | None = None, cal: Calibration | None
 CALIBRATED_DROP_FRACTION = 0.25
 
 
-def near_ballistic_limit(result) -> bool:
+def near_ballistic_limit(result: Answer) -> bool:
     """Perforated after losing more of its speed than any calibration run did."""
     return result.perforated and result.velocity_drop > CALIBRATED_DROP_FRACTION * result.scene.projectile.impact_velocity
 
@@ -158,7 +176,7 @@ def _built_from(cal: Calibration) -> str:
     return f"; built from engine {cal.engine_version} runs (this is {__version__})"
 
 
-def uncertainty(result) -> tuple[float | None, str]:
+def uncertainty(result: Answer) -> tuple[float | None, str]:
     """(one standard uncertainty of the residual velocity in m/s or None, how it was obtained)."""
     if not result.decided:
         return None, undecided_method()
@@ -181,7 +199,7 @@ def uncertainty(result) -> tuple[float | None, str]:
     return u, f"calibrated: {cal.source}{where}{_built_from(cal)}"
 
 
-def domain_warning(result) -> str | None:
+def domain_warning(result: Answer) -> str | None:
     """The warning of a perforation whose uncertainty is not a calibrated figure: no calibration for
     its lattice, or outside the calibration's domain (naming what differs)."""
     if not (result.decided and result.perforated):

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from engine import __version__
+from engine.columns import LEDGER_TERMS
 
 STORE = Path("docs/accuracy/runs.jsonl")
 DELTA_REF = 3.015 * 0.25e-3  # m: the standard preset's horizon, the model the ladders hold fixed
@@ -176,8 +177,7 @@ def record_of(run: Run, result) -> dict:
     rec["setup_time_s"] = result.setup_time_s
     rec["detached_mass"] = result.detached_mass
     rec["largest_piece_mass"] = result.largest_piece_mass
-    rec["energies_end"] = {k: float(h[k][-1]) for k in ("ke_projectile", "ke_plate", "elastic", "plastic",
-                                                         "broken", "contact_loss")}
+    rec["energies_end"] = {k: float(h[k][-1]) for k in LEDGER_TERMS}
     return rec
 
 

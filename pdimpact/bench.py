@@ -236,7 +236,7 @@ def run_costs() -> dict:
     from engine.ensemble import member_scenes
     from engine.physics.nose import nose_length
     from engine.presets import preset
-    from engine.solver.outcome import expected_duration
+    from engine.solver.stop_rule import expected_duration
     from pdimpact import accuracy as A
 
     stored = A.load()

@@ -174,7 +174,7 @@ def _guarded(run):
 
 
 def cmd_simulate(args) -> int:
-    from engine import SceneError, simulate
+    from engine import SceneError, run_model
     from engine.io.hdf5 import write_result
     from engine.model import build_model
 
@@ -187,7 +187,7 @@ def cmd_simulate(args) -> int:
         model = build_model(scene)
     except SceneError as e:
         _fail(str(e))
-    result, rc = _guarded(lambda bar: simulate(scene, progress=bar, model=model))
+    result, rc = _guarded(lambda bar: run_model(model, progress=bar))
     if rc is not None:
         return rc
     if args.out:

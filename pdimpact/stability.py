@@ -127,7 +127,7 @@ def load(store: Path = STORE) -> dict:
 
 def run_row(case: Case, grid: str, dt_safety: float | None) -> dict:
     """Run one row; a refused scene or a guard's stop is a record too (with 'error')."""
-    from engine import simulate
+    from engine import run_model, simulate
     from engine.model import build_model, stable_dt_bound
 
     rec = {"case": case.name, "grid": grid, "dt_safety": dt_safety, "engine_version": __version__,
@@ -136,11 +136,11 @@ def run_row(case: Case, grid: str, dt_safety: float | None) -> dict:
     try:
         scene = case.scene(grid, dt_safety)
         rec["dt_bound"] = stable_dt_bound(scene)
-        model = None
-        if case.force_dt:
+        if case.force_dt:  # the stable bound's guard passed by: a model with the step replaced
             model = build_model(scene)
-            model = dataclasses.replace(model, dt=case.force_dt * model.dt_stable)
-        result = simulate(scene, model=model)
+            result = run_model(dataclasses.replace(model, dt=case.force_dt * model.dt_stable))
+        else:
+            result = simulate(scene)
     except Exception as e:  # noqa: BLE001 - a refusal or a guard's stop is the finding
         rec["error"] = f"{type(e).__name__}: {e}"
         rec["wall_time_s"] = time.perf_counter() - t0

@@ -14,11 +14,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numba import njit, prange
-
-from .layers import layer_count
 
 FREE, CLAMP, VOID, GHOST = 0, 1, 2, 3
 
@@ -45,14 +44,21 @@ class Points:
     ghost_src: np.ndarray   # (g,) their material partners
     ghost_flip: np.ndarray  # (g, 2) int8 sign applied to u_x, u_y of the partner
 
-    @property
+    # bookkeeping of the node set, derived once per Points (read-only: every run shares it)
+    @cached_property
     def material(self) -> np.ndarray:
+        """(material points,) int64: the material nodes (free and clamped), in node order."""
         return np.flatnonzero(self.kind <= CLAMP)
 
-    @property
+    @cached_property
     def movable(self) -> np.ndarray:
         """(n,) uint8: 1 for nodes the integrator moves."""
         return (self.kind == FREE).astype(np.uint8)
+
+    @cached_property
+    def ghosts_before(self) -> np.ndarray:
+        """(n+1,) int32: mirror ghosts among nodes [0, j) (ghosts_before())."""
+        return ghosts_before(self.kind)
 
     def lin(self, di: int, dj: int, dk: int) -> int:
         nz, ny, nx = self.shape
@@ -86,6 +92,17 @@ class Bonds:
     # the same node, so they run in parallel without races, in a fixed order
     block_start: np.ndarray  # (B+1,) pointers into the row list (rows sorted by block)
     color_start: np.ndarray  # (3,) pointers into the block list: colour 0 blocks, colour 1 blocks
+
+    # bookkeeping of the stencil, derived once per Bonds (read-only: a run copies what it mutates)
+    @cached_property
+    def initial_runs(self) -> np.ndarray:
+        """(rows, max offsets per row) uint8: each run of pairs' state at the start (run_states())."""
+        return run_states(self)
+
+    @cached_property
+    def slots(self) -> tuple[np.ndarray, np.ndarray]:
+        """(node, offset k) of every stencil slot (slot_bonds()): built when first asked."""
+        return slot_bonds(self)
 
 
 def family_reach(m: float, family: str) -> float:
@@ -157,14 +174,15 @@ def _dense(material_xy: np.ndarray, free_xy: np.ndarray, lo_x: int, lo_y: int, n
                   ghost_flip=ghost_flip)
 
 
-def plate_points(span_shape: str, span: float, thickness: float, dx: float, reach: float,
+def plate_points(span_shape: str, span: float, layers: int, dx: float, reach: float,
                  mirror_x: bool = False, mirror_y: bool = False) -> Points:
-    """The sheet z in [0, thickness] at cell centres (i + 1/2) dx; the free span is centred on the
-    lattice origin and a ring outside it, as wide as the farthest partner of a family (reach, m), is
-    clamped. mirror_x / mirror_y: keep only x > 0 / y > 0, with mirror ghosts across the plane."""
+    """The sheet of `layers` cell layers, z in [0, layers dx], at cell centres (i + 1/2) dx (a
+    scene's count: Scene.layers); the free span is centred on the lattice origin and a ring outside
+    it, as wide as the farthest partner of a family (reach, m), is clamped. mirror_x / mirror_y:
+    keep only x > 0 / y > 0, with mirror ghosts across the plane."""
     half = 0.5 * span
     n_half = int(math.ceil((half + reach) / dx))
-    nz = layer_count(thickness, dx)
+    nz = layers
     lo_x, lo_y = (0 if mirror_x else -n_half), (0 if mirror_y else -n_half)
     cx, cy = (np.arange(lo_x, n_half) + 0.5) * dx, (np.arange(lo_y, n_half) + 0.5) * dx
     X, Y = np.meshgrid(cx, cy, indexing="ij")

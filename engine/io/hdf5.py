@@ -3,7 +3,7 @@ whole plate as a time series of points with named arrays. Layout, units and what
 docs/results.md ("HDF5 layout").
 
   /            attrs: summary (JSON of Result.summary()), scene (canonical JSON), symmetry, outcome, ...
-  /history/<column>          1-D float64, see engine.result.HISTORY_FIELDS
+  /history/<column>          1-D float64, see engine.columns.HISTORY
   the model that ran (a quarter or half of the plate where symmetry allowed):
   /points/reference (n,3) m;  /points/fixed (n,) uint8 (1: clamped)
   /snapshots/<k>/position (n,3) m, displacement (n,3) m, velocity (n,3) m/s, damage (n,) -;  attrs: time (s)
@@ -24,6 +24,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from ..columns import HISTORY_UNITS
 from ..result import Result
 from .xdmf import write_xdmf, xdmf_path
 
@@ -34,11 +35,10 @@ _CHECKED = dict(chunks=True, fletcher32=True)
 # HDF5 1.10 object headers carry checksums too: a flipped attribute (a snapshot's time, the
 # summary) fails to open instead of being read wrong; readers need HDF5 >= 1.10 (2017)
 _LIBVER = ("v110", "latest")
-# the `units` attribute of each dataset, by its name (SI; "-" dimensionless, "1" a count or an index)
-UNITS = {"time": "s", "tip_z": "m", "velocity": "m/s", "contact_force": "N", "contact_points": "1",
-         "ke_projectile": "J", "ke_plate": "J", "elastic": "J", "plastic": "J", "broken": "J",
-         "contact_loss": "J", "balance_error": "-", "reference": "m", "fixed": "1", "clamped": "1",
-         "model_index": "1", "vertices": "1", "position": "m", "displacement": "m", "damage": "-"}
+# the `units` attribute of each dataset, by its name (SI; "-" dimensionless, "1" a count or an index):
+# the history's columns (engine.columns), then the points' and snapshots' fields
+UNITS = {**HISTORY_UNITS, "reference": "m", "fixed": "1", "clamped": "1", "model_index": "1", "vertices": "1",
+         "position": "m", "displacement": "m", "damage": "-"}
 # the fields of a snapshot, each in the model's group and in the plate's; vectors mirror with the points
 _VECTORS = ("position", "displacement", "velocity")
 

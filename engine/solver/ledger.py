@@ -5,32 +5,34 @@ why they close: docs/model.md (energy ledger).
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import NamedTuple
 
 import numpy as np
 
+from ..columns import LEDGER_TERMS as LEDGER_TERMS  # the terms, in the order they are summed
 from .forces import elastic_energy, intact_bonds
-from .state import P_LOSS, P_VZ, Body, BondState, Field, Stencil
-
-if TYPE_CHECKING:
-    from ..model import Model
-
-LEDGER_TERMS = ("ke_projectile", "ke_plate", "elastic", "plastic", "broken", "contact_loss")
+from .state import P_LOSS, P_VZ, Body, BondLaw, BondState, Field, Stencil
 
 
-def ledger(model: Model, stencil: Stencil, field: Field, bonds: BondState, body: Body,
+class Whole(NamedTuple):
+    """What turns a model's figures into the whole plate's and closes them."""
+    share: float            # of the plate the model holds (1, 1/2 or 1/4)
+    projectile_mass: float  # kg, the whole projectile (Body.mass is the model's share of it)
+    e0: float               # J, the impact energy (impact_energy)
+
+
+def ledger(whole: Whole, stencil: Stencil, field: Field, bonds: BondState, body: Body, law: BondLaw,
            scratch: np.ndarray, elastic: bool = True) -> dict:
     """The terms of LEDGER_TERMS, J, and the balance errors against the impact energy E0 =
     1/2 M v0^2: balance_error |E0 - sum| / E0, mechanical_error the same without the contact loss.
     scratch: (n,) float64. elastic=False skips the one full bond pass (elastic_energy) and returns
     the other terms only, without the errors: the time loop books the elastic energy at its own
     cadence (timeloop.LEDGER_STEPS) and closes such rows with close()."""
-    volume, density = model.points.volume, model.scene.material.density
-    projectile_mass = model.scene.projectile.mass
-    scale = 1.0 / model.share
+    volume, density = law.volume, law.density
+    scale = 1.0 / whole.share
     m_pt = density * volume
     e = {
-        "ke_projectile": 0.5 * projectile_mass * body.state[P_VZ] ** 2,
+        "ke_projectile": 0.5 * whole.projectile_mass * body.state[P_VZ] ** 2,
         "ke_plate": scale * 0.5 * m_pt * float(np.sum(field.v * field.v)),
         "plastic": scale * float(np.sum(bonds.e_plastic)),
         "broken": scale * float(np.sum(bonds.e_broken)),
@@ -41,13 +43,12 @@ def ledger(model: Model, stencil: Stencil, field: Field, bonds: BondState, body:
     # ghosts are current: the loop fills them after the last change of the displacement
     elastic_energy(stencil, bonds, field.uc, volume, scratch)
     e["elastic"] = scale * float(np.sum(scratch))
-    return close(e, impact_energy(model))
+    return close(e, whole.e0)
 
 
-def impact_energy(model: Model) -> float:
+def impact_energy(mass: float, impact_velocity: float) -> float:
     """E0 = 1/2 M v0^2 of the whole projectile, J."""
-    p = model.scene.projectile
-    return 0.5 * p.mass * p.impact_velocity ** 2
+    return 0.5 * mass * impact_velocity ** 2
 
 
 def close(e: dict, e0: float) -> dict:

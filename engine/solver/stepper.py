@@ -5,7 +5,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from ..discretization.lattice import CLAMP, FREE, ghosts_before, run_states, slot_bonds
+from ..discretization.lattice import CLAMP, FREE
 from ..errors import SimulationError
 from ..model import Model
 from ..result import Snapshot
@@ -30,7 +30,7 @@ class Stepper:
         self.mirror = Mirror(p.ghost_dst, p.ghost_src, p.ghost_flip)
         w = b.stencil_weight.astype(model.weight_dtype)
         rows = len(b.row_node)
-        self.bonds = BondState(w, np.zeros(w.shape, model.plastic_dtype), run_states(b), np.zeros(rows),
+        self.bonds = BondState(w, np.zeros(w.shape, model.plastic_dtype), b.initial_runs.copy(), np.zeros(rows),
                                np.zeros(rows))
         self.law = BondLaw(model.kernel_yield_stretch, model.constants.break_stretch, scene.material.density,
                            p.volume)
@@ -38,10 +38,11 @@ class Stepper:
         self.body = Body(body_state(scene.plate.thickness, proj.impact_velocity, scene.model_axis),
                          model.model_mass, model.nose_code, 0.5 * proj.diameter, model.tan_half_angle,
                          proj.edge_radius)
+        self.whole = _ledger.Whole(model.share, proj.mass, _ledger.impact_energy(proj.mass, proj.impact_velocity))
         self._stencil = Stencil(b.row_node, b.row_base, b.row_len, b.row_layer, b.layer_k, b.layer_start,
                                 b.lin_off, b.offsets.xi.astype(T), b.offsets.length.astype(T),
                                 (1.0 / b.offsets.length).astype(T), b.block_start, b.color_start, p.kind,
-                                ghosts_before(p.kind), 1)
+                                p.ghosts_before, 1)
         self._index = np.zeros(n, np.int64)  # contact scratch: points moved this step, their impulse
         self._impulse = np.zeros((3, n))
         self._a_cand = np.zeros((3, n))
@@ -49,8 +50,7 @@ class Stepper:
         self._intact = np.zeros(n, np.int32)
         self.steps = 0
         self.vmax = 0.0  # fastest point of the sheet after the last chunk, m/s (sizes the contact search)
-        self._slot_bonds: tuple | None = None
-        self._reference: np.ndarray | None = None  # (material points, 3) m, built at the first snapshot
+        self._reference: np.ndarray | None = None  # (material points, 3) m, built when first asked
 
     # --- state -------------------------------------------------------------------------------
     @property
@@ -107,7 +107,8 @@ class Stepper:
     def ledger(self, elastic: bool = True) -> dict:
         """Energies of the whole plate, J, and the balance errors (solver.ledger; elastic=False:
         the terms but the elastic energy, which takes a full bond pass, and no errors)."""
-        return _ledger.ledger(self.model, self.stencil(), self.field, self.bonds, self.body, self._energy, elastic)
+        return _ledger.ledger(self.whole, self.stencil(), self.field, self.bonds, self.body, self.law, self._energy,
+                              elastic)
 
     def damage(self) -> np.ndarray:
         """(n,) 1 - intact / initial bonds per node (0 off material)."""
@@ -120,20 +121,15 @@ class Stepper:
 
     def pieces(self) -> tuple[np.ndarray, np.ndarray]:
         """((n,) bool joined to the clamp, (n,) piece label of each node)."""
-        return _pieces.pieces(self.model.points, self.model.bonds, self.bonds.w, self._slots())
+        return _pieces.pieces(self.model.points, self.model.bonds, self.bonds.w, self.model.bonds.slots)
 
     def cleared(self, z_top: float) -> bool:
         """Nothing attached to the clamp lies within the projectile's radius below height z_top, m."""
         y = self.positions()
-        return _pieces.cleared(self.model.points, self.model.bonds, self.bonds.w, self._slots(), y,
+        # the slots are the model's, built when the stop rule first asks (every half quiet window
+        # until the way is clear)
+        return _pieces.cleared(self.model.points, self.model.bonds, self.bonds.w, self.model.bonds.slots, y,
                                axis_r2(y, self.body.state), self.body.radius, z_top)
-
-    def _slots(self) -> tuple:
-        """(node, offset) of every stencil slot: fixed for the model, built once when first asked
-        (the stop rule asks every half quiet window until the way is clear)."""
-        if self._slot_bonds is None:
-            self._slot_bonds = slot_bonds(self.model.bonds)
-        return self._slot_bonds
 
     def detached(self) -> tuple[float, float]:
         """(mass of all free material no longer joined to the clamp, mass of its largest piece), kg,
@@ -171,14 +167,18 @@ class Stepper:
         rings = np.bincount(ring, weights=d[outer])[count > 0] / count[count > 0]
         return mean, float(rings.max())
 
+    def reference(self) -> np.ndarray:
+        """(material points, 3) reference positions, m: one array for every snapshot and the result."""
+        if self._reference is None:
+            self._reference = np.ascontiguousarray(self.model.points.x[:, self.model.points.material].T)
+        return self._reference
+
     def snapshot(self) -> Snapshot:
         """The material points now (between chunks: full-step velocities)."""
         mat = self.model.points.material
-        if self._reference is None:  # one array for every snapshot of the run
-            self._reference = np.ascontiguousarray(self.model.points.x[:, mat].T)
         return Snapshot(time=self.time, displacement=np.ascontiguousarray(self.field.u[:, mat].T),
                         velocity=np.ascontiguousarray(self.field.v[:, mat].T), damage=self.damage()[mat],
-                        reference=self._reference)
+                        reference=self.reference())
 
     def fixed(self) -> np.ndarray:
         """(material points,) uint8: 1 for clamped points."""

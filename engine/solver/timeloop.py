@@ -1,6 +1,6 @@
-"""simulate(scene) -> Result: the time loop in chunks of steps (a long one in parts, so that the
-callbacks run every ~0.5 s), with the ledger, the guards, the stop rule (solver.outcome),
-snapshots and the history."""
+"""simulate(scene) -> Result, run_model(model) -> Result: the time loop in chunks of steps (a long
+one in parts, so that the callbacks run every ~0.5 s), with the ledger, the guards, the stop rule
+(solver.stop_rule), snapshots and the history."""
 from __future__ import annotations
 
 import time
@@ -9,18 +9,19 @@ from collections.abc import Callable
 import numba
 import numpy as np
 
+from ..columns import HISTORY_FIELDS, LEDGER_TERMS
 from ..errors import Cancelled
 from ..model import Model, build_model
 from ..physics.constants import DUCTILE
 from ..physics.nose import nose_length
-from ..result import HISTORY_FIELDS, History, Result, Snapshot
+from ..result import History, Result, Snapshot
 from ..scene import Scene
 from ..version import __version__
-from .ledger import LEDGER_TERMS, close, impact_energy
-from .outcome import Referee, Verdict
+from .ledger import close
 from .snapshots import SnapshotSchedule
 from .state import P_IMPULSE
 from .stepper import Stepper
+from .stop_rule import Referee, Verdict
 from .threads import ThreadChoice
 
 # progress(fraction 0..1, simulated time s): the fraction is against the referee's expected end,
@@ -141,22 +142,34 @@ class Parts:
 def simulate(scene: Scene, progress: ProgressFn | None = None,
              should_stop: Callable[[], bool] | None = None, model: Model | None = None,
              poll_s: float = POLL_S) -> Result:
-    """Run one impact until its outcome is decided (solver.outcome) or the cap is reached.
+    """Discretise the scene (model.build_model) and run it (run_model). model: the scene's model,
+    built already (an older form of run_model(model, ...); it must be this scene's)."""
+    if model is not None and model.scene != scene:
+        raise ValueError("simulate: the model given is not this scene's (run_model(model) runs a model)")
+    t_setup = time.perf_counter()
+    if model is None:
+        model = build_model(scene)
+    return run_model(model, progress, should_stop, poll_s, t_setup=t_setup)
+
+
+def run_model(model: Model, progress: ProgressFn | None = None, should_stop: Callable[[], bool] | None = None,
+              poll_s: float = POLL_S, t_setup: float | None = None) -> Result:
+    """Run one impact until its outcome is decided (solver.stop_rule) or the cap is reached.
     progress(fraction, simulated_time_s) and should_stop() are called between chunks of steps, and
     at least every poll_s of wall time within a chunk that takes longer (it is then advanced in
     parts with the same arithmetic, so the results do not depend on the callbacks or the clock);
-    should_stop() returning True raises Cancelled."""
+    should_stop() returning True raises Cancelled. t_setup: perf_counter() when the set-up began
+    (the result's setup_time_s counts from there; default: now)."""
     threads_before = numba.get_num_threads()
     try:
-        return _simulate(scene, progress, should_stop, model, poll_s)
+        return _run(model, progress, should_stop, poll_s, time.perf_counter() if t_setup is None else t_setup)
     finally:  # the thread count is this thread's setting: leave it as found
         numba.set_num_threads(threads_before)
 
 
-def _simulate(scene: Scene, progress: ProgressFn | None, should_stop: Callable[[], bool] | None,
-              model: Model | None, poll_s: float) -> Result:
-    t_setup = time.perf_counter()
-    model = model or build_model(scene)
+def _run(model: Model, progress: ProgressFn | None, should_stop: Callable[[], bool] | None, poll_s: float,
+         t_setup: float) -> Result:
+    scene = model.scene
     threads = ThreadChoice(scene.numerics.threads, model.n_bonds)
     threads.count()
     run = Stepper(model)
@@ -165,7 +178,7 @@ def _simulate(scene: Scene, progress: ProgressFn | None, should_stop: Callable[[
     referee = Referee(proj.impact_velocity, nose_length(proj.nose, 0.5 * proj.diameter, proj.cone_angle_deg),
                       scene.plate.thickness, scene.cap_time, run.cleared)
     n_expected = max(1, int(referee.expected / dt))
-    rows = HistoryRows(num.history_points, max(1, n_expected // num.history_points), impact_energy(model))
+    rows = HistoryRows(num.history_points, max(1, n_expected // num.history_points), run.whole.e0)
     schedule = SnapshotSchedule(num.snapshots)
     if num.snapshots:
         schedule.begin(run.snapshot())
@@ -246,7 +259,6 @@ def _simulate(scene: Scene, progress: ProgressFn | None, should_stop: Callable[[
         if finished is not None:
             finished(verdict.outcome, verdict.time, t_end)
     snapshots: list[Snapshot] = schedule.finish(run.snapshot())
-    mat = model.points.material
     speed = run.speed
     if verdict.outcome == "perforated":
         v_r = speed
@@ -266,8 +278,8 @@ def _simulate(scene: Scene, progress: ProgressFn | None, should_stop: Callable[[
         first_contact_time=t_first if t_first >= 0 else None,
         last_contact_time=t_last if t_last >= 0 else None,
         history=history, snapshots=snapshots, fixed=run.fixed(),
-        reference=np.ascontiguousarray(model.points.x[:, mat].T),
-        n_points=len(mat), n_bonds=model.n_bonds, n_steps=run.steps, dt=dt,
+        reference=run.reference(),
+        n_points=len(model.points.material), n_bonds=model.n_bonds, n_steps=run.steps, dt=dt,
         dt_stable=model.dt_stable,
         simulated_time=t_end, wall_time_s=wall, setup_time_s=setup_s,
         energy_balance_error=float(energy["balance_error"]), energy_balance_error_max=float(e_max),

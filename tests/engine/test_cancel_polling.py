@@ -8,10 +8,10 @@ import re
 import numpy as np
 import pytest
 
-from engine import Cancelled, SceneError, preset, simulate
+from engine import Cancelled, SceneError, preset, run_model, simulate
 from engine.model import build_model, check_time_step, stable_dt_bound
 from engine.physics.nose import nose_length
-from engine.solver.outcome import expected_duration
+from engine.solver.stop_rule import expected_duration
 from engine.solver.timeloop import POLL_S, Parts
 
 
@@ -84,7 +84,7 @@ def test_should_stop_reaches_into_a_chunk_of_a_real_run():
 
     # a 1 ms budget splits every chunk into parts of a few steps, on any machine
     with pytest.raises(Cancelled, match=r"cancelled at step (\d+)") as info:
-        simulate(scene, should_stop=should_stop, model=model, poll_s=1e-3)
+        run_model(model, should_stop=should_stop, poll_s=1e-3)
     step = int(re.search(r"step (\d+)", str(info.value)).group(1))
     assert 0 < step < chunk, (step, chunk)
 

@@ -18,9 +18,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from engine import SceneError, SimulationError, preset, simulate
+from engine import SceneError, SimulationError, preset, run_model, simulate
 from engine.model import build_model, stable_dt_bound
-from engine.solver.outcome import REBOUND_FRACTION
+from engine.solver.stop_rule import REBOUND_FRACTION
 
 SPAN = 0.02  # m
 # numerics every case shares: no snapshots (nothing here reads them), few history rows (a row costs a
@@ -198,7 +198,7 @@ def test_a_forced_dt_past_the_bound_is_stopped_by_a_guard():
     s = scene()
     model = build_model(s)
     with pytest.raises(SimulationError):
-        simulate(s, model=dataclasses.replace(model, dt=2.0 * model.dt_stable))
+        run_model(dataclasses.replace(model, dt=2.0 * model.dt_stable))
 
 
 def test_a_forced_dt_the_guards_let_through_gives_the_same_answer(base):
@@ -207,7 +207,7 @@ def test_a_forced_dt_the_guards_let_through_gives_the_same_answer(base):
     # the guards let through must not be garbage: within the coarse stated uncertainty's fifth
     s = scene()
     model = build_model(s)
-    r = simulate(s, model=dataclasses.replace(model, dt=1.5 * model.dt_stable))
+    r = run_model(dataclasses.replace(model, dt=1.5 * model.dt_stable))
     assert np.all(np.isfinite(r.history["velocity"])) and r.energy_balance_error_max <= ENERGY_BOUND
     assert r.outcome == base.outcome
     assert r.residual_velocity == pytest.approx(base.residual_velocity, abs=0.5)

@@ -22,18 +22,19 @@ from engine.discretization.lattice import (
 )
 from engine.model import build_model
 from engine.physics.constants import bulk_modulus, micromodulus
-from engine.scene import Material
+from engine.scene import Material, layer_count
 
 STEEL = Material()
 DX = 0.5e-3
 M = 3.015          # the presets' delta / dx on the coarse lattice
 T = 1e-3           # the paper's sheet
+LAYERS = layer_count(T, DX)
 
 
 def small_plate(span=6e-3, dx=DX, m=M, family="centre", mirror_x=False, mirror_y=False, thickness=T):
     """A small disc plate with its bonds (milliseconds to build)."""
     reach = family_reach(m, family) * dx
-    pts = plate_points("disc", span, thickness, dx, reach, mirror_x=mirror_x, mirror_y=mirror_y)
+    pts = plate_points("disc", span, layer_count(thickness, dx), dx, reach, mirror_x=mirror_x, mirror_y=mirror_y)
     offs = make_offsets(dx, m, True, family)
     c = micromodulus(bulk_modulus(STEEL.youngs_modulus, STEEL.poisson_ratio), m * dx)
     bonds = build_bonds(pts, offs, c, STEEL.youngs_modulus, True)
@@ -57,7 +58,7 @@ def columns_inside(radius, dx, n_half, shape="disc"):
 
 @pytest.mark.parametrize("dx,layers", [(0.5e-3, 2), (0.25e-3, 4), (1e-3 / 3, 3), (0.2e-3, 5), (1e-3, 1)])
 def test_layers_are_thickness_over_dx_at_cell_centres(dx, layers):
-    pts = plate_points("disc", 4e-3, T, dx, 3 * dx)
+    pts = plate_points("disc", 4e-3, layer_count(T, dx), dx, 3 * dx)
     assert pts.shape[0] == layers == round(T / dx)
     z = pts.x[2, pts.material]
     # cell centres (iz + 1/2) dx: the sheet's faces at 0 and thickness lie half a cell outside
@@ -68,7 +69,7 @@ def test_layers_are_thickness_over_dx_at_cell_centres(dx, layers):
 @pytest.mark.parametrize("shape", ["disc", "square"])
 def test_points_per_layer_match_the_closed_form(shape):
     span, reach = 20e-3, M * DX  # the tiny plate
-    pts = plate_points(shape, span, T, DX, reach)
+    pts = plate_points(shape, span, LAYERS, DX, reach)
     n_half = math.ceil((span / 2 + reach) / DX)
     per_layer_all = columns_inside(span / 2 + reach, DX, n_half, shape)
     per_layer_free = columns_inside(span / 2, DX, n_half, shape)
@@ -82,7 +83,7 @@ def test_points_per_layer_match_the_closed_form(shape):
 
 def test_free_volume_is_the_disc_within_the_staircase_bound():
     span, reach = 20e-3, M * DX
-    pts = plate_points("disc", span, T, DX, reach)
+    pts = plate_points("disc", span, LAYERS, DX, reach)
     assert pts.volume == pytest.approx(DX**3, rel=1e-15)
     for radius, kinds in ((span / 2, (FREE,)), (span / 2 + reach, (FREE, CLAMP))):
         vol = np.count_nonzero(np.isin(pts.kind, kinds)) * pts.volume
@@ -93,9 +94,9 @@ def test_free_volume_is_the_disc_within_the_staircase_bound():
 
 
 def test_mirror_models_hold_exactly_their_share_of_the_points():
-    full = plate_points("disc", 20e-3, T, DX, M * DX)
-    half = plate_points("disc", 20e-3, T, DX, M * DX, mirror_y=True)
-    quarter = plate_points("disc", 20e-3, T, DX, M * DX, mirror_x=True, mirror_y=True)
+    full = plate_points("disc", 20e-3, LAYERS, DX, M * DX)
+    half = plate_points("disc", 20e-3, LAYERS, DX, M * DX, mirror_y=True)
+    quarter = plate_points("disc", 20e-3, LAYERS, DX, M * DX, mirror_x=True, mirror_y=True)
     # index -i-1 mirrors i, so the lattice is symmetric about x = 0 and y = 0 and the split is exact
     assert len(full.material) == 2 * len(half.material) == 4 * len(quarter.material)
     for pts, sym in ((half, "half"), (quarter, "quarter")):
@@ -242,7 +243,7 @@ def test_ghosts_before_counts_mirror_ghosts():
 
 @pytest.mark.parametrize("sym", ["half", "quarter"])
 def test_mirror_ghosts_are_the_mirror_images_of_their_partners(sym):
-    pts = plate_points("disc", 20e-3, T, DX, M * DX, mirror_x=(sym == "quarter"), mirror_y=True)
+    pts = plate_points("disc", 20e-3, LAYERS, DX, M * DX, mirror_x=(sym == "quarter"), mirror_y=True)
     src, dst, flip = pts.ghost_src, pts.ghost_dst, pts.ghost_flip.astype(float)
     assert len(dst) > 0 and np.all(pts.kind[dst] == GHOST) and np.all(pts.kind[src] <= CLAMP)
     assert np.count_nonzero(pts.kind == GHOST) == len(dst) == len(set(dst.tolist()))

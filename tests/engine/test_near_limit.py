@@ -9,7 +9,7 @@ import pytest
 from engine import preset, simulate
 from engine.ensemble import aggregate, binomial_interval
 from engine.result import CLOSE_FOOTPRINT_DAMAGE
-from engine.solver.outcome import QUIET_WINDOW, REBOUND_FRACTION
+from engine.solver.stop_rule import QUIET_WINDOW, REBOUND_FRACTION
 
 SHIFTED = (0.3535533905932738, 0.1464466094067262)  # the reference registration (presets.REGISTRATION)
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from engine import preset, simulate
+from engine import preset, run_model, simulate
 from engine.model import build_model
 
 
@@ -42,7 +42,7 @@ def test_quarter_model_matches_full_model(tiny_hemi_150):
     scene = tiny_hemi_150.scene
     assert scene.numerics.precision == "mixed"  # the default
     quarter = tiny_hemi_150
-    full = simulate(scene, model=build_model(scene, "full"))
+    full = run_model(build_model(scene, "full"))
     assert full.n_points == 4 * quarter.n_points
     # mirror ghosts reproduce the full lattice exactly (a ghost pair's float32 weight is its mirror
     # image's); only the summation order differs
@@ -99,7 +99,7 @@ def test_float32_bonds_stay_within_the_error_budget_on_tiny(tiny_hemi_150_float6
 def test_square_span_quarter_matches_full():
     scene = preset("tiny", nose="conical", impact_velocity=200.0, plate={"span_shape": "square"})
     quarter = simulate(scene)
-    full = simulate(scene, model=build_model(scene, "full"))
+    full = run_model(build_model(scene, "full"))
     assert quarter.symmetry == "quarter" and quarter.outcome == full.outcome == "perforated"
     assert quarter.residual_velocity == pytest.approx(full.residual_velocity, rel=1e-9)
     # a square of side D holds more material than the disc of diameter D: 4/pi more points
@@ -118,7 +118,7 @@ def test_half_model_matches_full_model():
     # a lattice shifted along x keeps one mirror plane, y = 0: auto runs half of the plate
     scene = preset("tiny", nose="hemispherical", impact_velocity=150.0, numerics={"registration": [0.3, 0.0]})
     half = simulate(scene)
-    full = simulate(scene, model=build_model(scene, "full"))
+    full = run_model(build_model(scene, "full"))
     assert half.symmetry == "half" and full.n_points == 2 * half.n_points
     # mirror ghosts reproduce the full lattice; only the summation order differs (measured 6e-16)
     assert half.residual_velocity == pytest.approx(full.residual_velocity, rel=1e-9)

@@ -95,7 +95,7 @@ def test_the_registration_is_the_incentre_of_the_cell_symmetry_triangle():
 def test_the_standard_lattice_point_counts(sym, mx, my, points):
     # engine/presets.py: 'half model: 43.3 k points'; docs/performance.md: 86,640 full, 21,660 quarter
     s = preset("standard")
-    p = plate_points(s.plate.span_shape, s.plate.span_diameter, s.plate.thickness, s.effective_dx, s.family_reach,
+    p = plate_points(s.plate.span_shape, s.plate.span_diameter, s.layers, s.effective_dx, s.family_reach,
                      mirror_x=mx, mirror_y=my)
     assert len(p.material) == points
     if sym == "full":  # the estimate the size guard uses: the disc's area in cells (1 % here)

@@ -1,11 +1,11 @@
-"""The stop rule (engine.solver.outcome): no perforation before contact, the quiet window counted from the
+"""The stop rule (engine.solver.stop_rule): no perforation before contact, the quiet window counted from the
 last contact, undecided runs said so, the energy maximum, and history rows merged on long runs."""
 import numpy as np
 import pytest
 
 from engine import SimulationError, preset, simulate
 from engine.result import HISTORY_FIELDS
-from engine.solver.outcome import EMBED_WINDOW, QUIET_WINDOW, REBOUND_FRACTION, REBOUND_WINDOW, Referee
+from engine.solver.stop_rule import EMBED_WINDOW, QUIET_WINDOW, REBOUND_FRACTION, REBOUND_WINDOW, Referee
 from engine.solver.timeloop import HistoryRows
 
 
