@@ -39,7 +39,7 @@ def preset(name: str, nose: str | None = None, impact_velocity: float | None = N
     """The named preset, with optional nose, impact velocity (m/s) and section overrides."""
     if name not in _PRESETS:
         raise ValueError(f"preset '{name}' is unknown (allowed: {', '.join(PRESET_NAMES)})")
-    proj = dict(sections.pop("projectile", None) or {})
+    proj = dict(sections.pop("projectile", {}) or {})
     if nose is not None:
         proj["nose"] = nose
     if impact_velocity is not None:

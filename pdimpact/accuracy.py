@@ -42,7 +42,7 @@ class Run:
         over = {k: dict(v) for k, v in (("numerics", self.numerics), ("material", self.material)) if v}
         if self.preset is None:
             return with_overrides(Scene(), {**over, "projectile": proj})
-        return preset(self.preset, projectile=proj, **over)
+        return preset(self.preset, None, None, projectile=proj, **over)  # nose and speed are in proj
 
 
 def _fixed_delta(layers: int, family: str = "centre", **numerics) -> dict:
@@ -89,7 +89,8 @@ def reference_ladder(members: int = 4, layers=(4, 5, 6), validation: bool = True
     from engine.ensemble import member_registrations
 
     regs = [list(r) for r in member_registrations(members)]
-    cases = [(n, v, {}) for n, v in PAPER_CASES] + (list(VALIDATION_CASES) if validation else [])
+    cases: list[tuple[str, float, dict]] = [(n, v, {}) for n, v in PAPER_CASES]
+    cases += list(VALIDATION_CASES) if validation else []
     # the presets' own single runs on the held-out cases: what the coverage of their u is measured on
     held_out = [Run(f"preset {p}", n, v, projectile=proj, preset=p)
                 for p in ("coarse", "standard") for n, v, proj in (VALIDATION_CASES if validation else ())]
@@ -165,7 +166,7 @@ def load(store: Path = STORE) -> dict:
 def record_of(run: Run, result) -> dict:
     s = result.summary()
     h = result.history
-    rec = {"study": run.study, "preset": run.preset, "nose": run.nose, "impact_velocity": run.velocity,
+    rec: dict = {"study": run.study, "preset": run.preset, "nose": run.nose, "impact_velocity": run.velocity,
            "physics_hash": physics_hash(result.scene),
            "overrides": {"numerics": run.numerics, "material": run.material, "projectile": run.projectile},
            "date": time.strftime("%Y-%m-%d"), "machine": f"{platform.node()} {platform.machine()}"}

@@ -59,7 +59,7 @@ def reference(records) -> dict:
     """case -> the m-converged reference: the centre-family run at DELTA_REF and s_u = 0.03 with the
     most layers, on a shifted lattice (a mirror-symmetric one is biased at every m measured:
     docs/convergence.md)."""
-    out = {}
+    out: dict = {}
     for r in centred(records):
         k = _disc(r)
         if abs(k[1] - DELTA_REF * 1e3) < 1e-4 and k[3] == "centre" and k[4] == "mixed" and not k[5] and any(k[7]):
@@ -71,7 +71,7 @@ def reference(records) -> dict:
 
 def by_disc(records, cases=PAPER_CASES, study_prefix=None) -> dict:
     """discretisation key -> {case: record} over centred, decided runs."""
-    out = defaultdict(dict)
+    out: defaultdict = defaultdict(dict)
     for r in centred(records):
         if study_prefix is not None and not r["study"].startswith(study_prefix):
             continue
@@ -123,7 +123,7 @@ def calibrate(records) -> dict:
         return {}
     u_ref = _reference_uncertainty(records, ref)
     reg = registration_spread(records)
-    lattices = defaultdict(dict)  # lattice (registration dropped) -> {registration: {case: record}}
+    lattices: defaultdict = defaultdict(dict)  # lattice (registration dropped) -> {registration: {case: record}}
     for k, runs in by_disc(records).items():
         if len(runs) == len(PAPER_CASES):
             lattices[k[:7]][k[7]] = runs
@@ -303,14 +303,14 @@ def _findings_section(records, cal, ref) -> list:
         f3 = "holds" if spread <= sig else f"no: spread {spread:.2f} m/s > {sig:.2f}"
         masses = {c: (runs[c].get("largest_piece_mass"), runs[c].get("detached_mass")) for c in PAPER_CASES}
         if all(m[0] is not None for m in masses.values()):
-            f4 = []
+            f4_parts = []
             for v in (100.0, 180.0):
                 plug = masses[("blunt", v)][0] > 0.5 * FOOTPRINT_MASS
                 petals = all(masses[(n, v)][0] < 0.5 * FOOTPRINT_MASS for n in ("hemispherical", "conical"))
-                f4.append(f"{v:g} m/s: {'holds' if plug and petals else 'no'} ("
+                f4_parts.append(f"{v:g} m/s: {'holds' if plug and petals else 'no'} ("
                           + ", ".join(f"{CASE_LABEL[n]} {masses[(n, v)][0] * 1e3:.2f} of {masses[(n, v)][1] * 1e3:.2f} g"
                                       for n in ("hemispherical", "conical", "blunt")) + ")")
-            f4 = "; ".join(f4)
+            f4 = "; ".join(f4_parts)
         else:
             f4 = "not measured (runs from before the pieces were recorded)"
         rows.append([label, _fmt(u), "; ".join(f1) + " (m/s per us)", f"{f2} (hemi {hemi:.2f}, next {others:.2f})",
@@ -362,7 +362,7 @@ def _ladder_section(records, ref, figs) -> list:
 
 
 def _dx_ladder_section(records, figs) -> list:
-    rows = defaultdict(dict)
+    rows: defaultdict = defaultdict(dict)
     for r in centred(records):
         if r["study"].startswith(("dx-ladder", "delta-ladder")) and _case(r) == ("hemispherical", 100.0):
             d = r["discretisation"]
@@ -414,7 +414,7 @@ def _case_label(c: tuple) -> str:
 
 def ladder_levels(records) -> dict:
     """case -> {layers: [drops of the registration members]} of the reference-ladder study."""
-    out = defaultdict(lambda: defaultdict(list))
+    out: defaultdict = defaultdict(lambda: defaultdict(list))
     for r in records:
         if r["study"] == "reference-ladder" and _ok(r):
             out[_case3(r)][r["discretisation"]["layers"]].append(r["velocity_drop"])
@@ -487,7 +487,7 @@ def _validation_section(records, cal) -> list:
 
 
 def _scan_section(records) -> list:
-    pts = defaultdict(list)
+    pts: dict = defaultdict(list)
     for r in centred(records):
         if r["study"] == "velocity scan" or (r["study"] == "m-ladder" and r["nose"] == "hemispherical"
                                              and r["impact_velocity"] == 100.0):
@@ -502,7 +502,7 @@ def _scan_section(records) -> list:
 
 
 def _precision_section(records) -> list:
-    pairs = defaultdict(dict)
+    pairs: defaultdict = defaultdict(dict)
     for r in centred(records):
         if r["study"] == "precision":
             k = _disc(r)

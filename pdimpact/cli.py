@@ -237,14 +237,15 @@ def _simulate_ensemble(scene, args) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        e = summary["ensemble"]
+        ens = summary["ensemble"]
         print(describe(summary))
-        lo, hi = e["perforation_interval"]
-        print(f"ensemble of {e['members']} lattice registrations: {e['perforated_members']} perforated (probability "
-              f"{e['perforation_probability']:.2f}, {e['perforation_interval_level']:.0%} interval {lo:.2f} to {hi:.2f})")
-        if e["perforated_members"]:
-            print(f"residual velocity of the perforated members: mean {e['mean']:.2f} m/s, std {e['std']:.2f}, "
-                  f"range {e['min']:.2f} to {e['max']:.2f} m/s; {summary['wall_time_s']:.1f} s wall")
+        lo, hi = ens["perforation_interval"]
+        print(f"ensemble of {ens['members']} lattice registrations: {ens['perforated_members']} perforated (probability "
+              f"{ens['perforation_probability']:.2f}, {ens['perforation_interval_level']:.0%} interval {lo:.2f} to "
+              f"{hi:.2f})")
+        if ens["perforated_members"]:
+            print(f"residual velocity of the perforated members: mean {ens['mean']:.2f} m/s, std {ens['std']:.2f}, "
+                  f"range {ens['min']:.2f} to {ens['max']:.2f} m/s; {summary['wall_time_s']:.1f} s wall")
         for w in summary["warnings"]:
             print(f"warning: {w}")
     return 0

@@ -4,7 +4,7 @@ grid, with their time-step sensitivity; `pdimpact bench --stability` writes docs
 Every run is one JSON line in docs/stability/runs.jsonl, keyed by the case, the grid and the hash of
 the scene's physics (pdimpact.accuracy.physics_hash) plus the engine version, so a re-run only adds
 the rows the store lacks. All cases run on a 20 mm span (SPAN: the presets' 40 mm plate costs 3.5 x
-the points), as the CI suite of the same cases, tests/engine/test_hard_cases.py, does.
+the points), as the CI suite of the same cases, tests/verification/test_hard_cases.py, does.
 """
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeGuard
 
 from engine import __version__
 
@@ -24,7 +25,7 @@ SPAN = 0.02  # m
 # no snapshots (the report reads none); 100 history rows (a row costs a ledger pass between chunks)
 NUMERICS = {"snapshots": 0, "history_points": 100}
 # either side of the ballistic limit of coarse hemispherical on the 20 mm span, bisected by hand
-# (tests/engine/test_hard_cases.py says how)
+# (tests/verification/test_hard_cases.py says how)
 LIMIT_BELOW, LIMIT_ABOVE = 40.0, 42.0
 
 
@@ -97,7 +98,7 @@ DT_SENSITIVITY = 0.5  # dt_safety of the time-step sensitivity run (the default 
 def rows(cases=CASES, grids=GRIDS) -> list:
     """(case, grid, dt_safety or None) in the order worth running: every coarse row first, then
     its time-step sensitivity, then the finer grid (minutes a run)."""
-    out = [(c, "coarse", None) for c in cases]
+    out: list[tuple[Case, str, float | None]] = [(c, "coarse", None) for c in cases]
     out += [(c, "coarse", DT_SENSITIVITY) for c in cases if c.dt_bound is None and c.force_dt is None]
     out += [(c, g, None) for g in grids if g != "coarse" for c in cases if c.finer]
     return out
@@ -195,17 +196,21 @@ def _std_u(rec: dict) -> tuple[float | None, str]:
     return (cal.of(rec["velocity_drop"]), "extrapolated") if cal else (None, "")
 
 
+def _ran(r: dict | None) -> TypeGuard[dict]:
+    """A stored row that ran (not missing, not refused or stopped by a guard)."""
+    return r is not None and "error" not in r
+
+
 def _verdicts(case: Case, have: dict) -> dict:
     base = have.get(row_key(case, "coarse", None))
     half = have.get(row_key(case, "coarse", DT_SENSITIVITY))
     fine = have.get(row_key(case, "standard", None)) if case.finer else None
     out = {"base": base, "half": half, "fine": fine, "dt": "pending", "dx": "pending" if case.finer else "n/a"}
-    ok = lambda r: r is not None and "error" not in r  # noqa: E731
-    if ok(base) and ok(half):
+    if _ran(base) and _ran(half):
         out["dt"] = f"{half['velocity_drop'] - base['velocity_drop']:+.2f}"
     elif case.dt_bound is not None or case.force_dt is not None:
         out["dt"] = "n/a"
-    if ok(base) and ok(fine):
+    if _ran(base) and _ran(fine):
         d = fine["residual_velocity"] - base["residual_velocity"]
         u, how = _std_u(fine)
         if base["outcome"] != fine["outcome"]:
@@ -238,7 +243,7 @@ def write_report(out_dir: str | Path = "docs", store: Path = STORE, cases=CASES)
         "into, on the `coarse` preset with a 20 mm span (dx = 0.5 mm, 2 layers, quarter model), with the time-step",
         f"sensitivity (dt_safety 0.8, the default, against {DT_SENSITIVITY}) and the `standard` preset as the finer",
         "grid (dx = 0.25 mm, 4 layers, half model; a case with its own dx runs at half of it). The CI suite",
-        "of the same cases is `tests/engine/test_hard_cases.py`.",
+        "of the same cases is `tests/verification/test_hard_cases.py`.",
         "",
         "Columns: v_r and the velocity drop in m/s; energy error: `energy_balance_error_max` (the scene's guard",
         "`numerics.max_energy_error` stops a run above 0.01); wall: seconds of the time loop on a shared",

@@ -113,7 +113,8 @@ class Burners:
     """Two CPU-bound processes beside the measurement (python busy loops), started and ended here."""
 
     def __init__(self, n: int):
-        self.n, self.procs = n, []
+        self.n = n
+        self.procs: list[subprocess.Popen] = []
 
     def __enter__(self):
         self.procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(self.n)]
@@ -129,7 +130,8 @@ class Burners:
 
 def items(args) -> list:
     presets = ["tiny", "coarse"] + (["standard"] if args.standard else [])
-    out = [{"item": "step", "preset": p, "threads": t, "steps": 400 if p == "tiny" else 200 if p == "coarse" else 50}
+    out: list[dict] = [{"item": "step", "preset": p, "threads": t,
+                        "steps": 400 if p == "tiny" else 200 if p == "coarse" else 50}
            for p in presets for t in (1, 2)]
     out += [{"item": "run", "preset": "coarse", "nose": n, "velocity": v} for n, v in PAPER_CASES]
     out += [{"item": "run", "preset": "tiny", "nose": "hemispherical", "velocity": 180.0}]
@@ -160,7 +162,7 @@ def run_throughput(args) -> dict:
     report = []
     for cond in conditions:
         for spec in items(args):
-            row = {"condition": cond, **spec}
+            row: dict = {"condition": cond, **spec}
             for rep in range(args.repeats):
                 for name, tree in (trees if rep % 2 == 0 else trees[::-1]):  # A B, then B A
                     if cond == "as loaded":
@@ -172,8 +174,9 @@ def run_throughput(args) -> dict:
             key = "ms_per_step" if spec["item"] == "step" else "wall_s"
             best = {n: min((r[key] for r in row[n] if key in r), default=None) for n, _ in trees}
             row["best"] = best
-            if args.baseline and best.get("new") and best.get("baseline"):
-                row["ratio_new_over_baseline"] = best["new"] / best["baseline"]
+            new, base = best.get("new"), best.get("baseline")
+            if args.baseline and new and base:
+                row["ratio_new_over_baseline"] = new / base
             report.append(row)
             if not args.json:
                 print(_line(row, key), flush=True)

@@ -272,11 +272,12 @@ def _stencil(points: Points, offs: Offsets, start, nbr, koff, weight):
     own = owner_kind.reshape(nz, ny, nx)
     dz = offs.ijk[:, 2]
     half = half_offsets(offs.ijk)
-    layer_k, layer_start = [], [0]
+    valid: list[int] = []
+    starts = [0]
     for iz in range(nz):
-        layer_k.extend(np.flatnonzero(half & (iz + dz >= 0) & (iz + dz < nz)).tolist())
-        layer_start.append(len(layer_k))
-    layer_k, layer_start = np.array(layer_k, np.int64), np.array(layer_start, np.int64)
+        valid.extend(np.flatnonzero(half & (iz + dz >= 0) & (iz + dz < nz)).tolist())
+        starts.append(len(valid))
+    layer_k, layer_start = np.array(valid, np.int64), np.array(starts, np.int64)
     kpos = np.full((nz, len(offs.length)), -1, np.int64)  # position q of offset k in its layer's list
     for iz in range(nz):
         ks = layer_k[layer_start[iz]:layer_start[iz + 1]]

@@ -140,9 +140,9 @@ def _put(group: h5py.Group, name: str, data: np.ndarray, link: str | None) -> No
 @dataclass(frozen=True)
 class StoredSnapshot:
     time: float
-    position: np.ndarray
-    displacement: np.ndarray
-    damage: np.ndarray
+    position: np.ndarray | None      # None: read without the fields (read_result(snapshots=False))
+    displacement: np.ndarray | None
+    damage: np.ndarray | None
     velocity: np.ndarray | None = None  # m/s; None in files written before velocities were stored
 
 

@@ -93,7 +93,8 @@ class Body(NamedTuple):
 
 class Scratch(NamedTuple):
     candidates: np.ndarray  # (c,) int64 points the projectile can reach this chunk
-    index: np.ndarray       # (>= c,) int64: candidates moved this step
+    index: np.ndarray  # type: ignore[assignment]  # (>= c,) int64: candidates moved this step (the kernels
+    #                    read it by this name; it hides tuple.index, which nothing calls)
     impulse: np.ndarray     # (3, >= c) their impulse, N s
     a_cand: np.ndarray      # (3, >= c) the candidates' accelerations before the step
 

@@ -28,7 +28,7 @@ class Stepper:
         uc = u if T is np.float64 else np.zeros((3, n), T)  # the displacement in the bond precision
         self.field = Field(p.x, u, uc, np.zeros((3, n)), np.zeros((3, n), T), p.movable)
         self.mirror = Mirror(p.ghost_dst, p.ghost_src, p.ghost_flip)
-        w = b.stencil_weight.astype(model.weight_dtype)
+        w: np.ndarray = b.stencil_weight.astype(model.weight_dtype)
         rows = len(b.row_node)
         self.bonds = BondState(w, np.zeros(w.shape, model.plastic_dtype), b.initial_runs.copy(), np.zeros(rows),
                                np.zeros(rows))

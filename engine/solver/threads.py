@@ -15,7 +15,7 @@ slowest, and on the project's 2-core machine under load 2 threads took 1.5-4x th
   choice is made again from the latest window of each.
 
 The results do not depend on the choice: the force pass is bit-identical across thread splits
-(tests/engine/test_kernel_paths.py), and the other parallel loops are element-wise or, in
+(tests/engine/solver/test_kernel_paths.py), and the other parallel loops are element-wise or, in
 elastic_energy, add to each node in an order the split does not change.
 """
 from __future__ import annotations

@@ -50,7 +50,7 @@ class HistoryRows:
 
     def __init__(self, target: int, chunk: int, e0: float = 1.0):
         self.target, self.chunk, self.e0 = target, chunk, e0
-        self.cols = {k: [] for k in HISTORY_FIELDS}
+        self.cols: dict[str, list] = {k: [] for k in HISTORY_FIELDS}
 
     def add(self, row: dict) -> None:
         for k in HISTORY_FIELDS:
@@ -201,7 +201,9 @@ def _run(model: Model, progress: ProgressFn | None, should_stop: Callable[[], bo
         booked[0] = run.steps
         return e
 
-    energy = record(0.0, 0)
+    first = record(0.0, 0)
+    assert first is not None  # step 0 books every term
+    energy: dict = first
     e_max = energy["balance_error"]
     def stop_if_asked() -> None:
         if should_stop is not None and should_stop():

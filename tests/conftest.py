@@ -1,4 +1,6 @@
-"""Fixtures shared by the engine tests."""
+"""Fixtures shared by the engine, verification and CLI tests (tests/engine, tests/verification,
+tests/cli). Helpers a test module imports by name live beside the tests that use them
+(tests/verification/blocks.py): pytest puts a test module's folder on sys.path."""
 import pytest
 
 
