@@ -318,6 +318,7 @@ def _add_scene_args(p, with_projectile: bool = True):
 def build_parser() -> argparse.ArgumentParser:
     from engine import __version__
     from engine.scene import Numerics, Symmetry
+    from pdimpact.stability import GRIDS as STABILITY_GRIDS
 
     ap = _Parser(prog="pdimpact", description="Peridynamic perforation of thin sheets by rigid projectiles",
                  epilog=EXAMPLES["pdimpact"], formatter_class=_Help)
@@ -365,7 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--stability", action="store_true",
                    help="run the numerical hard cases the store (docs/stability/runs.jsonl) lacks on coarse, with "
                         "the time-step sensitivity, and on the standard grid, then write docs/stability.md")
-    b.add_argument("--stability-grid", action="append", choices=["coarse", "standard"],
+    b.add_argument("--stability-grid", action="append", choices=STABILITY_GRIDS,
                    help="with --stability: only these grids (coarse rows take seconds, standard minutes)")
     b.add_argument("--report-only", action="store_true",
                    help="rebuild the accuracy report (with --stability: docs/stability.md) from the store, run nothing")
