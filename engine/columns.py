@@ -33,7 +33,7 @@ HISTORY: tuple[Column, ...] = (
     Column("time", "s", "time", "simulated time"),
     Column("tip_z", "m", "tip height", "projectile tip height (plate back face at 0, top face at the thickness)",
            of="projectile"),
-    Column("velocity", "m/s", "velocity", "projectile speed along the flight direction (-z); negative: moving back",
+    Column("velocity", "m/s", "projectile velocity", "projectile speed along the flight direction (-z); negative: moving back",
            of="projectile"),
     Column("contact_force", "N", "contact force",
            "axial force of the sheet on the projectile, mean over the interval since the row before", of="projectile"),

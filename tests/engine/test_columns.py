@@ -49,6 +49,6 @@ def test_the_table_is_json_for_readers_outside_the_engine():
     assert all(set(c) == {"name", "unit", "label", "description", "ledger", "of"} for c in table)
     assert all(c["label"] and c["description"] and c["unit"] for c in table)
     assert [c["name"] for c in table if c["ledger"] is not None] == list(LEDGER_TERMS)
-    assert column("contact_force").unit == "N" and column("velocity").label == "velocity"
+    assert column("contact_force").unit == "N" and column("velocity").label == "projectile velocity"
     with pytest.raises(KeyError):
         column("speed")
