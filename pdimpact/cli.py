@@ -174,7 +174,7 @@ def _guarded(run):
 
 
 def cmd_simulate(args) -> int:
-    from engine import SceneError, simulate
+    from engine import SceneError, run_model
     from engine.io.hdf5 import write_result
     from engine.model import build_model
 
@@ -187,7 +187,7 @@ def cmd_simulate(args) -> int:
         model = build_model(scene)
     except SceneError as e:
         _fail(str(e))
-    result, rc = _guarded(lambda bar: simulate(scene, progress=bar, model=model))
+    result, rc = _guarded(lambda bar: run_model(model, progress=bar))
     if rc is not None:
         return rc
     if args.out:
@@ -237,14 +237,15 @@ def _simulate_ensemble(scene, args) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        e = summary["ensemble"]
+        ens = summary["ensemble"]
         print(describe(summary))
-        lo, hi = e["perforation_interval"]
-        print(f"ensemble of {e['members']} lattice registrations: {e['perforated_members']} perforated (probability "
-              f"{e['perforation_probability']:.2f}, {e['perforation_interval_level']:.0%} interval {lo:.2f} to {hi:.2f})")
-        if e["perforated_members"]:
-            print(f"residual velocity of the perforated members: mean {e['mean']:.2f} m/s, std {e['std']:.2f}, "
-                  f"range {e['min']:.2f} to {e['max']:.2f} m/s; {summary['wall_time_s']:.1f} s wall")
+        lo, hi = ens["perforation_interval"]
+        print(f"ensemble of {ens['members']} lattice registrations: {ens['perforated_members']} perforated (probability "
+              f"{ens['perforation_probability']:.2f}, {ens['perforation_interval_level']:.0%} interval {lo:.2f} to "
+              f"{hi:.2f})")
+        if ens["perforated_members"]:
+            print(f"residual velocity of the perforated members: mean {ens['mean']:.2f} m/s, std {ens['std']:.2f}, "
+                  f"range {ens['min']:.2f} to {ens['max']:.2f} m/s; {summary['wall_time_s']:.1f} s wall")
         for w in summary["warnings"]:
             print(f"warning: {w}")
     return 0
@@ -317,6 +318,7 @@ def _add_scene_args(p, with_projectile: bool = True):
 def build_parser() -> argparse.ArgumentParser:
     from engine import __version__
     from engine.scene import Numerics, Symmetry
+    from pdimpact.stability import GRIDS as STABILITY_GRIDS
 
     ap = _Parser(prog="pdimpact", description="Peridynamic perforation of thin sheets by rigid projectiles",
                  epilog=EXAMPLES["pdimpact"], formatter_class=_Help)
@@ -364,7 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--stability", action="store_true",
                    help="run the numerical hard cases the store (docs/stability/runs.jsonl) lacks on coarse, with "
                         "the time-step sensitivity, and on the standard grid, then write docs/stability.md")
-    b.add_argument("--stability-grid", action="append", choices=["coarse", "standard"],
+    b.add_argument("--stability-grid", action="append", choices=STABILITY_GRIDS,
                    help="with --stability: only these grids (coarse rows take seconds, standard minutes)")
     b.add_argument("--report-only", action="store_true",
                    help="rebuild the accuracy report (with --stability: docs/stability.md) from the store, run nothing")
