@@ -116,6 +116,7 @@ def aggregate(scene: Scene, summaries: list) -> dict:
     the perforation probability is perforated / N with its binomial interval, the residual velocity
     the mean of the perforated members only (a member that stopped has no residual velocity to
     average in), the outcome `mixed` where members disagree."""
+    from .failure import aggregate_failure
     from .uncertainty import undecided_method
 
     n = len(summaries)
@@ -151,6 +152,7 @@ def aggregate(scene: Scene, summaries: list) -> dict:
         "outcome_confidence": "none" if not decided else "low" if mixed or any(
             s.get("outcome_confidence") == "low" for s in summaries) else "high",
         "footprint_damage": max(s.get("footprint_damage", 0.0) for s in summaries),
+        "failure": aggregate_failure(summaries),
         "decided_time": max((s["decided_time"] for s in summaries if s["decided_time"] is not None), default=None),
         "first_contact_time": min(first, default=None), "last_contact_time": max(last, default=None),
         "n_points": head["n_points"], "n_bonds": head["n_bonds"],

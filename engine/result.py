@@ -92,6 +92,7 @@ class Result:
     largest_piece_mass: float     # kg, the largest of those pieces (a plug: about the projectile's footprint)
     engine_version: str
     footprint_damage: float = 0.0  # mean damage of the sheet under the projectile's section at the end, -
+    failure: dict | None = None   # how the sheet failed, from the final state (engine.failure; None: not read)
 
     @property
     def perforated(self) -> bool:
@@ -169,6 +170,7 @@ class Result:
             "outcome": self.outcome,
             "outcome_confidence": self.outcome_confidence,
             "footprint_damage": self.footprint_damage,
+            "failure": self.failure if self.failure is not None else failure_not_read(),
             "decided": self.decided,
             "decided_time": self.decided_time,
             "first_contact_time": self.first_contact_time,
@@ -190,6 +192,13 @@ class Result:
             "engine_version": self.engine_version,
             "scene_hash": self.scene.scene_hash(),
         }
+
+
+def failure_not_read() -> dict:
+    """The failure block of a Result built without its final state (engine.failure reads it)."""
+    from .failure import unknown_block
+
+    return unknown_block()
 
 
 def discretisation(scene: Scene, symmetry: str, ultimate_stretch: float | None) -> dict:

@@ -10,6 +10,7 @@ import numba
 import numpy as np
 
 from ..errors import Cancelled
+from ..failure import failure_block
 from ..model import Model, build_model
 from ..physics.constants import DUCTILE
 from ..physics.nose import nose_length
@@ -256,6 +257,7 @@ def _simulate(scene: Scene, progress: ProgressFn | None, should_stop: Callable[[
         v_r = 0.0
     t_first, t_last = run.contact_times
     detached_mass, largest_piece_mass = run.detached()
+    failure = failure_block(run)
     history = rows.history()
     # the worst over the run: the booked rows, and the rows between them, whose elastic energy is
     # interpolated (an estimate, counted so that the figure stays an upper bound of the history's)
@@ -275,5 +277,5 @@ def _simulate(scene: Scene, progress: ProgressFn | None, should_stop: Callable[[
         max_damage=float(max(np.max(s.damage) for s in snapshots)) if snapshots else 0.0,
         ultimate_stretch=model.constants.break_stretch if model.constants.law == DUCTILE else None,
         detached_mass=detached_mass, largest_piece_mass=largest_piece_mass,
-        engine_version=__version__, footprint_damage=run.footprint_damage(),
+        engine_version=__version__, footprint_damage=run.footprint_damage(), failure=failure,
     )

@@ -1,0 +1,207 @@
+"""How the sheet failed, from a run's final state: the `failure` block of every summary.
+
+Read from the last state only (positions, velocities, the intact bonds), in one pass of connected
+components over the intact-bond graph (solver.pieces) and one more over a ring of it:
+
+- plug: the largest piece no longer joined to the clamp whose centre lies within the projectile's
+  radius of the axis and that moves along the flight direction at least PLUG_SPEED_FRACTION of the
+  projectile's speed, weighing at least PLUG_MIN_FRACTION of the sheet under the projectile's
+  section. Its diameter is that of the disc of equal area to its footprint in the reference sheet.
+- hole: twice the least distance from the axis, in the plane, of material still joined to the clamp
+  (0 when a point of it lies within one lattice spacing of the axis: the sheet is not open there).
+- petals: pieces of the ring PETAL_RING (in the reference sheet, fractions of the projectile's
+  radius) of material joined to the clamp, separated by radial cracks, counted when the hole is
+  open. A mirrored model holds only patterns symmetric about its planes: each piece is counted with
+  its mirror images (a piece joined to its own image across a plane is one petal).
+- bulge_depth: the largest displacement along the flight direction of material joined to the clamp
+  outside the projectile's section (the dish around the hole; petals and the dent under the nose
+  are not in it).
+docs/ballistics.md gives what these mean and what the model does not resolve.
+"""
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .discretization.lattice import CLAMP, FREE, GHOST, slot_bonds
+
+if TYPE_CHECKING:
+    from .solver.stepper import Stepper
+
+MODES = ("plug", "petals", "plug+petals", "none")
+# A plug moves with the projectile: at least half its speed along the flight direction (a plug is
+# pushed ahead at about the projectile's speed; sheet left behind, fragments and petals at well under it).
+PLUG_SPEED_FRACTION = 0.5
+# ... and is a piece of the sheet, not a fragment: at least a tenth of the mass of the sheet under the
+# projectile's section (the blunt nose's disc is all of it; the caps shed by pointed noses a few %).
+PLUG_MIN_FRACTION = 0.1
+# The ring where petals are counted, in projectile radii (reference sheet): petals are the sheet under
+# the section folded aside, so their roots lie inside the radius; the inner half holds too few
+# lattice columns at a tiny plate's spacing to separate cracks.
+PETAL_RING = (0.5, 1.0)
+# A petal holds at least this share of the ring's points (and two lattice columns' worth): smaller
+# pieces are fragments still hanging on.
+PETAL_MIN_FRACTION = 0.02
+# Angular bins of the ring a piece must cover all of to be the ring itself (no radial crack through it).
+RING_BINS = 24
+COUNTED_ON = {"full": "full model", "half": "half model, mirrored across y = 0",
+              "quarter": "quarter model, mirrored across x = 0 and y = 0"}
+
+
+def _components(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    g = coo_matrix((np.ones(len(i), np.int8), (i, j)), shape=(n, n)).tocsr()
+    return connected_components(g, directed=False)[1]
+
+
+def failure_block(run: Stepper) -> dict[str, Any]:
+    """The failure block of the state `run` holds now (the end of a run)."""
+    from .solver.state import P_AXIS_X, P_AXIS_Y
+
+    m = run.model
+    scene = m.scene
+    attached, label = run.pieces()
+    s = run.body.state
+    return failure_of(
+        kind=m.points.kind, x=m.points.x, y=run.positions(), v=run.field.v, attached=attached, label=label,
+        slots=run._slots(), lin_off=m.bonds.lin_off, w=run.bonds.w, ghost_dst=m.points.ghost_dst,
+        ghost_src=m.points.ghost_src, ghost_flip=m.points.ghost_flip, dx=m.points.dx,
+        axis=(float(s[P_AXIS_X]), float(s[P_AXIS_Y])), radius=0.5 * scene.projectile.diameter,
+        projectile_speed=run.speed, share=m.share, symmetry=m.symmetry, density=scene.material.density,
+        thickness=scene.plate.thickness, layers=scene.layers)
+
+
+def failure_of(*, kind: np.ndarray, x: np.ndarray, y: np.ndarray, v: np.ndarray, attached: np.ndarray,
+               label: np.ndarray, slots: tuple, lin_off: np.ndarray, w: np.ndarray, ghost_dst: np.ndarray,
+               ghost_src: np.ndarray, ghost_flip: np.ndarray, dx: float, axis: tuple[float, float], radius: float,
+               projectile_speed: float, share: float, symmetry: str, density: float, thickness: float,
+               layers: int) -> dict[str, Any]:
+    """The failure block from arrays over the model's n dense lattice nodes: kind, reference x (3, n)
+    and current y (3, n) positions (m), velocities v (3, n) (m/s), `attached`/`label` of
+    solver.pieces, the stencil slots (lattice.slot_bonds) with their weights w (0: broken)."""
+    free = kind == FREE
+    point_mass = density * dx**3  # kg
+    rx, ry = x[0] - axis[0], x[1] - axis[1]
+    r_ref = np.hypot(rx, ry)
+    r_now = np.hypot(y[0] - axis[0], y[1] - axis[1])
+
+    # plug: a detached piece ahead of the nose moving with the projectile
+    loose = free & ~attached
+    plug_mass, plug_diameter, plug_points = 0.0, 0.0, 0
+    footprint_mass = math.pi * radius**2 * thickness * density  # kg, whole sheet under the section
+    if projectile_speed > 0 and np.any(loose):
+        ids, counts = np.unique(label[loose], return_counts=True)
+        for lab in ids[np.argsort(-counts)]:
+            sel = loose & (label == lab)
+            cnt = int(np.count_nonzero(sel))
+            mass = cnt * point_mass / share  # a piece on the mirror planes: its images with it (solver.pieces)
+            if mass < PLUG_MIN_FRACTION * footprint_mass:
+                break  # the rest are smaller still
+            centre = math.hypot(float(np.mean(y[0, sel])) - axis[0], float(np.mean(y[1, sel])) - axis[1])
+            speed = -float(np.mean(v[2, sel]))  # along the flight direction (-z)
+            if centre <= radius and speed >= PLUG_SPEED_FRACTION * projectile_speed:
+                plug_mass, plug_points = mass, cnt
+                cols = np.unique(np.floor(x[:2, sel] / dx).astype(np.int64), axis=1).shape[1]  # lattice columns
+                plug_diameter = 2.0 * math.sqrt(cols * dx * dx / share / math.pi)  # equal-area disc, m
+                break
+
+    # hole: the opening of the sheet still joined to the clamp, seen along the axis
+    held = attached & (kind <= CLAMP)
+    nearest = float(np.min(r_now[held])) if np.any(held) else math.inf
+    hole_diameter = 0.0 if nearest < dx else 2.0 * nearest
+
+    # bulge: the dish of the sheet joined to the clamp outside the section
+    dish = held & (kind == FREE) & (r_ref >= radius)
+    bulge = max(0.0, float(np.max(x[2, dish] - y[2, dish]))) if np.any(dish) else 0.0
+
+    petals, ring_pieces = (0, 0) if hole_diameter == 0.0 else _petals(
+        free & attached & (r_ref >= PETAL_RING[0] * radius) & (r_ref < PETAL_RING[1] * radius), slots, lin_off, w,
+        kind, ghost_dst, ghost_src, ghost_flip, rx, ry, share, layers)
+    has_plug, has_petals = plug_mass > 0.0, petals >= 2
+    mode = "plug+petals" if has_plug and has_petals else "plug" if has_plug else "petals" if has_petals else "none"
+    return {
+        "mode": mode, "plug_mass": plug_mass, "plug_diameter": plug_diameter, "petals": petals,
+        "petals_counted_on": COUNTED_ON.get(symmetry, symmetry),
+        "petals_mirrored": share < 1,
+        "petal_ring_pieces": ring_pieces,
+        "hole_diameter": hole_diameter, "bulge_depth": bulge,
+        "detached_points": int(np.count_nonzero(loose)), "plug_points": plug_points,
+        "units": {"plug_mass": "kg", "plug_diameter": "m", "hole_diameter": "m", "bulge_depth": "m"},
+    }
+
+
+def _petals(ring: np.ndarray, slots: tuple, lin_off: np.ndarray, w: np.ndarray, kind: np.ndarray,
+            ghost_dst: np.ndarray, ghost_src: np.ndarray, ghost_flip: np.ndarray, rx: np.ndarray, ry: np.ndarray,
+            share: float, layers: int) -> tuple[int, int]:
+    """(petals on the whole plate, pieces of the ring in the model) of the ring's points, split by
+    broken bonds; each piece counted with its mirror images in a mirrored model."""
+    n = len(kind)
+    if not np.any(ring):
+        return 0, 0
+    real = np.arange(n)
+    real[ghost_dst] = ghost_src
+    across = np.zeros((n, 2), bool)  # a ghost node: which mirror planes it lies across (x = 0, y = 0)
+    across[ghost_dst] = ghost_flip < 0
+    node, k = slots
+    intact = w != 0
+    i0 = node[intact]
+    j0 = i0 + lin_off[k[intact]]
+    i, j = real[i0], real[j0]
+    keep = ring[i] & ring[j]
+    i, j = i[keep], j[keep]
+    # a bond to a ghost joins a point to the mirror image of its partner: across that plane
+    planes = across[i0[keep]] | across[j0[keep]]
+    lab = _components(n, i, j)
+    labels, counts = np.unique(lab[ring], return_counts=True)
+    total = int(np.count_nonzero(ring))
+    min_size = max(2 * layers, int(math.ceil(PETAL_MIN_FRACTION * total)))
+    theta = np.arctan2(ry, rx)
+    sector = 2 * math.pi * share
+    petals = pieces = 0
+    for lab_k, cnt in zip(labels, counts):
+        if cnt < min_size:
+            continue
+        pieces += 1
+        mine = lab[i] == lab_k
+        straddles = planes[mine].any(axis=0) if np.any(mine) else np.zeros(2, bool)
+        n_planes = int(straddles.sum())  # mirror planes this piece is joined to its own image across
+        # the ring itself (no radial crack through it): it covers every angular bin of the model's sector
+        sel = ring & (lab == lab_k)
+        ang = np.mod(theta[sel], 2 * math.pi) if share == 1 else np.abs(theta[sel])
+        bins = np.unique(np.minimum((ang / sector * RING_BINS).astype(np.int64), RING_BINS - 1))
+        if len(bins) == RING_BINS and n_planes == round(math.log2(1.0 / share)):
+            return 0, pieces
+        petals += int(round(1.0 / share)) >> n_planes  # its mirror images: 4, 2 or 1 in a quarter model
+    return petals, pieces
+
+
+def unknown_block() -> dict[str, Any]:
+    """The block where the final state was not read (a Result rebuilt without it): nothing stated."""
+    return {"mode": None, "plug_mass": None, "plug_diameter": None, "petals": None, "petals_counted_on": None,
+            "petals_mirrored": None, "petal_ring_pieces": None, "hole_diameter": None, "bulge_depth": None,
+            "detached_points": None, "plug_points": None,
+            "units": {"plug_mass": "kg", "plug_diameter": "m", "hole_diameter": "m", "bulge_depth": "m"}}
+
+
+def aggregate_failure(summaries: list[dict]) -> dict[str, Any]:
+    """An ensemble's failure block from its members' (engine.ensemble.aggregate): the most common
+    mode (ties: the first in MODES), the members' means of the numbers, and every member's block."""
+    blocks = [s.get("failure") for s in summaries]
+    known = [b for b in blocks if b and b.get("mode") is not None]
+    if not known:
+        return {**unknown_block(), "members": blocks}
+    modes = [b["mode"] for b in known]
+    mode = max(MODES, key=lambda md: (modes.count(md), -MODES.index(md)))
+
+    def mean(key: str) -> float:
+        return float(np.mean([b[key] for b in known]))
+
+    return {**known[0], "mode": mode, "modes": modes, "plug_mass": mean("plug_mass"),
+            "plug_diameter": mean("plug_diameter"), "petals": int(round(mean("petals"))),
+            "hole_diameter": mean("hole_diameter"), "bulge_depth": mean("bulge_depth"),
+            "detached_points": None, "plug_points": None, "petal_ring_pieces": None,
+            "averaged_over": len(known), "members": blocks}
