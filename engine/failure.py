@@ -9,9 +9,10 @@ components over the intact-bond graph (solver.pieces) and one more over a ring o
   section. Its diameter is that of the disc of equal area to its footprint in the reference sheet.
 - hole: twice the least distance from the axis, in the plane, of material still joined to the clamp
   (0 when a point of it lies within one lattice spacing of the axis: the sheet is not open there).
-- petals: pieces of the ring PETAL_RING (in the reference sheet, fractions of the projectile's
+- petals: pieces of a ring (PETAL_RINGS, in the reference sheet, fractions of the projectile's
   radius) of material joined to the clamp, separated by radial cracks, counted when the hole is
-  open. A mirrored model holds only patterns symmetric about its planes: each piece is counted with
+  open; the count most of the rings give (a ring at the hole's edge can be torn into more pieces,
+  one near the axis can hold a crack that stops short of the others). A mirrored model holds only patterns symmetric about its planes: each piece is counted with
   its mirror images (a piece joined to its own image across a plane is one petal).
 - bulge_depth: the largest displacement along the flight direction of material joined to the clamp
   outside the projectile's section (the dish around the hole; petals and the dent under the nose
@@ -37,15 +38,19 @@ PLUG_SPEED_FRACTION = 0.5
 # ... and is a piece of the sheet, not a fragment: at least a tenth of the mass of the sheet under the
 # projectile's section (the blunt nose's disc is all of it; the caps shed by pointed noses a few %).
 PLUG_MIN_FRACTION = 0.1
-# The ring where petals are counted, in projectile radii (reference sheet): petals are the sheet under
-# the section folded aside, so their roots lie inside the radius; the inner half holds too few
-# lattice columns at a tiny plate's spacing to separate cracks.
-PETAL_RING = (0.5, 1.0)
+# The rings where petals are counted (the count is the one most rings give): inner radii and width in
+# projectile radii, in the reference sheet. Petals are the sheet under the section split by radial
+# cracks and folded aside; the cracks run out from the axis and stop short of the radius at low
+# speeds (tiny hemispherical 60 m/s: split inside half the radius, a whole ring beyond), so rings
+# from a fifth of the radius out to it are read; nearer the axis a ring holds too few lattice columns.
+PETAL_RINGS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
+PETAL_RING_WIDTH = 0.25
 # A petal holds at least this share of the ring's points (and two lattice columns' worth): smaller
 # pieces are fragments still hanging on.
 PETAL_MIN_FRACTION = 0.02
-# Angular bins of the ring a piece must cover all of to be the ring itself (no radial crack through it).
-RING_BINS = 24
+# A piece that covers every angular bin of the ring (bins RING_BIN_ARC lattice spacings long at the
+# ring's inner radius, so that every bin holds lattice columns) is the ring itself: no radial crack.
+RING_BIN_ARC = 2.0
 COUNTED_ON = {"full": "full model", "half": "half model, mirrored across y = 0",
               "quarter": "quarter model, mirrored across x = 0 and y = 0"}
 
@@ -58,8 +63,8 @@ def _components(n: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     return connected_components(g, directed=False)[1]
 
 
-def failure_block(run: Stepper) -> dict[str, Any]:
-    """The failure block of the state `run` holds now (the end of a run)."""
+def failure_block(run: Stepper, outcome: str) -> dict[str, Any]:
+    """The failure block of the state `run` holds now (the end of a run that ended in `outcome`)."""
     from .solver.state import P_AXIS_X, P_AXIS_Y
 
     m = run.model
@@ -72,17 +77,18 @@ def failure_block(run: Stepper) -> dict[str, Any]:
         ghost_src=m.points.ghost_src, ghost_flip=m.points.ghost_flip, dx=m.points.dx,
         axis=(float(s[P_AXIS_X]), float(s[P_AXIS_Y])), radius=0.5 * scene.projectile.diameter,
         projectile_speed=run.speed, share=m.share, symmetry=m.symmetry, density=scene.material.density,
-        thickness=scene.plate.thickness, layers=scene.layers)
+        thickness=scene.plate.thickness, layers=scene.layers, outcome=outcome)
 
 
 def failure_of(*, kind: np.ndarray, x: np.ndarray, y: np.ndarray, v: np.ndarray, attached: np.ndarray,
                label: np.ndarray, slots: tuple, lin_off: np.ndarray, w: np.ndarray, ghost_dst: np.ndarray,
                ghost_src: np.ndarray, ghost_flip: np.ndarray, dx: float, axis: tuple[float, float], radius: float,
                projectile_speed: float, share: float, symmetry: str, density: float, thickness: float,
-               layers: int) -> dict[str, Any]:
+               layers: int, outcome: str) -> dict[str, Any]:
     """The failure block from arrays over the model's n dense lattice nodes: kind, reference x (3, n)
     and current y (3, n) positions (m), velocities v (3, n) (m/s), `attached`/`label` of
-    solver.pieces, the stencil slots (lattice.slot_bonds) with their weights w (0: broken)."""
+    solver.pieces, the stencil slots (lattice.slot_bonds) with their weights w (0: broken). A
+    rebound's mode is `none` whatever cracked (the projectile did not go through)."""
     free = kind == FREE
     point_mass = density * dx**3  # kg
     rx, ry = x[0] - axis[0], x[1] - axis[1]
@@ -118,16 +124,27 @@ def failure_of(*, kind: np.ndarray, x: np.ndarray, y: np.ndarray, v: np.ndarray,
     dish = held & (kind == FREE) & (r_ref >= radius)
     bulge = max(0.0, float(np.max(x[2, dish] - y[2, dish]))) if np.any(dish) else 0.0
 
-    petals, ring_pieces = (0, 0) if hole_diameter == 0.0 else _petals(
-        free & attached & (r_ref >= PETAL_RING[0] * radius) & (r_ref < PETAL_RING[1] * radius), slots, lin_off, w,
-        kind, ghost_dst, ghost_src, ghost_flip, rx, ry, share, layers)
-    has_plug, has_petals = plug_mass > 0.0, petals >= 2
+    petals, ring_pieces, ring_at = 0, 0, None
+    if hole_diameter > 0.0:  # radial cracks counted on rings of the sheet under the section (PETAL_RINGS)
+        counts: list[tuple[int, int, float]] = []
+        for inner in PETAL_RINGS:
+            ring = free & attached & (r_ref >= inner * radius) & (r_ref < (inner + PETAL_RING_WIDTH) * radius)
+            count, pieces = _petals(ring, slots, lin_off, w, kind, ghost_dst, ghost_src, ghost_flip, rx, ry, share,
+                                    layers, inner * radius, dx)
+            if count > 0:
+                counts.append((count, pieces, inner))
+        if counts:  # the count most rings agree on (ties: the smaller)
+            values = [c for c, _, _ in counts]
+            petals = min(set(values), key=lambda c: (-values.count(c), c))
+            _, ring_pieces, ring_at = next(t for t in counts if t[0] == petals)
+    has_plug, has_petals = plug_mass > 0.0, petals >= 2 and outcome != "rebounded"
     mode = "plug+petals" if has_plug and has_petals else "plug" if has_plug else "petals" if has_petals else "none"
     return {
         "mode": mode, "plug_mass": plug_mass, "plug_diameter": plug_diameter, "petals": petals,
         "petals_counted_on": COUNTED_ON.get(symmetry, symmetry),
         "petals_mirrored": share < 1,
         "petal_ring_pieces": ring_pieces,
+        "petal_ring": None if ring_at is None else [ring_at * radius, (ring_at + PETAL_RING_WIDTH) * radius],
         "hole_diameter": hole_diameter, "bulge_depth": bulge,
         "detached_points": int(np.count_nonzero(loose)), "plug_points": plug_points,
         "units": {"plug_mass": "kg", "plug_diameter": "m", "hole_diameter": "m", "bulge_depth": "m"},
@@ -136,7 +153,7 @@ def failure_of(*, kind: np.ndarray, x: np.ndarray, y: np.ndarray, v: np.ndarray,
 
 def _petals(ring: np.ndarray, slots: tuple, lin_off: np.ndarray, w: np.ndarray, kind: np.ndarray,
             ghost_dst: np.ndarray, ghost_src: np.ndarray, ghost_flip: np.ndarray, rx: np.ndarray, ry: np.ndarray,
-            share: float, layers: int) -> tuple[int, int]:
+            share: float, layers: int, r_inner: float, dx: float) -> tuple[int, int]:
     """(petals on the whole plate, pieces of the ring in the model) of the ring's points, split by
     broken bonds; each piece counted with its mirror images in a mirrored model."""
     n = len(kind)
@@ -172,8 +189,9 @@ def _petals(ring: np.ndarray, slots: tuple, lin_off: np.ndarray, w: np.ndarray, 
         # the ring itself (no radial crack through it): it covers every angular bin of the model's sector
         sel = ring & (lab == lab_k)
         ang = np.mod(theta[sel], 2 * math.pi) if share == 1 else np.abs(theta[sel])
-        bins = np.unique(np.minimum((ang / sector * RING_BINS).astype(np.int64), RING_BINS - 1))
-        if len(bins) == RING_BINS and n_planes == round(math.log2(1.0 / share)):
+        n_bins = max(3, int(sector * r_inner / (RING_BIN_ARC * dx)))
+        bins = np.unique(np.minimum((ang / sector * n_bins).astype(np.int64), n_bins - 1))
+        if len(bins) == n_bins and n_planes == round(math.log2(1.0 / share)):
             return 0, pieces
         petals += int(round(1.0 / share)) >> n_planes  # its mirror images: 4, 2 or 1 in a quarter model
     return petals, pieces
@@ -182,7 +200,7 @@ def _petals(ring: np.ndarray, slots: tuple, lin_off: np.ndarray, w: np.ndarray, 
 def unknown_block() -> dict[str, Any]:
     """The block where the final state was not read (a Result rebuilt without it): nothing stated."""
     return {"mode": None, "plug_mass": None, "plug_diameter": None, "petals": None, "petals_counted_on": None,
-            "petals_mirrored": None, "petal_ring_pieces": None, "hole_diameter": None, "bulge_depth": None,
+            "petals_mirrored": None, "petal_ring_pieces": None, "petal_ring": None, "hole_diameter": None, "bulge_depth": None,
             "detached_points": None, "plug_points": None,
             "units": {"plug_mass": "kg", "plug_diameter": "m", "hole_diameter": "m", "bulge_depth": "m"}}
 
@@ -203,5 +221,5 @@ def aggregate_failure(summaries: list[dict]) -> dict[str, Any]:
     return {**known[0], "mode": mode, "modes": modes, "plug_mass": mean("plug_mass"),
             "plug_diameter": mean("plug_diameter"), "petals": int(round(mean("petals"))),
             "hole_diameter": mean("hole_diameter"), "bulge_depth": mean("bulge_depth"),
-            "detached_points": None, "plug_points": None, "petal_ring_pieces": None,
+            "detached_points": None, "plug_points": None, "petal_ring_pieces": None, "petal_ring": None,
             "averaged_over": len(known), "members": blocks}

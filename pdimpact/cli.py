@@ -1,4 +1,5 @@
-"""`pdimpact` command line: simulate, scene, serve, bench (contracts: docs/results.md, docs/service.md)."""
+"""`pdimpact` command line: simulate, sweep, scene, serve, bench (contracts: docs/results.md,
+docs/ballistics.md, docs/service.md)."""
 from __future__ import annotations
 
 import argparse
@@ -45,6 +46,14 @@ examples:
   pdimpact simulate --scene scene.json --set numerics.max_time=0.001
 
 Exit codes: 0 done, 1 a guard stopped the simulation, 2 bad input, 130 interrupted.""",
+    "sweep": """\
+examples:
+  pdimpact sweep --nose hemispherical --velocities 30:200:10 --preset coarse
+  pdimpact sweep --nose blunt --nose conical --velocities 30:60:5 --velocities 33,37 --ensemble 4 --json
+  pdimpact sweep --nose hemispherical --velocities 30:80:10 --refine-limit --tolerance 2 --budget 24 --out sweep/
+
+Every run (each ensemble member at each speed) is one shot of the V50 fit. --out DIR writes curve.csv and
+curve.png. Exit codes: 0 done, 1 a guard stopped a run, 2 bad input, 130 interrupted.""",
     "scene": """\
 examples:
   pdimpact scene --preset standard > scene.json     # edit it, then: pdimpact simulate --scene scene.json
@@ -250,6 +259,117 @@ def _simulate_ensemble(scene, args) -> int:
     return 0
 
 
+class SweepProgress:
+    """One line on stderr per finished run of a sweep (at most every few seconds, and the last)."""
+
+    def __init__(self, stream=sys.stderr, every: float = 2.0):
+        self.stream, self.every = stream, every
+        self.t0 = time.perf_counter()
+        self.last = -1e9
+
+    def __call__(self, done: int, planned: int, what: str) -> None:
+        now = time.perf_counter() - self.t0
+        if now - self.last < self.every and done < planned:
+            return
+        self.last = now
+        left = f", ~{now * (planned - done) / done:.0f} s left" if 0 < done < planned else ""
+        said = f" ({what})" if what else ""
+        self.stream.write(f"sweep: {done}/{planned} runs done{said}, {now:.0f} s{left}\n")
+        self.stream.flush()
+
+
+def cmd_sweep(args) -> int:
+    from engine import SimulationError
+    from engine.sweep import DEFAULT_BUDGET, Plan, SweepError, parse_velocities, run_sweep, write_csv, write_png
+
+    try:
+        speeds = parse_velocities(args.velocities or [])
+    except SweepError as e:
+        _fail(str(e))
+    if not args.nose:
+        _fail("--nose: give at least one nose (hemispherical, conical, blunt; repeatable)")
+    scene = _scene_from_args(argparse.Namespace(**{**vars(args), "nose": None}))  # the noses come per point
+    plan = Plan(base=scene, noses=list(dict.fromkeys(args.nose)), speeds=speeds, members=args.ensemble,
+                refine=args.refine_limit, tolerance=args.tolerance,
+                budget=args.budget if args.budget is not None else DEFAULT_BUDGET, link=args.link,
+                workers=args.workers)
+    try:
+        plan.check()
+    except SweepError as e:
+        _fail(str(e))
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            _fail(f"--out {args.out}: cannot make the folder ({e.strerror})")
+    sys.stderr.write(f"sweep: {len(plan.noses)} nose(s) x {len(speeds)} speed(s) x {plan.members} run(s) "
+                     f"= {len(plan.noses) * len(speeds) * plan.members} runs"
+                     f"{f' (+ up to {plan.budget} to refine)' if plan.refine else ''}, preset {scene.preset}\n")
+    try:
+        doc = run_sweep(plan, progress=SweepProgress())
+    except SimulationError as e:
+        sys.stderr.write(f"pdimpact: simulation stopped: {e}\n")
+        return 1
+    except KeyboardInterrupt:
+        sys.stderr.write("pdimpact: interrupted\n")
+        return 130
+    if out is not None:
+        write_csv(doc, str(out / "curve.csv"))
+        write_png(doc, str(out / "curve.png"))
+    if args.json:
+        print(json.dumps(doc, allow_nan=False))
+    else:
+        print(describe_sweep(doc))
+        if out is not None:
+            print(f"curve written to {out / 'curve.csv'} and {out / 'curve.png'}")
+    return 0
+
+
+def _f(x, fmt: str = ".2f", none: str = "-") -> str:
+    return none if x is None else format(x, fmt)
+
+
+def describe_sweep(doc: dict) -> str:
+    """The sweep in words and tables: per nose the curve, the bracket, V50, the fit, the energy."""
+    lines = [f"sweep on preset {doc['preset']}: {doc['runs']} runs, {doc['members_per_point']} per point, "
+             f"{doc['wall_time_s']:.0f} s wall"]
+    for nose, nd in doc["noses"].items():
+        lines.append(f"\n{nose}")
+        lines.append("  v_i m/s   perforated  P (95 % interval)    v_r m/s (u)        E_abs J (u)     failure   decided")
+        for p in nd["curve"]:
+            lo, hi = p["perforation_interval"]
+            vr = f"{p['residual_velocity']:.2f} ({_f(p['residual_velocity_uncertainty'])})" if p["perforated_members"] else "-"
+            e = f"{p['energy_absorbed']:.2f} ({_f(p['energy_absorbed_uncertainty'])})"
+            lines.append(f"  {p['impact_velocity']:7.2f}   {p['perforated_members']:>3}/{p['members']:<3}   "
+                         f"{p['perforation_probability']:.2f} ({lo:.2f}-{hi:.2f})   {vr:<18} {e:<15} "
+                         f"{p['failure_mode'] or '-':<9} {'yes' if p['decided'] else 'NO'}")
+        lim, br = nd["ballistic_limit"], nd["ballistic_limit"]["bracket"]
+        lines.append(f"  bracket: highest speed without perforation {_f(br['highest_without_perforation'])} m/s, lowest "
+                     f"with all perforated {_f(br['lowest_all_perforated'])} m/s")
+        lo, hi = lim["interval"]
+        lines.append(f"  V50 = {_f(lim['v50'])} m/s, 95 % interval {_f(lo)} to {_f(hi)} m/s ({lim['method']}; "
+                     f"{lim['shots']} shots)")
+        ri = nd["recht_ipson"]
+        if ri.get("fitted"):
+            pu = f" +- {ri['p_u']:.3f}" if ri["p_u"] is not None else " (fixed)"
+            lines.append(f"  Recht-Ipson/Lambert-Jonas: a = {ri['a']:.4f} +- {ri['a_u']:.4f}, p = {ri['p']:.3f}{pu}, "
+                         f"v_bl = {ri['v_bl']:.2f} +- {ri['v_bl_u']:.2f} m/s ({ri['method']}; chi2 {ri['chi2']:.2f} on "
+                         f"{ri['dof']} dof)")
+            lines.append(f"  {nd['limit_agreement']['note']}")
+        else:
+            lines.append(f"  Recht-Ipson fit: none ({ri['reason']})")
+        ref = nd["refinement"]
+        if ref["asked"]:
+            lines.append(f"  refinement: {len(ref['added'])} speed(s) added, interval width {_f(ref['interval_width'])} "
+                         f"m/s against {ref['tolerance']:g} ({'met' if ref['met'] else 'NOT met'})")
+    if doc["refinement_stopped"] != "not asked":
+        lines.append(f"\nrefinement stopped: {doc['refinement_stopped']}")
+    for w in doc["warnings"]:
+        lines.append(f"warning: {w}")
+    return "\n".join(lines)
+
+
 def _us(t) -> str:
     return "never" if t is None else f"{t * 1e6:.1f} µs"
 
@@ -334,6 +454,31 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --ensemble: members run side by side in P processes of one thread each (default: "
                         "one per core; 1: one after the other, each with the engine's thread choice)")
     s.set_defaults(func=cmd_simulate)
+    sw = sub.add_parser("sweep", help="a ballistic curve: noses x speeds, V50, the Recht-Ipson fit",
+                        description="Run every nose at every speed (each point one run or an ensemble), side by side, "
+                                    "and report per nose the curve, the bracket, V50 with its 95 % interval, the "
+                                    "Recht-Ipson / Lambert-Jonas fit and the absorbed energy (docs/ballistics.md).",
+                        epilog=EXAMPLES["sweep"], formatter_class=_Help)
+    from engine.scene import Nose
+    sw.add_argument("--nose", action="append", choices=get_args(Nose), help="projectile nose (repeatable)")
+    sw.add_argument("--velocities", action="append", metavar="A:B:STEP|V1,V2,...",
+                    help="impact speeds, m/s: a range A to B inclusive in steps of STEP, or a list (repeatable)")
+    _add_scene_args(sw, with_projectile=False)
+    sw.set_defaults(preset="coarse")
+    sw.add_argument("--ensemble", type=int, default=1, metavar="N",
+                    help="runs per point: 1 = the scene itself; 2 to 64 = lattice registrations (full plate)")
+    sw.add_argument("--refine-limit", action="store_true",
+                    help="add speeds inside the bracket until V50's 95 %% interval is at most --tolerance wide or "
+                         "--budget runs are spent")
+    sw.add_argument("--tolerance", type=float, default=2.0, metavar="M/S", help="with --refine-limit: interval width, m/s")
+    sw.add_argument("--budget", type=int, default=None, metavar="RUNS",
+                    help="with --refine-limit: runs it may add, every nose together (default: 48)")
+    sw.add_argument("--link", choices=["probit", "logistic"], default="probit", help="the V50 fit's link function")
+    sw.add_argument("--workers", type=int, metavar="P",
+                    help="runs side by side in P processes of one thread each (default: one per usable core)")
+    sw.add_argument("--json", action="store_true", help="print the sweep as one JSON document")
+    sw.add_argument("--out", metavar="DIR", help="write curve.csv and curve.png into DIR")
+    sw.set_defaults(func=cmd_sweep)
     sc = sub.add_parser("scene", help="print the fully resolved scene as JSON",
                         description="Print the fully resolved scene (every field, SI units) as JSON.",
                         epilog=EXAMPLES["scene"], formatter_class=_Help)

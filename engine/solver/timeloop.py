@@ -257,7 +257,7 @@ def _simulate(scene: Scene, progress: ProgressFn | None, should_stop: Callable[[
         v_r = 0.0
     t_first, t_last = run.contact_times
     detached_mass, largest_piece_mass = run.detached()
-    failure = failure_block(run)
+    failure = failure_block(run, verdict.outcome)
     history = rows.history()
     # the worst over the run: the booked rows, and the rows between them, whose elastic energy is
     # interpolated (an estimate, counted so that the figure stays an upper bound of the history's)

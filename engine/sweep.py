@@ -1,0 +1,415 @@
+"""Ballistic sweeps: one or more noses over a set of impact speeds, each point one run or an ensemble
+of lattice registrations, run side by side (ensemble_pool.run_many); per nose the curve, the
+bracket, V50 with its interval, the Recht-Ipson / Lambert-Jonas fit and the absorbed energy
+(engine.ballistics), optionally refined inside the bracket until V50's interval is narrow enough.
+
+The plan is checked before anything runs (SweepError names the flag and what is allowed); members
+run in chunks so that a large sweep holds only the summaries of the runs it has finished.
+docs/ballistics.md describes the output.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from . import ballistics as B
+from .scene import Scene, with_overrides
+
+MAX_SWEEP_MEMBERS = 2000   # runs in one sweep (points x members, plus a refinement's budget)
+DEFAULT_TOLERANCE = 2.0    # m/s: --refine-limit stops once V50's 95 % interval is at most this wide
+DEFAULT_BUDGET = 48        # runs --refine-limit may add in all (every nose together)
+SPEED_RESOLUTION = 0.1     # m/s: refinement adds no speed closer than this to one already run
+MAX_SPEED = 1500.0         # m/s, the scene schema's bound on projectile.impact_velocity
+CHUNK_PER_WORKER = 4       # runs handed to the pool at a time, per worker (bounds the Results held)
+
+
+class SweepError(ValueError):
+    """Bad sweep input: `flag` names the option, the message says what is allowed."""
+
+    def __init__(self, flag: str, message: str):
+        super().__init__(f"{flag}: {message}")
+        self.flag = flag
+
+
+def _number(text: str, spec: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise SweepError("--velocities", f"'{spec}' is not a list V1,V2,... or a range A:B:STEP of speeds in "
+                                         f"m/s ('{text}' is not a number)") from None
+    if not math.isfinite(x):
+        raise SweepError("--velocities", f"'{spec}': speeds must be finite numbers, m/s")
+    return x
+
+
+def parse_velocities(specs: Sequence[str]) -> list[float]:
+    """Speeds (m/s, sorted, without repeats) from ranges A:B:STEP (A to B inclusive, STEP > 0) and
+    lists V1,V2,...; raises SweepError naming --velocities."""
+    out: set[float] = set()
+    if not specs:
+        raise SweepError("--velocities", "give at least one range A:B:STEP or list V1,V2,... (m/s)")
+    for spec in specs:
+        text = spec.strip()
+        if ":" in text:
+            parts = text.split(":")
+            if len(parts) != 3:
+                raise SweepError("--velocities", f"'{spec}': a range is A:B:STEP (m/s), e.g. 30:200:10")
+            a, b, step = (_number(t, spec) for t in parts)
+            if step <= 0:
+                raise SweepError("--velocities", f"'{spec}': the step must be > 0 m/s")
+            if a > b:
+                raise SweepError("--velocities", f"'{spec}': empty range (A = {a:g} must not exceed B = {b:g})")
+            count = int(math.floor((b - a) / step + 1e-9)) + 1
+            if count > MAX_SWEEP_MEMBERS:
+                raise SweepError("--velocities", f"'{spec}' holds {count} speeds: a sweep is capped at "
+                                                 f"{MAX_SWEEP_MEMBERS} runs")
+            out.update(round(a + i * step, 10) for i in range(count))
+        else:
+            items = [t for t in text.split(",") if t.strip()]
+            if not items:
+                raise SweepError("--velocities", f"'{spec}': empty list; give V1,V2,... or A:B:STEP (m/s)")
+            out.update(_number(t.strip(), spec) for t in items)
+    return sorted(out)
+
+
+def speed_limit(scene: Scene) -> float:
+    """The fastest impact the scene's discretisation allows, m/s: the projectile moves at most dx/4
+    per time step (model.check_time_step), and the schema's bound."""
+    from .model import stable_dt_bound
+
+    dt = scene.numerics.dt if scene.numerics.dt is not None else scene.numerics.dt_safety * stable_dt_bound(scene)
+    return min(MAX_SPEED, 0.25 * scene.effective_dx / dt)
+
+
+@dataclass
+class Plan:
+    """What a sweep runs: the base scene (nose and speed replaced per point), the noses, the speeds,
+    runs per point (1: the scene itself; N >= 2: an ensemble of N lattice registrations)."""
+    base: Scene
+    noses: list[str]
+    speeds: list[float]
+    members: int = 1
+    refine: bool = False
+    tolerance: float = DEFAULT_TOLERANCE
+    budget: int = DEFAULT_BUDGET
+    link: str = "probit"
+    workers: int | None = None
+    limit: float = field(default=0.0, init=False)  # m/s, fastest allowed speed (set by check)
+
+    def runs(self) -> int:
+        """Runs the plan may take in all: every point's members, plus a refinement's budget."""
+        return len(self.noses) * len(self.speeds) * self.members + (self.budget if self.refine else 0)
+
+    def check(self) -> None:
+        """Raises SweepError naming the flag when the plan cannot run."""
+        from .ensemble import MAX_MEMBERS
+        from .errors import SceneError
+        from .model import check_time_step, stable_dt_bound
+
+        if not self.noses:
+            raise SweepError("--nose", "give at least one nose")
+        if not (self.members == 1 or 2 <= self.members <= MAX_MEMBERS):
+            raise SweepError("--ensemble", f"{self.members} members per point (allowed: 1, or 2 to {MAX_MEMBERS})")
+        if self.workers is not None and self.workers < 1:
+            raise SweepError("--workers", "at least 1")
+        if self.refine and not self.tolerance > 0:
+            raise SweepError("--tolerance", f"{self.tolerance} m/s: must be > 0")
+        if self.refine and self.budget < self.members:
+            raise SweepError("--budget", f"{self.budget} runs cannot hold one refined point of {self.members} "
+                                         f"member(s): at least {self.members}")
+        if self.link not in B.LINKS:
+            raise SweepError("--link", f"'{self.link}' (allowed: {', '.join(B.LINKS)})")
+        try:
+            check_time_step(self.base, stable_dt_bound(self.base))
+        except SceneError as e:
+            raise SweepError("--set", str(e)) from None
+        self.limit = speed_limit(self.base)
+        bad = [v for v in self.speeds if not 0.0 < v <= self.limit]
+        if bad:
+            raise SweepError("--velocities", f"{bad[0]:g} m/s is outside the allowed range 0 < v <= {self.limit:.4g} "
+                                             f"m/s for this scene (preset {self.base.preset}: the projectile may "
+                                             f"move at most dx/4 per time step)")
+        if self.runs() > MAX_SWEEP_MEMBERS:
+            extra = f" + a refinement budget of {self.budget}" if self.refine else ""
+            raise SweepError("--velocities", f"the sweep takes {self.runs()} runs ({len(self.noses)} nose(s) x "
+                                             f"{len(self.speeds)} speed(s) x {self.members} member(s){extra}), over "
+                                             f"the cap of {MAX_SWEEP_MEMBERS} runs: fewer speeds, noses or members")
+        for nose in self.noses:  # every point's scene must validate (nose names, the schema's ranges)
+            try:
+                self.scene(nose, self.speeds[-1])
+            except ValueError as e:
+                raise SweepError("--nose", str(e)) from None
+
+    def scene(self, nose: str, speed: float) -> Scene:
+        return with_overrides(self.base, {"projectile": {"nose": nose, "impact_velocity": float(speed)}})
+
+    def member_scenes(self, nose: str, speed: float) -> list[Scene]:
+        from .ensemble import member_scenes
+
+        sc = self.scene(nose, speed)
+        return [sc] if self.members == 1 else member_scenes(sc, self.members)
+
+
+ProgressFn = Callable[[int, int, str], None]  # (runs done, runs planned so far, what finished)
+
+
+def _point(plan: Plan, nose: str, speed: float, summaries: list[dict]) -> dict[str, Any]:
+    """One point of a curve from its members' summaries."""
+    from .ensemble import aggregate, binomial_interval
+
+    scene = plan.scene(nose, speed)
+    s = summaries[0] if len(summaries) == 1 else aggregate(scene, summaries)
+    n = len(summaries)
+    k = sum(1 for m in summaries if m["perforated"])
+    lo, hi = binomial_interval(k, n)
+    u = s["residual_velocity_uncertainty"]
+    mass = scene.projectile.mass
+    if k:  # the perforated members' mean residual velocity, as the curve shows it
+        v_end, u_end, basis = s["residual_velocity"], u, "residual velocity (mean of the perforated members)"
+    elif s.get("rebound_velocity") is not None:
+        v_end, u_end, basis = abs(s["rebound_velocity"]), None, "rebound speed (no u stated)"
+    else:
+        v_end, u_end, basis = 0.0, None, "stopped"
+    e, ue = B.absorbed_energy(mass, speed, v_end, u_end)
+    fail = s.get("failure") or {}
+    return {"nose": nose, "impact_velocity": speed, "members": n, "perforated_members": k,
+            "perforation_probability": k / n, "perforation_interval": [lo, hi], "outcome": s["outcome"],
+            "residual_velocity": s["residual_velocity"] if k else 0.0, "residual_velocity_uncertainty": u if k else None,
+            "rebound_velocity": s.get("rebound_velocity"), "decided": s["decided"],
+            "outcome_confidence": s.get("outcome_confidence"),
+            "energy_absorbed": e, "energy_absorbed_uncertainty": ue, "energy_basis": basis,
+            "failure_mode": fail.get("mode"), "plug_mass": fail.get("plug_mass"), "petals": fail.get("petals"),
+            "petals_counted_on": fail.get("petals_counted_on"), "hole_diameter": fail.get("hole_diameter"),
+            "wall_time_s": sum(m["wall_time_s"] for m in summaries), "scene_hash": scene.scene_hash(),
+            "warnings": s["warnings"]}
+
+
+def analyse(nose: str, points: list[dict], mass: float, link: str = "probit") -> dict[str, Any]:
+    """A nose's curve (points sorted by speed), bracket, V50, curve fit, energy and their agreement."""
+    pts = sorted(points, key=lambda p: p["impact_velocity"])
+    speeds, perf = B.shots_of(pts)
+    v50 = B.v50_fit(speeds, perf, link)
+    br = B.bracket(speeds, perf)
+    through = [p for p in pts if p["perforated_members"] > 0]
+    ri = B.recht_ipson_fit([p["impact_velocity"] for p in through], [p["residual_velocity"] for p in through],
+                           [p["residual_velocity_uncertainty"] for p in through])
+    if ri.get("fitted"):
+        ri["residual_points"] = [p["impact_velocity"] for p in through]
+    return {
+        "nose": nose, "projectile_mass": mass, "curve": pts,
+        "ballistic_limit": {"bracket": br, "v50": v50["v50"], "interval": v50["interval"], "level": v50["level"],
+                            "method": v50["method"], "fit": link, "spread": v50["spread"], "shots": v50["shots"],
+                            "perforating_shots": v50["perforating_shots"], "unit": "m/s"},
+        "recht_ipson": ri, "limit_agreement": B.limit_agreement(v50, ri),
+        "energy_absorbed": [{"impact_velocity": p["impact_velocity"], "energy": p["energy_absorbed"],
+                             "uncertainty": p["energy_absorbed_uncertainty"], "basis": p["energy_basis"],
+                             "unit": "J"} for p in pts],
+    }
+
+
+def _width(limit: dict[str, Any]) -> float:
+    lo, hi = limit["interval"]
+    return math.inf if lo is None or hi is None else hi - lo
+
+
+def propose(limit: dict[str, Any], tested: Sequence[float], top: float) -> list[float]:
+    """Speeds to add inside the bracket (m/s): the midpoint of a separated bracket (bisection), else
+    V50's estimate, or where it was run already the midpoints between it and its tested neighbours.
+    Nothing within SPEED_RESOLUTION of a tested speed, nor above `top`."""
+    lo, hi = limit["interval"]
+    if limit["v50"] is None or lo is None or hi is None:
+        return []  # no bracket to refine inside (every shot the same outcome, or an open interval)
+    runs = sorted(set(tested))
+
+    def fresh(v: float) -> bool:
+        return 0 < v <= top and all(abs(v - t) >= SPEED_RESOLUTION for t in runs)
+
+    if limit["method"].startswith("bracket"):
+        mid = round(0.5 * (lo + hi), 3)
+        return [mid] if fresh(mid) else []
+    c = round(float(limit["v50"]), 3)
+    if fresh(c):
+        return [c]
+    below = [t for t in runs if t < c - 0.5 * SPEED_RESOLUTION]
+    above = [t for t in runs if t > c + 0.5 * SPEED_RESOLUTION]
+    out = []
+    if below:
+        out.append(round(0.5 * (c + below[-1]), 3))
+    if above:
+        out.append(round(0.5 * (c + above[0]), 3))
+    return [v for v in out if fresh(v)]
+
+
+def run_sweep(plan: Plan, progress: ProgressFn | None = None,
+              should_stop: Callable[[], bool] | None = None) -> dict[str, Any]:
+    """Run the plan (Plan.check first) and return the sweep's document (docs/ballistics.md)."""
+    from .ensemble_pool import default_workers, run_many
+
+    plan.check()
+    t0 = time.perf_counter()
+    summaries: dict[tuple[str, float], list[dict]] = {}
+    done = [0]
+    planned = [0]
+
+    def run_points(points: list[tuple[str, float]]) -> None:
+        jobs = [(nose, v, sc) for nose, v in points for sc in plan.member_scenes(nose, v)]
+        planned[0] += len(jobs)
+        workers = plan.workers or default_workers(len(jobs))
+        chunk = max(1, CHUNK_PER_WORKER * workers)
+        for start in range(0, len(jobs), chunk):
+            part = jobs[start:start + chunk]
+            base = done[0]
+
+            def hear(fraction: float, _t: float, part: list = part, base: int = base) -> None:
+                now = base + int(round(fraction * len(part)))
+                if progress is not None and now > done[0]:
+                    done[0] = now
+                    progress(done[0], planned[0], "")
+            results = run_many([sc for _, _, sc in part], plan.workers, hear, should_stop)
+            for (nose, v, _), r in zip(part, results):
+                summaries.setdefault((nose, v), []).append(r.summary())
+            done[0] = base + len(part)
+            del results  # the Results (snapshots) go; the summaries stay
+            if progress is not None:
+                last = part[-1]
+                progress(done[0], planned[0], f"up to {last[0]} {last[1]:g} m/s")
+
+    run_points([(n, v) for n in plan.noses for v in plan.speeds])
+    refinement: dict[str, list[dict[str, Any]]] = {n: [] for n in plan.noses}
+    budget = plan.budget if plan.refine else 0
+    stopped = "" if plan.refine else "not asked"
+    while plan.refine:
+        todo: list[tuple[str, float]] = []
+        for nose in plan.noses:
+            limit = _nose(plan, nose, summaries)["ballistic_limit"]
+            if _width(limit) <= plan.tolerance:
+                continue
+            tested = [v for (n, v) in summaries if n == nose]
+            todo += [(nose, v) for v in propose(limit, tested, plan.limit)]
+        if not todo:
+            stopped = ("every nose's V50 interval is within the tolerance" if all(
+                _width(_nose(plan, n, summaries)["ballistic_limit"]) <= plan.tolerance for n in plan.noses)
+                else "no speed left to add inside the bracket (see each nose's refinement)")
+            break
+        fit = budget // plan.members
+        if fit == 0:
+            stopped = "the refinement budget is spent"
+            break
+        todo = todo[:fit]
+        budget -= len(todo) * plan.members
+        run_points(todo)
+        for nose, v in todo:
+            lim = _nose(plan, nose, summaries)["ballistic_limit"]
+            refinement[nose].append({"added": v, "v50": lim["v50"], "interval": lim["interval"]})
+    out_noses = {}
+    for nose in plan.noses:
+        doc = _nose(plan, nose, summaries)
+        lim = doc["ballistic_limit"]
+        doc["refinement"] = {"asked": plan.refine, "tolerance": plan.tolerance if plan.refine else None,
+                             "added": refinement[nose], "interval_width": None if math.isinf(_width(lim)) else _width(lim),
+                             "met": _width(lim) <= plan.tolerance if plan.refine else None}
+        out_noses[nose] = doc
+    warnings = []
+    if plan.members == 1:
+        warnings.append("one run per speed on the preset's own lattice: near the limit the outcome can flip with the "
+                        "lattice's registration; --ensemble N makes every point N shots")
+    if plan.base.numerics.symmetry != "full" and plan.members == 1:
+        warnings.append("petals are counted on the model that ran: a mirrored (half or quarter) model shows only "
+                        "patterns symmetric about its planes (failure.petals_counted_on); ensemble members run "
+                        "the full plate")
+    return {"preset": plan.base.preset, "noses": out_noses, "speeds": plan.speeds, "members_per_point": plan.members,
+            "runs": done[0], "run_cap": MAX_SWEEP_MEMBERS, "refinement_budget_left": budget if plan.refine else None,
+            "refinement_stopped": stopped, "speed_limit": plan.limit, "wall_time_s": time.perf_counter() - t0,
+            "warnings": warnings, "units": {"speed": "m/s", "energy": "J", "mass": "kg", "length": "m"}}
+
+
+def _nose(plan: Plan, nose: str, summaries: dict[tuple[str, float], list[dict]]) -> dict[str, Any]:
+    pts = [_point(plan, n, v, s) for (n, v), s in summaries.items() if n == nose]
+    return analyse(nose, pts, plan.base.projectile.mass, plan.link)
+
+
+# --- files -----------------------------------------------------------------------------------
+
+CSV_FIELDS = ("nose", "impact_velocity", "members", "perforated_members", "perforation_probability",
+              "perforation_low", "perforation_high", "outcome", "decided", "residual_velocity",
+              "residual_velocity_uncertainty", "fit_residual_velocity", "energy_absorbed",
+              "energy_absorbed_uncertainty", "failure_mode", "plug_mass", "petals", "hole_diameter")
+
+
+def curve_rows(doc: dict[str, Any]) -> list[dict[str, Any]]:
+    """The CSV's rows: one per nose and speed (units in docs/ballistics.md)."""
+    rows = []
+    for nose, nd in doc["noses"].items():
+        ri = nd["recht_ipson"]
+        for p in nd["curve"]:
+            fit = (float(B.lambert_jonas(p["impact_velocity"], ri["a"], ri["p"], ri["v_bl"]))
+                   if ri.get("fitted") else None)
+            rows.append({"nose": nose, "impact_velocity": p["impact_velocity"], "members": p["members"],
+                         "perforated_members": p["perforated_members"],
+                         "perforation_probability": p["perforation_probability"],
+                         "perforation_low": p["perforation_interval"][0], "perforation_high": p["perforation_interval"][1],
+                         "outcome": p["outcome"], "decided": p["decided"], "residual_velocity": p["residual_velocity"],
+                         "residual_velocity_uncertainty": p["residual_velocity_uncertainty"],
+                         "fit_residual_velocity": fit, "energy_absorbed": p["energy_absorbed"],
+                         "energy_absorbed_uncertainty": p["energy_absorbed_uncertainty"],
+                         "failure_mode": p["failure_mode"], "plug_mass": p["plug_mass"], "petals": p["petals"],
+                         "hole_diameter": p["hole_diameter"]})
+    return rows
+
+
+def write_csv(doc: dict[str, Any], path: str) -> None:
+    import csv
+
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(CSV_FIELDS))
+        w.writeheader()
+        for row in curve_rows(doc):
+            w.writerow({k: "" if v is None else v for k, v in row.items()})
+
+
+def write_png(doc: dict[str, Any], path: str) -> None:
+    """The ballistic curve: residual velocity against impact speed with error bars per nose, the
+    fit, V50 and its band; the probability of perforation (with its interval) on a second axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(8, 5), dpi=110)
+    ax2 = ax.twinx()
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for c, (nose, nd) in zip(colours, doc["noses"].items()):
+        pts = nd["curve"]
+        v = np.array([p["impact_velocity"] for p in pts])
+        vr = np.array([p["residual_velocity"] for p in pts])
+        u = np.array([p["residual_velocity_uncertainty"] or 0.0 for p in pts])
+        ax.errorbar(v, vr, yerr=u, fmt="o", color=c, capsize=3, label=f"{nose}: v_r")
+        ri = nd["recht_ipson"]
+        if ri.get("fitted"):
+            xs = np.linspace(min(ri["v_bl"], v.min()), v.max(), 200)
+            ax.plot(xs, B.lambert_jonas(xs, ri["a"], ri["p"], ri["v_bl"]), "-", color=c,
+                    label=f"{nose}: fit a={ri['a']:.3f}, p={ri['p']:.2f}, v_bl={ri['v_bl']:.1f} m/s")
+        lim = nd["ballistic_limit"]
+        if lim["v50"] is not None:
+            lo, hi = lim["interval"]
+            ax.axvline(lim["v50"], color=c, ls="--", lw=1)
+            ax.axvspan(lo if lo is not None else v.min(), hi if hi is not None else v.max(), color=c, alpha=0.12,
+                       label=f"{nose}: V50 {lim['v50']:.1f} m/s ({lim['method'].split(',')[0]})")
+        prob = np.array([p["perforation_probability"] for p in pts])
+        plo = np.array([p["perforation_interval"][0] for p in pts])
+        phi = np.array([p["perforation_interval"][1] for p in pts])
+        ax2.errorbar(v, prob, yerr=[prob - plo, phi - prob], fmt="s", mfc="none", color=c, alpha=0.6, capsize=2)
+    ax.set_xlabel("impact velocity v_i (m/s)")
+    ax.set_ylabel("residual velocity v_r (m/s)")
+    ax2.set_ylabel("probability of perforation (squares, 95 % interval)")
+    ax2.set_ylim(-0.05, 1.05)
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=7, loc="upper left")
+    ax.set_title(f"ballistic curve, preset {doc['preset']}, {doc['members_per_point']} run(s) per point")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
