@@ -7,8 +7,10 @@ components over the intact-bond graph (solver.pieces) and one more over a ring o
   radius of the axis and that moves along the flight direction at least PLUG_SPEED_FRACTION of the
   projectile's speed, weighing at least PLUG_MIN_FRACTION of the sheet under the projectile's
   section. Its diameter is that of the disc of equal area to its footprint in the reference sheet.
-- hole: twice the least distance from the axis, in the plane, of material still joined to the clamp
-  (0 when a point of it lies within one lattice spacing of the axis: the sheet is not open there).
+- hole: the diameter of the clear opening, in the plane, of the sheet still joined to the clamp:
+  twice the least distance from the axis of its points less one spacing (a point's material fills
+  its cell), at most the free span; 0 when a point of it lies within one lattice spacing of the
+  axis (the sheet is not open there).
 - petals: pieces of a ring (PETAL_RINGS, in the reference sheet, fractions of the projectile's
   radius) of material joined to the clamp, separated by radial cracks, counted when the hole is
   open; the count most of the rings give (a ring at the hole's edge can be torn into more pieces,
@@ -45,6 +47,10 @@ PLUG_MIN_FRACTION = 0.1
 # from a fifth of the radius out to it are read; nearer the axis a ring holds too few lattice columns.
 PETAL_RINGS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 PETAL_RING_WIDTH = 0.25
+# A ring is read only where at least half its points are still joined to the clamp: petals are the
+# ring folded aside, while a plug takes the ring with it and leaves a torn rim (coarse blunt 120 m/s:
+# the rim of the plug's hole read as 4 "petals" without this).
+PETAL_RING_HELD = 0.5
 # A petal holds at least this share of the ring's points (and two lattice columns' worth): smaller
 # pieces are fragments still hanging on.
 PETAL_MIN_FRACTION = 0.02
@@ -77,18 +83,19 @@ def failure_block(run: Stepper, outcome: str) -> dict[str, Any]:
         ghost_src=m.points.ghost_src, ghost_flip=m.points.ghost_flip, dx=m.points.dx,
         axis=(float(s[P_AXIS_X]), float(s[P_AXIS_Y])), radius=0.5 * scene.projectile.diameter,
         projectile_speed=run.speed, share=m.share, symmetry=m.symmetry, density=scene.material.density,
-        thickness=scene.plate.thickness, layers=scene.layers, outcome=outcome)
+        thickness=scene.plate.thickness, layers=scene.layers, outcome=outcome,
+        span=scene.plate.span_diameter)
 
 
 def failure_of(*, kind: np.ndarray, x: np.ndarray, y: np.ndarray, v: np.ndarray, attached: np.ndarray,
                label: np.ndarray, slots: tuple, lin_off: np.ndarray, w: np.ndarray, ghost_dst: np.ndarray,
                ghost_src: np.ndarray, ghost_flip: np.ndarray, dx: float, axis: tuple[float, float], radius: float,
                projectile_speed: float, share: float, symmetry: str, density: float, thickness: float,
-               layers: int, outcome: str) -> dict[str, Any]:
+               layers: int, outcome: str, span: float) -> dict[str, Any]:
     """The failure block from arrays over the model's n dense lattice nodes: kind, reference x (3, n)
     and current y (3, n) positions (m), velocities v (3, n) (m/s), `attached`/`label` of
-    solver.pieces, the stencil slots (lattice.slot_bonds) with their weights w (0: broken). A
-    rebound's mode is `none` whatever cracked (the projectile did not go through)."""
+    solver.pieces, the stencil slots (lattice.slot_bonds) with their weights w (0: broken); span:
+    the free span's diameter (disc) or side (square), m. A rebound's mode is `none` whatever cracked (the projectile did not go through)."""
     free = kind == FREE
     point_mass = density * dx**3  # kg
     rx, ry = x[0] - axis[0], x[1] - axis[1]
@@ -118,7 +125,9 @@ def failure_of(*, kind: np.ndarray, x: np.ndarray, y: np.ndarray, v: np.ndarray,
     # hole: the opening of the sheet still joined to the clamp, seen along the axis
     held = attached & (kind <= CLAMP)
     nearest = float(np.min(r_now[held])) if np.any(held) else math.inf
-    hole_diameter = 0.0 if nearest < dx else 2.0 * nearest
+    # a point's material fills its cell: the rim lies half a spacing nearer than the rim's points; the
+    # clamp holds the sheet beyond the free span, so no hole is wider
+    hole_diameter = 0.0 if nearest < dx else min(2.0 * nearest - dx, span)
 
     # bulge: the dish of the sheet joined to the clamp outside the section
     dish = held & (kind == FREE) & (r_ref >= radius)
@@ -128,7 +137,10 @@ def failure_of(*, kind: np.ndarray, x: np.ndarray, y: np.ndarray, v: np.ndarray,
     if hole_diameter > 0.0:  # radial cracks counted on rings of the sheet under the section (PETAL_RINGS)
         counts: list[tuple[int, int, float]] = []
         for inner in PETAL_RINGS:
-            ring = free & attached & (r_ref >= inner * radius) & (r_ref < (inner + PETAL_RING_WIDTH) * radius)
+            band = free & (r_ref >= inner * radius) & (r_ref < (inner + PETAL_RING_WIDTH) * radius)
+            ring = band & attached
+            if np.count_nonzero(ring) < PETAL_RING_HELD * np.count_nonzero(band):
+                continue  # most of it left (with a plug, as fragments): what is left is a rim, not petals
             count, pieces = _petals(ring, slots, lin_off, w, kind, ghost_dst, ghost_src, ghost_flip, rx, ry, share,
                                     layers, inner * radius, dx)
             if count > 0:
