@@ -265,7 +265,7 @@ def run_sweep(plan: Plan, progress: ProgressFn | None = None,
 
             def hear(fraction: float, _t: float, part: list = part, base: int = base) -> None:
                 now = base + int(round(fraction * len(part)))
-                if progress is not None and now > done[0]:
+                if progress is not None and done[0] < now < base + len(part):  # the chunk's end is said below
                     done[0] = now
                     progress(done[0], planned[0], "")
             results = run_many([sc for _, _, sc in part], plan.workers, hear, should_stop)

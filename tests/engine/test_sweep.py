@@ -1,0 +1,111 @@
+"""`pdimpact sweep` (engine/sweep.py): the speeds it parses, the input it refuses (exit 2, one line
+naming the flag and what is allowed), where refinement adds speeds, and one end-to-end sweep of two
+noses x three speeds on the tiny plate with a refinement step, its JSON, CSV and PNG."""
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+from engine.sweep import MAX_SWEEP_MEMBERS, SweepError, parse_velocities, propose
+from pdimpact.cli import main
+
+
+def test_velocities_from_ranges_and_lists():
+    assert parse_velocities(["30:60:10"]) == [30.0, 40.0, 50.0, 60.0]  # both ends included
+    assert parse_velocities(["30:55:10", "35,37", "40"]) == [30.0, 35.0, 37.0, 40.0, 50.0]  # merged, no repeats
+    assert parse_velocities(["0.1:0.3:0.1"]) == [0.1, 0.2, 0.3]  # no lost end to rounding
+
+
+@pytest.mark.parametrize("spec,needle", [
+    ("60:30:10", "empty range"), ("30:60:0", "step must be > 0"), ("30:60:-5", "step must be > 0"),
+    ("fast", "is not a number"), ("30:60", "A:B:STEP"), (",", "empty list"), ("nan", "finite"),
+])
+def test_bad_velocities_name_the_flag(spec, needle):
+    with pytest.raises(SweepError, match=needle) as e:
+        parse_velocities([spec])
+    assert e.value.flag == "--velocities" and str(e.value).startswith("--velocities: ")
+
+
+@pytest.mark.parametrize("args,needles", [
+    (["--nose", "hemispherical", "--velocities", "60:30:10"], ["--velocities", "empty range"]),
+    (["--nose", "hemispherical", "--velocities", "30,5000"], ["--velocities", "5000 m/s", "allowed range 0 < v <="]),
+    (["--nose", "ogive", "--velocities", "30"], ["--nose", "invalid choice", "hemispherical"]),
+    (["--velocities", "30"], ["--nose"]),
+    (["--nose", "blunt"], ["--velocities"]),
+    (["--nose", "blunt", "--velocities", "30", "--ensemble", "65"], ["--ensemble", "2 to 64"]),
+    (["--nose", "blunt", "--velocities", "30", "--workers", "0"], ["--workers", "at least 1"]),
+    (["--nose", "blunt", "--nose", "conical", "--velocities", "30:200:1", "--ensemble", "8"],
+     ["--velocities", f"cap of {MAX_SWEEP_MEMBERS} runs", "2736 runs"]),
+    (["--nose", "blunt", "--velocities", "30", "--refine-limit", "--tolerance", "0"], ["--tolerance", "> 0"]),
+])
+def test_bad_sweep_input_exits_2_with_one_line(capsys, args, needles):
+    with pytest.raises(SystemExit) as e:
+        main(["sweep", "--preset", "tiny", *args])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in err[0], err
+    for needle in needles:
+        assert needle in err[0], err[0]
+
+
+def test_refinement_bisects_a_separated_bracket_and_closes_in_on_an_estimate():
+    sep = {"v50": 45.0, "interval": [30.0, 60.0], "method": "bracket (separated)"}
+    assert propose(sep, [30.0, 60.0], 200.0) == [45.0]
+    ml = {"v50": 47.1234, "interval": [40.0, 52.0], "method": "probit maximum likelihood, ..."}
+    assert propose(ml, [30.0, 40.0, 50.0, 60.0], 200.0) == [47.123]
+    # the estimate already run: halfway to its tested neighbours on each side
+    assert propose(ml, [30.0, 40.0, 47.123, 50.0], 200.0) == pytest.approx([43.5615, 48.5615], abs=1e-3)  # to 1 mm/s
+    # nothing outside the scene's speed limit, nothing where V50 is not bracketed
+    assert propose(sep, [30.0, 60.0], 44.0) == []
+    assert propose({"v50": None, "interval": [None, 30.0], "method": "bound"}, [30.0], 200.0) == []
+
+
+def test_sweep_end_to_end_on_the_tiny_plate(tmp_path):
+    out = tmp_path / "sweep"
+    p = subprocess.run([sys.executable, "-m", "pdimpact.cli", "sweep", "--nose", "hemispherical", "--nose", "blunt",
+                        "--velocities", "30,60", "--velocities", "150", "--preset", "tiny", "--json", "--out", str(out),
+                        "--refine-limit", "--budget", "2", "--workers", "2"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert "sweep: " in p.stderr and "runs done" in p.stderr  # progress on stderr, the document alone on stdout
+    assert set(doc["noses"]) == {"hemispherical", "blunt"} and doc["members_per_point"] == 1
+    added = 0
+    for nose, nd in doc["noses"].items():
+        curve = nd["curve"]
+        speeds = [pt["impact_velocity"] for pt in curve]
+        assert speeds == sorted(speeds) and {30.0, 60.0, 150.0} <= set(speeds)
+        for pt in curve:
+            lo, hi = pt["perforation_interval"]
+            assert lo <= pt["perforation_probability"] <= hi and pt["decided"]
+            assert (pt["residual_velocity"] > 0) == (pt["perforated_members"] > 0)
+            # absorbed energy: the projectile's kinetic energy lost, J (M = 30 g)
+            if pt["perforated_members"]:
+                assert pt["energy_absorbed"] == pytest.approx(
+                    0.5 * 0.03 * (pt["impact_velocity"] ** 2 - pt["residual_velocity"] ** 2), rel=1e-12)
+        by_speed = {pt["impact_velocity"]: pt for pt in curve}
+        # tiny: 30 m/s stops both noses, 60 and 150 m/s go through (docs/results.md, near the limit)
+        assert by_speed[30.0]["perforated_members"] == 0 and by_speed[150.0]["perforated_members"] == 1
+        lim = nd["ballistic_limit"]
+        br = lim["bracket"]
+        stopped = [v for v in speeds if by_speed[v]["perforated_members"] == 0]
+        through = [v for v in speeds if by_speed[v]["perforated_members"] == by_speed[v]["members"]]
+        assert br["highest_without_perforation"] == max(stopped) and br["lowest_all_perforated"] == min(through)
+        lo, hi = lim["interval"]
+        assert lo <= lim["v50"] <= hi and lim["unit"] == "m/s" and lim["shots"] == len(curve)
+        # refinement adds speeds inside the first bracket only
+        for step in nd["refinement"]["added"]:
+            assert 30.0 < step["added"] < 60.0
+        added += len(nd["refinement"]["added"])
+        ri = nd["recht_ipson"]
+        assert ri["fitted"] and ri["v_bl"] < min(v for v in speeds if by_speed[v]["perforated_members"])
+        assert ri["a_u"] > 0 and ri["v_bl_u"] > 0 and len(ri["residuals"]) == ri["points"]
+        assert nd["limit_agreement"]["compared"]
+        assert [e["impact_velocity"] for e in nd["energy_absorbed"]] == speeds
+        assert by_speed[150.0]["failure_mode"] in (("plug", "plug+petals") if nose == "blunt" else ("petals", "plug+petals"))
+    assert 1 <= added <= 2 and doc["runs"] == 6 + added  # the budget: 2 runs
+    rows = list(csv.DictReader(open(out / "curve.csv")))
+    assert len(rows) == 6 + added and {r["nose"] for r in rows} == {"hemispherical", "blunt"}
+    assert (out / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
