@@ -16,7 +16,7 @@ absorbed energy (pure numpy/scipy; docs/ballistics.md gives the definitions and 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -157,6 +157,11 @@ def lambert_jonas(v_i: np.ndarray, a: float, p: float, v_bl: float) -> np.ndarra
     return a * d ** (1.0 / p)
 
 
+def _recht_ipson(v_i: np.ndarray, a: float, v_bl: float) -> np.ndarray:
+    """v_r = a (v_i^2 - v_bl^2)^(1/2) (Recht & Ipson 1963), m/s."""
+    return lambert_jonas(v_i, a, 2.0, v_bl)
+
+
 def recht_ipson_fit(v_i: Sequence[float], v_r: Sequence[float], u: Sequence[float | None],
                     free_p_min_points: int = 4) -> dict[str, Any]:
     """Weighted least-squares fit of v_r = a (v_i^p - v_bl^p)^(1/p) to perforated points (m/s), each
@@ -178,13 +183,13 @@ def recht_ipson_fit(v_i: Sequence[float], v_r: Sequence[float], u: Sequence[floa
     last_error = ""
     for free_p in attempts:
         try:
+            f: Callable[..., np.ndarray]
             if free_p:
                 f = lambert_jonas
                 p0 = [a0, 2.0, 0.5 * v_top]
                 lo, hi = [1e-6, 1.0, 0.0], [10.0, 20.0, v_top]
             else:
-                def f(vi: np.ndarray, a: float, v_bl: float) -> np.ndarray:
-                    return lambert_jonas(vi, a, 2.0, v_bl)
+                f = _recht_ipson
                 p0, lo, hi = [a0, 0.5 * v_top], [1e-6, 0.0], [10.0, v_top]
             # try a few starting points for v_bl: the least squares of this model have local minima
             best = None

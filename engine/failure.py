@@ -135,7 +135,7 @@ def failure_of(*, kind: np.ndarray, x: np.ndarray, y: np.ndarray, v: np.ndarray,
 
     petals, ring_pieces, ring_at = 0, 0, None
     if hole_diameter > 0.0:  # radial cracks counted on rings of the sheet under the section (PETAL_RINGS)
-        counts: list[tuple[int, int, float]] = []
+        rings: list[tuple[int, int, float]] = []  # (petals, pieces, inner radius) of each ring read
         for inner in PETAL_RINGS:
             band = free & (r_ref >= inner * radius) & (r_ref < (inner + PETAL_RING_WIDTH) * radius)
             ring = band & attached
@@ -144,11 +144,11 @@ def failure_of(*, kind: np.ndarray, x: np.ndarray, y: np.ndarray, v: np.ndarray,
             count, pieces = _petals(ring, slots, lin_off, w, kind, ghost_dst, ghost_src, ghost_flip, rx, ry, share,
                                     layers, inner * radius, dx)
             if count > 0:
-                counts.append((count, pieces, inner))
-        if counts:  # the count most rings agree on (ties: the smaller)
-            values = [c for c, _, _ in counts]
+                rings.append((count, pieces, inner))
+        if rings:  # the count most rings agree on (ties: the smaller)
+            values = [c for c, _, _ in rings]
             petals = min(set(values), key=lambda c: (-values.count(c), c))
-            _, ring_pieces, ring_at = next(t for t in counts if t[0] == petals)
+            _, ring_pieces, ring_at = next(t for t in rings if t[0] == petals)
     has_plug, has_petals = plug_mass > 0.0, petals >= 2 and outcome != "rebounded"
     mode = "plug+petals" if has_plug and has_petals else "plug" if has_plug else "petals" if has_petals else "none"
     return {
