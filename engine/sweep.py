@@ -402,13 +402,19 @@ def write_png(doc: dict[str, Any], path: str) -> None:
         prob = np.array([p["perforation_probability"] for p in pts])
         plo = np.array([p["perforation_interval"][0] for p in pts])
         phi = np.array([p["perforation_interval"][1] for p in pts])
-        ax2.errorbar(v, prob, yerr=[prob - plo, phi - prob], fmt="s", mfc="none", color=c, alpha=0.6, capsize=2)
+        ax2.errorbar(v, prob, yerr=[prob - plo, phi - prob], fmt="s", mfc="none", color=c, alpha=0.35, capsize=2,
+                     elinewidth=0.6)
+        if lim["v50"] is not None and lim["spread"]:  # the fitted law of perforation
+            xs = np.linspace(v.min(), v.max(), 300)
+            z = (xs - lim["v50"]) / lim["spread"]
+            pz = 0.5 * (1 + np.vectorize(math.erf)(z / math.sqrt(2))) if lim["fit"] == "probit" else 1 / (1 + np.exp(-z))
+            ax2.plot(xs, pz, ":", color=c, lw=1.2)
     ax.set_xlabel("impact velocity v_i (m/s)")
     ax.set_ylabel("residual velocity v_r (m/s)")
-    ax2.set_ylabel("probability of perforation (squares, 95 % interval)")
+    ax2.set_ylabel("probability of perforation (squares: 95 % interval; dotted: the fit)")
     ax2.set_ylim(-0.05, 1.05)
     ax.set_ylim(bottom=0)
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=7, loc="lower right")
     ax.set_title(f"ballistic curve, preset {doc['preset']}, {doc['members_per_point']} run(s) per point")
     fig.tight_layout()
     fig.savefig(path)

@@ -31,6 +31,7 @@ EXAMPLES = {
     "pdimpact": """\
 examples:
   pdimpact simulate --nose conical --velocity 150 --preset tiny --json
+  pdimpact sweep --nose blunt --velocities 30:200:10 --preset coarse   # ballistic curve, V50, Recht-Ipson fit
   pdimpact serve                      # http://127.0.0.1:8000/ (lab page and API)
   pdimpact scene --preset coarse > scene.json
   pdimpact SUBCOMMAND --help          # options, defaults and examples of one subcommand

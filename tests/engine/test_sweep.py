@@ -109,3 +109,29 @@ def test_sweep_end_to_end_on_the_tiny_plate(tmp_path):
     rows = list(csv.DictReader(open(out / "curve.csv")))
     assert len(rows) == 6 + added and {r["nose"] for r in rows} == {"hemispherical", "blunt"}
     assert (out / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_analyse_and_files_of_points_that_overlap(tmp_path):
+    # points as the runner makes them, with both outcomes at 40 and 45 m/s: a probit estimate exists
+    from engine.sweep import analyse, curve_rows, write_csv, write_png
+
+    def point(v, n, k, vr, u):
+        return {"impact_velocity": v, "members": n, "perforated_members": k, "perforation_probability": k / n,
+                "perforation_interval": [0.0, 1.0], "outcome": "mixed" if 0 < k < n else "perforated" if k else "rebounded",
+                "residual_velocity": vr, "residual_velocity_uncertainty": u, "decided": True,
+                "energy_absorbed": 0.5 * 0.03 * (v**2 - vr**2), "energy_absorbed_uncertainty": None,
+                "energy_basis": "-", "failure_mode": "petals" if k else "none", "plug_mass": 0.0, "petals": 4,
+                "hole_diameter": 0.0}
+    pts = [point(35.0, 4, 0, 0.0, None), point(40.0, 4, 1, 8.0, 2.0), point(45.0, 4, 3, 15.0, 2.0),
+           point(50.0, 4, 4, 24.0, 1.0), point(60.0, 4, 4, 38.0, 1.0), point(80.0, 4, 4, 62.0, 1.0)]
+    nd = analyse("conical", pts, 0.03)
+    lim = nd["ballistic_limit"]
+    assert lim["method"].startswith("probit maximum likelihood") and 40.0 < lim["v50"] < 45.0
+    assert lim["interval"][0] < lim["v50"] < lim["interval"][1] and lim["shots"] == 24
+    assert nd["recht_ipson"]["fitted"] and nd["recht_ipson"]["points"] == 5  # the points with a perforation
+    doc = {"preset": "tiny", "members_per_point": 4, "noses": {"conical": nd}}
+    write_csv(doc, str(tmp_path / "c.csv"))
+    write_png(doc, str(tmp_path / "c.png"))
+    rows = curve_rows(doc)
+    assert len(rows) == 6 and rows[0]["fit_residual_velocity"] == 0.0  # below v_bl the fit is 0
+    assert (tmp_path / "c.png").stat().st_size > 10_000 and len((tmp_path / "c.csv").read_text().splitlines()) == 7
