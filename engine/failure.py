@@ -14,8 +14,9 @@ components over the intact-bond graph (solver.pieces) and one more over a ring o
 - petals: pieces of a ring (PETAL_RINGS, in the reference sheet, fractions of the projectile's
   radius) of material joined to the clamp, separated by radial cracks, counted when the hole is
   open; the count most of the rings give (a ring at the hole's edge can be torn into more pieces,
-  one near the axis can hold a crack that stops short of the others). A mirrored model holds only patterns symmetric about its planes: each piece is counted with
-  its mirror images (a piece joined to its own image across a plane is one petal).
+  one near the axis can hold a crack that stops short of the others). A mirrored model holds only
+  patterns symmetric about its planes: each piece is counted with its mirror images (a piece joined
+  to its own image across a plane is one petal).
 - bulge_depth: the largest displacement along the flight direction of material joined to the clamp
   outside the projectile's section (the dish around the hole; petals and the dent under the nose
   are not in it).
@@ -28,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .discretization.lattice import CLAMP, FREE, GHOST, slot_bonds
+from .discretization.lattice import CLAMP, FREE
 
 if TYPE_CHECKING:
     from .solver.stepper import Stepper
@@ -95,7 +96,8 @@ def failure_of(*, kind: np.ndarray, x: np.ndarray, y: np.ndarray, v: np.ndarray,
     """The failure block from arrays over the model's n dense lattice nodes: kind, reference x (3, n)
     and current y (3, n) positions (m), velocities v (3, n) (m/s), `attached`/`label` of
     solver.pieces, the stencil slots (lattice.slot_bonds) with their weights w (0: broken); span:
-    the free span's diameter (disc) or side (square), m. A rebound's mode is `none` whatever cracked (the projectile did not go through)."""
+    the free span's diameter (disc) or side (square), m. A rebound's mode is `none` whatever
+    cracked (the projectile did not go through)."""
     free = kind == FREE
     point_mass = density * dx**3  # kg
     rx, ry = x[0] - axis[0], x[1] - axis[1]

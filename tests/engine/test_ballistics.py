@@ -8,8 +8,17 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from engine.ballistics import (CHI2_1, U_FLOOR, absorbed_energy, bracket, lambert_jonas, limit_agreement,
-                               recht_ipson_fit, shots_of, v50_fit)
+from engine.ballistics import (
+    CHI2_1,
+    U_FLOOR,
+    absorbed_energy,
+    bracket,
+    lambert_jonas,
+    limit_agreement,
+    recht_ipson_fit,
+    shots_of,
+    v50_fit,
+)
 
 MU, SIGMA = 100.0, 8.0  # m/s: the synthetic law's V50 and spread
 SPEEDS = np.repeat(np.arange(85.0, 116.0, 5.0), 4)  # 7 speeds x 4 shots: a small gas-gun series
