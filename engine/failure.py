@@ -138,13 +138,14 @@ def failure_of(*, kind: np.ndarray, x: np.ndarray, y: np.ndarray, v: np.ndarray,
     petals, ring_pieces, ring_at = 0, 0, None
     if hole_diameter > 0.0:  # radial cracks counted on rings of the sheet under the section (PETAL_RINGS)
         rings: list[tuple[int, int, float]] = []  # (petals, pieces, inner radius) of each ring read
+        zone = free & attached & (r_ref < (max(PETAL_RINGS) + PETAL_RING_WIDTH) * radius)
+        edges = _edges(zone, slots, lin_off, w, ghost_dst, ghost_src, ghost_flip)  # one pass over the bonds
         for inner in PETAL_RINGS:
             band = free & (r_ref >= inner * radius) & (r_ref < (inner + PETAL_RING_WIDTH) * radius)
             ring = band & attached
             if np.count_nonzero(ring) < PETAL_RING_HELD * np.count_nonzero(band):
                 continue  # most of it left (with a plug, as fragments): what is left is a rim, not petals
-            count, pieces = _petals(ring, slots, lin_off, w, kind, ghost_dst, ghost_src, ghost_flip, rx, ry, share,
-                                    layers, inner * radius, dx)
+            count, pieces = _petals(ring, edges, rx, ry, share, layers, inner * radius, dx)
             if count > 0:
                 rings.append((count, pieces, inner))
         if rings:  # the count most rings agree on (ties: the smaller)
@@ -165,27 +166,36 @@ def failure_of(*, kind: np.ndarray, x: np.ndarray, y: np.ndarray, v: np.ndarray,
     }
 
 
-def _petals(ring: np.ndarray, slots: tuple, lin_off: np.ndarray, w: np.ndarray, kind: np.ndarray,
-            ghost_dst: np.ndarray, ghost_src: np.ndarray, ghost_flip: np.ndarray, rx: np.ndarray, ry: np.ndarray,
-            share: float, layers: int, r_inner: float, dx: float) -> tuple[int, int]:
-    """(petals on the whole plate, pieces of the ring in the model) of the ring's points, split by
-    broken bonds; each piece counted with its mirror images in a mirrored model."""
-    n = len(kind)
-    if not np.any(ring):
-        return 0, 0
+def _edges(zone: np.ndarray, slots: tuple, lin_off: np.ndarray, w: np.ndarray, ghost_dst: np.ndarray,
+           ghost_src: np.ndarray, ghost_flip: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(i, j, planes): the intact bonds between nodes of `zone`, a bond to a mirror ghost taken to the
+    ghost's partner, and for each the mirror planes (x = 0, y = 0) it crosses (a bond to a ghost joins
+    a point to the mirror image of its partner: across that plane)."""
+    n = len(zone)
     real = np.arange(n)
     real[ghost_dst] = ghost_src
-    across = np.zeros((n, 2), bool)  # a ghost node: which mirror planes it lies across (x = 0, y = 0)
+    across = np.zeros((n, 2), bool)  # a ghost node: which mirror planes it lies across
     across[ghost_dst] = ghost_flip < 0
     node, k = slots
     intact = w != 0
     i0 = node[intact]
     j0 = i0 + lin_off[k[intact]]
     i, j = real[i0], real[j0]
-    keep = ring[i] & ring[j]
-    i, j = i[keep], j[keep]
-    # a bond to a ghost joins a point to the mirror image of its partner: across that plane
-    planes = across[i0[keep]] | across[j0[keep]]
+    keep = zone[i] & zone[j]
+    return i[keep], j[keep], across[i0[keep]] | across[j0[keep]]
+
+
+def _petals(ring: np.ndarray, edges: tuple[np.ndarray, np.ndarray, np.ndarray], rx: np.ndarray, ry: np.ndarray,
+            share: float, layers: int, r_inner: float, dx: float) -> tuple[int, int]:
+    """(petals on the whole plate, pieces of the ring in the model) of the ring's points, split by
+    broken bonds (edges: _edges over a zone holding the ring); each piece counted with its mirror
+    images in a mirrored model."""
+    n = len(ring)
+    if not np.any(ring):
+        return 0, 0
+    i_all, j_all, planes_all = edges
+    keep = ring[i_all] & ring[j_all]
+    i, j, planes = i_all[keep], j_all[keep], planes_all[keep]
     lab = _components(n, i, j)
     labels, counts = np.unique(lab[ring], return_counts=True)
     total = int(np.count_nonzero(ring))
