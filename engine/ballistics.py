@@ -139,11 +139,12 @@ def v50_fit(speeds: Sequence[float], perforated: Sequence[bool], link: str = "pr
 
 
 def shots_of(points: Sequence[dict]) -> tuple[list[float], list[bool]]:
-    """The shots of a curve's points (each with `impact_velocity`, `members`, `perforated_members`)."""
+    """The shots of a curve's points (each with `impact_velocity`, `members`, `perforated_members` and
+    optionally `undecided_members`, runs that reached the cap undecided: no shot)."""
     v: list[float] = []
     y: list[bool] = []
     for p in points:
-        n, k = int(p["members"]), int(p["perforated_members"])
+        n, k = int(p["members"]) - int(p.get("undecided_members") or 0), int(p["perforated_members"])
         v += [float(p["impact_velocity"])] * n
         y += [True] * k + [False] * (n - k)
     return v, y

@@ -164,7 +164,8 @@ def _point(plan: Plan, nose: str, speed: float, summaries: list[dict]) -> dict[s
     s = summaries[0] if len(summaries) == 1 else aggregate(scene, summaries)
     n = len(summaries)
     k = sum(1 for m in summaries if m["perforated"])
-    lo, hi = binomial_interval(k, n)
+    undecided = sum(1 for m in summaries if not m["decided"])  # no outcome: not a shot
+    lo, hi = binomial_interval(k, n - undecided) if n > undecided else (0.0, 1.0)
     u = s["residual_velocity_uncertainty"]
     mass = scene.projectile.mass
     if k:  # the perforated members' mean residual velocity, as the curve shows it
@@ -176,7 +177,9 @@ def _point(plan: Plan, nose: str, speed: float, summaries: list[dict]) -> dict[s
     e, ue = B.absorbed_energy(mass, speed, v_end, u_end)
     fail = s.get("failure") or {}
     return {"nose": nose, "impact_velocity": speed, "members": n, "perforated_members": k,
-            "perforation_probability": k / n, "perforation_interval": [lo, hi], "outcome": s["outcome"],
+            "undecided_members": undecided,
+            "perforation_probability": k / (n - undecided) if n > undecided else None,
+            "perforation_interval": [lo, hi], "outcome": s["outcome"],
             "residual_velocity": s["residual_velocity"] if k else 0.0, "residual_velocity_uncertainty": u if k else None,
             "rebound_velocity": s.get("rebound_velocity"), "decided": s["decided"],
             "outcome_confidence": s.get("outcome_confidence"),
@@ -313,10 +316,14 @@ def run_sweep(plan: Plan, progress: ProgressFn | None = None,
                              "met": _width(lim) <= plan.tolerance if plan.refine else None}
         out_noses[nose] = doc
     warnings = []
+    undecided = sum(p["undecided_members"] for nd in out_noses.values() for p in nd["curve"])
+    if undecided:
+        warnings.append(f"{undecided} run(s) reached the cap undecided: they are no shots of V50 and no point of the "
+                        f"curve's fit (raise numerics.max_time)")
     if plan.members == 1:
         warnings.append("one run per speed on the preset's own lattice: near the limit the outcome can flip with the "
                         "lattice's registration; --ensemble N makes every point N shots")
-    if plan.base.numerics.symmetry != "full" and plan.members == 1:
+    if any("mirrored" in (p["petals_counted_on"] or "") for nd in out_noses.values() for p in nd["curve"]):
         warnings.append("petals are counted on the model that ran: a mirrored (half or quarter) model shows only "
                         "patterns symmetric about its planes (failure.petals_counted_on); ensemble members run "
                         "the full plate")
@@ -399,7 +406,7 @@ def write_png(doc: dict[str, Any], path: str) -> None:
             ax.axvline(lim["v50"], color=c, ls="--", lw=1)
             ax.axvspan(lo if lo is not None else v.min(), hi if hi is not None else v.max(), color=c, alpha=0.12,
                        label=f"{nose}: V50 {lim['v50']:.1f} m/s ({lim['method'].split(',')[0]})")
-        prob = np.array([p["perforation_probability"] for p in pts])
+        prob = np.array([math.nan if p["perforation_probability"] is None else p["perforation_probability"] for p in pts])
         plo = np.array([p["perforation_interval"][0] for p in pts])
         phi = np.array([p["perforation_interval"][1] for p in pts])
         ax2.errorbar(v, prob, yerr=[prob - plo, phi - prob], fmt="s", mfc="none", color=c, alpha=0.35, capsize=2,

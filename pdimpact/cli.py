@@ -343,7 +343,7 @@ def describe_sweep(doc: dict) -> str:
             vr = f"{p['residual_velocity']:.2f} ({_f(p['residual_velocity_uncertainty'])})" if p["perforated_members"] else "-"
             e = f"{p['energy_absorbed']:.2f} ({_f(p['energy_absorbed_uncertainty'])})"
             lines.append(f"  {p['impact_velocity']:7.2f}   {p['perforated_members']:>3}/{p['members']:<3}   "
-                         f"{p['perforation_probability']:.2f} ({lo:.2f}-{hi:.2f})   {vr:<18} {e:<15} "
+                         f"{_f(p['perforation_probability']):>4} ({lo:.2f}-{hi:.2f})   {vr:<18} {e:<15} "
                          f"{p['failure_mode'] or '-':<9} {'yes' if p['decided'] else 'NO'}")
         lim, br = nd["ballistic_limit"], nd["ballistic_limit"]["bracket"]
         lines.append(f"  bracket: highest speed without perforation {_f(br['highest_without_perforation'])} m/s, lowest "

@@ -135,3 +135,20 @@ def test_analyse_and_files_of_points_that_overlap(tmp_path):
     rows = curve_rows(doc)
     assert len(rows) == 6 and rows[0]["fit_residual_velocity"] == 0.0  # below v_bl the fit is 0
     assert (tmp_path / "c.png").stat().st_size > 10_000 and len((tmp_path / "c.csv").read_text().splitlines()) == 7
+
+
+def test_an_ensemble_point_counts_every_member_as_a_shot():
+    # two registrations of tiny hemispherical 150 m/s, run here one after the other (workers=1)
+    from engine import preset
+    from engine.sweep import Plan, run_sweep
+
+    doc = run_sweep(Plan(base=preset("tiny"), noses=["hemispherical"], speeds=[150.0], members=2, workers=1))
+    nd = doc["noses"]["hemispherical"]
+    (pt,) = nd["curve"]
+    assert doc["runs"] == 2 and pt["members"] == 2 and pt["perforated_members"] == 2 and pt["undecided_members"] == 0
+    assert pt["perforation_probability"] == 1.0 and nd["ballistic_limit"]["shots"] == 2
+    # every shot perforated: V50 is only bounded above by the slowest
+    assert nd["ballistic_limit"]["v50"] is None and nd["ballistic_limit"]["interval"] == [None, 150.0]
+    # full-plate members: the failure block counts petals without mirrors
+    assert pt["petals_counted_on"] == "full model" and pt["failure_mode"] in ("petals", "plug+petals")
+    assert not any("mirrored" in w for w in doc["warnings"])
