@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+from .failure import aggregate_failure
 from .scene import Scene, with_overrides
 from .uncertainty import calibration, domain_differences, undecided_method
 
@@ -148,6 +149,7 @@ def aggregate(scene: Scene, summaries: list) -> dict:
         "outcome_confidence": "none" if not decided else "low" if mixed or any(
             s.get("outcome_confidence") == "low" for s in summaries) else "high",
         "footprint_damage": max(s.get("footprint_damage", 0.0) for s in summaries),
+        "failure": aggregate_failure(summaries),
         "decided_time": max((s["decided_time"] for s in summaries if s["decided_time"] is not None), default=None),
         "first_contact_time": min(first, default=None), "last_contact_time": max(last, default=None),
         "n_points": head["n_points"], "n_bonds": head["n_bonds"],

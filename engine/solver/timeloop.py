@@ -17,6 +17,7 @@ from ..physics.nose import nose_length
 from ..result import History, Result, Snapshot
 from ..scene import Scene
 from ..version import __version__
+from .failure_state import failure_block
 from .ledger import close
 from .snapshots import SnapshotSchedule
 from .state import P_IMPULSE
@@ -270,6 +271,7 @@ def _run(model: Model, progress: ProgressFn | None, should_stop: Callable[[], bo
         v_r = 0.0
     t_first, t_last = run.contact_times
     detached_mass, largest_piece_mass = run.detached()
+    failure = failure_block(run, verdict.outcome)
     history = rows.history()
     # the worst over the run: the booked rows, and the rows between them, whose elastic energy is
     # interpolated (an estimate, counted so that the figure stays an upper bound of the history's)
@@ -289,5 +291,5 @@ def _run(model: Model, progress: ProgressFn | None, should_stop: Callable[[], bo
         max_damage=float(max(np.max(s.damage) for s in snapshots)) if snapshots else 0.0,
         ultimate_stretch=model.constants.break_stretch if model.constants.law == DUCTILE else None,
         detached_mass=detached_mass, largest_piece_mass=largest_piece_mass,
-        engine_version=__version__, footprint_damage=run.footprint_damage(),
+        engine_version=__version__, footprint_damage=run.footprint_damage(), failure=failure,
     )

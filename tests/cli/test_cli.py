@@ -16,7 +16,9 @@ CONTRACT_KEYS = {"nose", "impact_velocity", "residual_velocity", "perforated", "
                  # this project's additions
                  "decided_time", "discretisation", "warnings",
                  # the honest-uncertainty issue's
-                 "rebound_velocity", "outcome_confidence", "footprint_damage"}
+                 "rebound_velocity", "outcome_confidence", "footprint_damage",
+                 # the ballistics issue's
+                 "failure"}
 
 
 def run(*args):
