@@ -50,7 +50,7 @@ WORKDIR /home/pdimpact
 # compile every kernel once into NUMBA_CACHE_DIR, so that workers start in about a second. Numba's
 # cache is specific to the CPU it was compiled for: on a host whose CPU differs from the build
 # host's, the service's own start-up warm-up compiles again (~30 s on 2 cores) and caches that too.
-RUN python -m service.warm
+RUN python -m service.execution.warm
 VOLUME ["/data"]
 EXPOSE 8000
 # /health answers 200 while the service runs (`status` says ok or degraded, with the causes)

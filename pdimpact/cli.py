@@ -284,7 +284,7 @@ def _ip_list(raw: str) -> tuple:
 
 
 def cmd_serve(args) -> int:
-    from service.server import serve
+    from service.http.server import serve
 
     ips = None if args.forwarded_allow_ips is None else _ip_list(args.forwarded_allow_ips)
     return serve(host=args.host, port=args.port, data=args.data, workers=args.workers, executor=args.executor,

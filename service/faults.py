@@ -1,5 +1,5 @@
 """Faults the service notices and reports: disk space in the data folder, store (SQLite) errors,
-supervisor errors. No web imports: workers and the supervisor use this module too.
+supervisor errors. No web imports: workers and the supervisors use this module too.
 
 `FAULTS` is a per-process registry of recent errors by kind ("store", "supervisor"): an error is
 reported by /health for `RECENT_S` seconds, or until the same kind succeeds again (a store write
@@ -71,29 +71,6 @@ def result_room(folder: Path, min_free_bytes: int) -> int | None:
     unknown)."""
     free = disk_free(folder)
     return None if free is None else free - min_free_bytes
-
-
-def room_reasons(store, folder: Path, min_free_bytes: int):
-    """Why each queued job waits for room for its result (in words; None when it fits), for any
-    number of jobs from one look at the disk and the running jobs' reservations (read on the first
-    job asked about)."""
-    from .store import SPACE_MARGIN
-
-    left: list = []
-
-    def reason(job: dict) -> str | None:
-        need = int((job.get("need_bytes") or 0) * SPACE_MARGIN)
-        if not need:
-            return None
-        if not left:
-            room = result_room(folder, min_free_bytes)
-            left.append(None if room is None else int(room - store.reserved()))
-        if left[0] is None or need <= left[0]:
-            return None
-        return (f"its result needs about {need} bytes (estimate with margin) and the data folder has room for "
-                f"{max(left[0], 0)} beside the running jobs' results and PDIMPACT_MIN_FREE_BYTES ({min_free_bytes}); "
-                f"it stays queued and starts once space is freed")
-    return reason
 
 
 def is_disk_full(exc: BaseException) -> bool:

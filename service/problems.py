@@ -3,7 +3,7 @@
 Problem types are tag URIs (`tag:pdimpact,2025:<name>`, listed in docs/service.md); plain HTTP
 errors use `about:blank` with the status phrase as title, as RFC 9457 §4.2.1 suggests. Workers
 record failures in this format too, so it must not pull FastAPI into their processes; the HTTP
-side (responses, exception handlers) is service.http_errors.
+side (responses, exception handlers) is service.http.errors.
 """
 from __future__ import annotations
 

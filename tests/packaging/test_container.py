@@ -65,7 +65,7 @@ def test_the_image_is_pinned_built_from_the_wheel_and_runs_unprivileged():
     env = " ".join(a for i, a in run if i == "ENV")
     assert re.search(r"NUMBA_CACHE_DIR=/\S+", env)
     order = [i for i, _ in run]
-    warm = next(k for k, (i, a) in enumerate(run) if i == "RUN" and "service.warm" in a)
+    warm = next(k for k, (i, a) in enumerate(run) if i == "RUN" and "service.execution.warm" in a)
     assert order.index("USER") < warm
 
 

@@ -128,14 +128,14 @@ target = pathlib.Path({str(target)!r})
 for m in (engine, service, pdimpact):
     assert pathlib.Path(m.__file__).resolve().is_relative_to(target), m.__file__
 from fastapi.testclient import TestClient
-from service.app import create_app
+from service.http.app import create_app
 from service.config import Settings
 settings = Settings.from_env({{}}, data="data", workers=0)
 with TestClient(create_app(settings, start_pool=False), base_url="http://127.0.0.1") as client:
     page, js = client.get("/"), client.get("/static/lab.js")
 deck = files("pdimpact").joinpath("decks/lammps_plate_pmb.in").read_text()
 from engine.uncertainty import CALIBRATION_FILE
-from service.routes.page import STATIC_DIR
+from service.http.routes.page import STATIC_DIR
 print(json.dumps({{"static_installed": STATIC_DIR.resolve().is_relative_to(target),
                   "page": page.status_code, "html": page.text[:200], "js": js.status_code,
                   "deck": len(deck), "calibration": CALIBRATION_FILE.is_file(), "version": engine.__version__}}))
@@ -154,5 +154,5 @@ print(json.dumps({{"static_installed": STATIC_DIR.resolve().is_relative_to(targe
 
 
 def test_the_checkout_finds_the_page():
-    from service.routes import page
+    from service.http.routes import page
     assert (page.STATIC_DIR / "index.html").is_file() and (page.STATIC_DIR / "lab.js").is_file()

@@ -11,7 +11,7 @@ import pytest
 from fastapi.testclient import TestClient
 from svc_helpers import WRITE_HEADERS, LiveServer, make_settings, wait_workers
 
-from service.app import create_app
+from service.http.app import create_app
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,111 @@
+"""The public JSON of job records (contract keys first: docs/service.md)."""
+from __future__ import annotations
+
+import sqlite3
+from collections.abc import Callable
+from datetime import datetime, timezone
+from typing import Any
+
+from ..jobs.database import TERMINAL
+from ..jobs.groups import group_status
+from ..jobs.store import Store
+from ..problems import public_problem
+
+
+def _iso(t: float | None) -> str | None:
+    if t is None:
+        return None
+    return datetime.fromtimestamp(t, timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+Waiting = Callable[[dict], "str | None"]  # the executor's waiting_for(job row)
+
+
+def job_view(row: dict, with_scene: bool = True, waiting: Waiting | None = None) -> dict:
+    """One simulation job; a queued one says what it waits for (`waiting_for`, from the executor)."""
+    jid = row["id"]
+    base = f"/jobs/{jid}"
+    proj = (row["scene"] or {}).get("projectile", {})
+    out = {
+        "id": jid, "status": row["status"], "progress": row["progress"] or 0.0,
+        "result": row["result"] if row["status"] == "succeeded" else None,
+        "error": public_problem(row["error"]),
+        "simulated_time": row["simulated_time"] or 0.0, "end_time": row["end_time"],
+        "cached": row["cached"], "cached_from": row["cached_from"],
+        "cancel_requested": row["cancel_requested"], "attempts": row["attempts"] or 0, "worker": row["worker"],
+        "waiting_for": waiting(row) if waiting is not None and row["status"] == "queued" else None,
+        "nose": proj.get("nose"), "impact_velocity": proj.get("impact_velocity"),
+        "preset": row["preset"], "label": row.get("label"), "scene_hash": row["scene_hash"],
+        "engine_version": row["engine_version"],
+        "created_at": _iso(row["created_at"]), "started_at": _iso(row["started_at"]),
+        "finished_at": _iso(row["finished_at"]), "updated_at": _iso(row["updated_at"]),
+        "links": {"self": base, "events": f"{base}/events", "cancel": f"{base}/cancel"},
+    }
+    if row["status"] == "succeeded":
+        out["links"].update({k: base + v for k, v in (
+            ("residual_velocity", "/residual-velocity"), ("velocity", "/velocity"),
+            ("velocity_png", "/velocity.png"), ("velocity_svg", "/velocity.svg"), ("energy_png", "/energy.png"),
+            ("energy_svg", "/energy.svg"), ("snapshots", "/snapshots"),
+            ("result_h5", "/result.h5"), ("result_xdmf", "/result.xdmf"))})
+    if with_scene:
+        out["scene"] = row["scene"]
+    return out
+
+
+def ensemble_view(row: dict, members: list, with_scene: bool = True, waiting: Waiting | None = None) -> dict:
+    """An ensemble: one job whose status and progress come from its members (each a job of its own,
+    linked from `links.members`) while they run, and whose end and aggregate result were stored
+    once its last member ended (service.jobs.groups)."""
+    status = row["status"] if row["status"] in TERMINAL else group_status([m["status"] for m in members])
+    out = job_view({**row, "status": status}, with_scene=with_scene)
+    first_queued = next((m for m in members if m["status"] == "queued"), None)  # what the ensemble waits for
+    out["waiting_for"] = waiting(first_queued) if waiting is not None and first_queued is not None else None
+    n = max(len(members), 1)
+    out["progress"] = sum((m["progress"] or 0.0) for m in members) / n
+    out["simulated_time"] = max([m["simulated_time"] or 0.0 for m in members], default=0.0)
+    out["error"] = public_problem(next((m["error"] for m in members if m["status"] == "failed"), None))
+    out["cancel_requested"] = any(m["cancel_requested"] for m in members)
+    out["started_at"] = _iso(min([m["started_at"] for m in members if m["started_at"]], default=None))
+    done = [m["finished_at"] for m in members if m["finished_at"]]
+    out["finished_at"] = _iso(max(done)) if status in TERMINAL and done else None
+    out["worker"] = None
+    out["ensemble_members"] = [{"id": m["id"], "status": m["status"], "progress": m["progress"] or 0.0,
+                                "residual_velocity": (m["result"] or {}).get("residual_velocity")
+                                if m["status"] == "succeeded" else None} for m in members]
+    out["result"] = row["result"] if status == "succeeded" else None
+    base = f"/jobs/{row['id']}"
+    out["links"] = {"self": base, "events": f"{base}/events", "cancel": f"{base}/cancel",
+                    "members": [f"/jobs/{m['id']}" for m in members]}
+    if status == "succeeded":
+        out["links"]["residual_velocity"] = f"{base}/residual-velocity"
+    return out
+
+
+def view(store: Store, row: dict, with_scene: bool = True, waiting: Waiting | None = None) -> dict:
+    """The JSON of any record: an ensemble reads its members from the store. waiting: the
+    executor's waiting_for, or None (then `waiting_for` is null)."""
+    if row.get("kind") == "ensemble":
+        members = store.members(row["id"])
+        if row["status"] not in TERMINAL and members and all(m["status"] in TERMINAL for m in members):
+            row = _settled(store, row, members)
+        return ensemble_view(row, members, with_scene, waiting)
+    return job_view(row, with_scene, waiting)
+
+
+def _settled(store: Store, row: dict, members: list) -> dict:
+    """A group whose members all ended but whose end is not stored (made by an older version, or
+    its aggregate failed when its last member ended): stored now, once; a busy store does not fail
+    the read (the aggregate is shown, and the next read stores it)."""
+    try:
+        stored = store.settle_group(row["id"])
+    except sqlite3.Error:
+        stored = None
+    if stored is not None:
+        return stored
+    from ..jobs.groups import AGGREGATES
+
+    status = group_status([m["status"] for m in members])
+    out: dict[str, Any] = {**row, "status": status}
+    if status == "succeeded":
+        out["result"] = AGGREGATES[row["kind"]](row, members)
+    return out

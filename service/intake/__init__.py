@@ -1,0 +1,3 @@
+"""What comes in: a POST /jobs body becomes a checked scene within the service's limits, priced,
+and then a job record (or the earlier result it shares). Raises problems, imports no web framework.
+"""

@@ -1,0 +1,128 @@
+"""Groups: a parent record that runs nothing (kind 'ensemble') and member jobs that name it as
+their parent. While members run, the group's status is derived from theirs; when the last member
+ends, the group's end (status, times, the first member's problem) and, for a succeeded group, its
+aggregate are stored on the parent once, in the transaction that ended that member. An earlier
+stored end wins, so what a client once read never changes.
+
+Ensembles are the one kind today (engine.ensemble aggregates their members); another kind of
+group (a sweep of speeds) adds its aggregate to AGGREGATES.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Callable, Sequence
+
+import sqlite_utils
+
+from .database import TERMINAL, JobDatabase, decode, log_event
+
+log = logging.getLogger("pdimpact.groups")
+GROUP_KINDS = ("ensemble",)
+
+
+def _ensemble_aggregate(group: dict, members: list[dict]) -> dict:
+    from engine.ensemble import aggregate
+    from engine.scene import Scene
+
+    return aggregate(Scene.model_validate(group["scene"]), [m["result"] for m in members])
+
+
+# kind -> the result of a group whose members all succeeded, from the group's record and theirs
+AGGREGATES: dict[str, Callable[[dict, list[dict]], dict]] = {"ensemble": _ensemble_aggregate}
+
+
+def group_status(statuses: Sequence[str]) -> str:
+    """A group's status from its members': failed as soon as one failed, succeeded once all did,
+    cancelled once all ended with one cancelled, running while any runs or ended, else queued."""
+    if any(s == "failed" for s in statuses):
+        return "failed"
+    if statuses and all(s == "succeeded" for s in statuses):
+        return "succeeded"
+    if any(s == "cancelled" for s in statuses) and all(s in TERMINAL for s in statuses):
+        return "cancelled"
+    if any(s == "running" for s in statuses) or any(s in TERMINAL for s in statuses):
+        return "running"
+    return "queued"
+
+
+def _members(db: sqlite_utils.Database, group: dict) -> list[dict]:
+    ids = group.get("members") or []
+    rows = {r["id"]: decode(r) for r in db.query("SELECT * FROM jobs WHERE parent = ?", [group["id"]])}
+    return [rows[i] for i in ids if i in rows]
+
+
+def settle(db: sqlite_utils.Database, group_id: str) -> dict | None:
+    """Store a group's end once all its members have ended (inside the caller's transaction);
+    returns the group's record as stored, or None when it has not ended (or is no group)."""
+    group = decode(next(iter(db.query("SELECT * FROM jobs WHERE id = ?", [group_id])), None))
+    if group is None or group.get("kind") not in GROUP_KINDS:
+        return None
+    if group["status"] in TERMINAL:
+        return group  # settled before: an earlier end wins
+    members = _members(db, group)
+    if not members or any(m["status"] not in TERMINAL for m in members):
+        return None
+    status = group_status([m["status"] for m in members])
+    result = None
+    if status == "succeeded":  # one an older version recorded when first read is kept
+        result = group["result"] if group["result"] is not None else AGGREGATES[group["kind"]](group, members)
+    error = next((m["error"] for m in members if m["status"] == "failed"), None)
+    started = [m["started_at"] for m in members if m["started_at"]]
+    finished = [m["finished_at"] for m in members if m["finished_at"]]
+    db.execute("UPDATE jobs SET status = ?, result = ?, error = ?, progress = ?, started_at = ?, finished_at = ?, "
+               "updated_at = ? WHERE id = ? AND status NOT IN ('succeeded', 'failed', 'cancelled')",
+               [status, None if result is None else json.dumps(result), None if error is None else json.dumps(error),
+                sum((m["progress"] or 0.0) for m in members) / len(members), min(started, default=None),
+                max(finished, default=None), time.time(), group_id])
+    log_event(db, group_id, status, None, "its last member ended")
+    return decode(next(iter(db.query("SELECT * FROM jobs WHERE id = ?", [group_id])), None))
+
+
+def settle_guarded(db: sqlite_utils.Database, group_id: str) -> None:
+    """settle() inside a write that ended members: a failure here (an aggregate that raises) must
+    not undo that write. It is logged, and the group is settled when next read (Groups.settle_group)."""
+    db.execute("SAVEPOINT settle_group")
+    try:
+        settle(db, group_id)
+    except Exception as e:
+        db.execute("ROLLBACK TO settle_group")
+        log.warning("group %s: its end could not be stored now (%s: %s); it is when next read",
+                    group_id, type(e).__name__, e)
+    db.execute("RELEASE settle_group")
+
+
+def member_ended(db: sqlite_utils.Database, job_id: str) -> None:
+    """After a job ended (inside the transaction that ended it): if it was its group's last member
+    running, store the group's end."""
+    row = next(iter(db.query("SELECT parent FROM jobs WHERE id = ?", [job_id])), None)
+    if row is not None and row["parent"] is not None:
+        settle_guarded(db, row["parent"])
+
+
+class Groups(JobDatabase):
+    def members(self, parent_id: str) -> list[dict]:
+        """The member jobs of a group, in member order."""
+        parent = self.get(parent_id)
+        return _members(self.db, parent) if parent is not None else []
+
+    def settle_group(self, group_id: str) -> dict | None:
+        """The group's end, stored now if all its members have ended and it was not yet (groups of
+        older versions, or one whose end could not be stored when its last member ended)."""
+        with self._write() as db:
+            return settle(db, group_id)
+
+    def prune_groups(self) -> list[str]:
+        """Delete groups none of whose members exist any more (left by older versions, which
+        deleted members one by one): such a group would stay queued for ever. Returns their ids."""
+        gone = []
+        with self._write() as db:
+            for r in list(db.query("SELECT id, members FROM jobs WHERE kind IS NOT NULL AND parent IS NULL")):
+                ids = json.loads(r["members"] or "[]")
+                if ids and not self._one(f"SELECT 1 AS x FROM jobs WHERE id IN ({','.join('?' * len(ids))}) "
+                                         f"LIMIT 1", ids):
+                    db.execute("DELETE FROM jobs WHERE id = ?", [r["id"]])
+                    log_event(db, r["id"], "deleted", None, "its members were all gone")
+                    gone.append(r["id"])
+        return gone
