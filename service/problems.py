@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import re
 from http import HTTPStatus
+from typing import overload
 
 PROBLEM_JSON = "application/problem+json"
 TYPE_PREFIX = "tag:pdimpact,2025:"
@@ -36,6 +37,10 @@ def public_text(text: str) -> str:
     return _ABS_PATH.sub(lambda m: m.group(1) or "<folder>", text)
 
 
+@overload
+def public_problem(problem: dict) -> dict: ...
+@overload
+def public_problem(problem: None) -> None: ...
 def public_problem(problem: dict | None) -> dict | None:
     if not problem or not isinstance(problem.get("detail"), str):
         return problem

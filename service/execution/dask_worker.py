@@ -37,7 +37,7 @@ METRIC = "pdimpact"  # the worker's heartbeat metric: _WARM
 # per worker process: the warm-up runs once even when the plugin is registered again (a service
 # that reconnects); read by the metric and the task. `process` tells a worker restarted at the
 # same address (a fixed --worker-port) from the one the service sent a job to.
-_WARM = {"state": "new", "threads": 0, "warm": None, "process": f"{os.getpid()}-{secrets.token_hex(4)}"}
+_WARM: dict[str, Any] = {"state": "new", "threads": 0, "warm": None, "process": f"{os.getpid()}-{secrets.token_hex(4)}"}
 _WARM_LOCK = threading.Lock()
 
 

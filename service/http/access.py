@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hmac
 import ipaddress
+from typing import Any
 
 from fastapi import Depends, Request
 
@@ -126,6 +127,8 @@ def client_of(request: Request) -> str:
     so garbage from a proxy counts as the proxy itself."""
     for peer in (request.client, request.scope.get(PEER)):
         host = peer[0] if peer else None
+        if host is None:
+            continue
         try:
             return str(ipaddress.ip_address(host))
         except (TypeError, ValueError):
@@ -142,8 +145,9 @@ WRITE_HEADER_PARAM = {"parameters": [{"name": WRITE_HEADER, "in": "header", "req
                                                      "(or send a JSON body, or Authorization)"}]}
 
 # documented answers of the write routes, for OpenAPI (responses=)
-PROBLEM = {"content": {"application/problem+json": {"schema": {"type": "object"}}}}
-WRITE_RESPONSES = {401: {"description": "no or wrong bearer token (PDIMPACT_TOKEN set)", **PROBLEM},
+Responses = dict[int | str, dict[str, Any]]  # FastAPI's responses=
+PROBLEM: dict[str, Any] = {"content": {"application/problem+json": {"schema": {"type": "object"}}}}
+WRITE_RESPONSES: Responses = {401: {"description": "no or wrong bearer token (PDIMPACT_TOKEN set)", **PROBLEM},
                    415: {"description": "not JSON", **PROBLEM}}
-CHANGE_RESPONSES = {**WRITE_RESPONSES, 400: {"description": "no X-Requested-With, JSON body or Authorization",
+CHANGE_RESPONSES: Responses = {**WRITE_RESPONSES, 400: {"description": "no X-Requested-With, JSON body or Authorization",
                                              **PROBLEM}}

@@ -2,9 +2,10 @@
 from __future__ import annotations
 
 from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
 
 from ..problems import problem_dict
-from .errors import problem_response
+from .errors import Handler, problem_response
 
 
 class BodyTooLarge(Exception):
@@ -44,10 +45,11 @@ class BodyLimit:
         return await self.app(scope, limited, send)
 
 
-async def _too_large(request: Request, exc: BodyTooLarge):
+async def _too_large(request: Request, exc: BodyTooLarge) -> JSONResponse:
     return problem_response(problem_dict(413, None, None, f"request body over {exc.limit} bytes"), request)
 
 
 def install(app: FastAPI, limit: int) -> None:
     app.add_middleware(BodyLimit, limit=limit)
-    app.add_exception_handler(BodyTooLarge, _too_large)
+    handler: Handler = _too_large
+    app.add_exception_handler(BodyTooLarge, handler)

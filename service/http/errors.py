@@ -5,17 +5,22 @@ from __future__ import annotations
 
 import logging
 import sqlite3
+from collections.abc import Awaitable, Callable
 from http import HTTPStatus
+from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ..faults import insufficient_storage, is_disk_full, store_problem
 from ..problems import PROBLEM_JSON, ProblemError, problem_dict, public_problem
 
 log = logging.getLogger("pdimpact.service")
+# an exception handler: Starlette calls it with the request and an exception of the class it was
+# registered for (so the second parameter is that class, not Exception)
+Handler = Callable[[Request, Any], Awaitable[Response]]
 
 
 def problem_response(body: dict, request: Request | None = None, headers: dict | None = None) -> JSONResponse:
@@ -39,16 +44,16 @@ def _validation_detail(exc: RequestValidationError) -> tuple[str, list]:
     return "; ".join(parts), items
 
 
-async def _problem(request: Request, exc: ProblemError):
+async def _problem(request: Request, exc: ProblemError) -> JSONResponse:
     return problem_response(exc.body, request, exc.headers)
 
 
-async def _invalid(request: Request, exc: RequestValidationError):
+async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
     detail, items = _validation_detail(exc)
     return problem_response(problem_dict(422, "invalid-request", "Invalid request", detail, errors=items), request)
 
 
-async def _http(request: Request, exc: StarletteHTTPException):
+async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
     detail = exc.detail if isinstance(exc.detail, str) and exc.detail != HTTPStatus(exc.status_code).phrase \
         else None
     if exc.status_code == 404 and detail is None:
@@ -66,7 +71,7 @@ async def _store(request: Request, exc: sqlite3.OperationalError):
     return problem_response(public_problem(p.body), request, p.headers)
 
 
-async def _os_error(request: Request, exc: OSError):
+async def _os_error(request: Request, exc: OSError) -> JSONResponse:
     if is_disk_full(exc):  # no space for a file the route writes: 507, retry once space is freed
         log.warning("disk full on %s %s: %s", request.method, request.url.path, exc)
         p = insufficient_storage(f"the data folder is full ({exc.strerror or exc}); retry once space is freed")
@@ -74,7 +79,7 @@ async def _os_error(request: Request, exc: OSError):
     return await _crash(request, exc)
 
 
-async def _crash(request: Request, exc: Exception):
+async def _crash(request: Request, exc: Exception) -> JSONResponse:
     log.exception("unhandled error on %s %s", request.method, request.url.path)
     return problem_response(problem_dict(500, "internal-error", "Internal server error",
                                          "the service hit an unexpected error; its log has the details"), request)
@@ -82,7 +87,8 @@ async def _crash(request: Request, exc: Exception):
 
 def install(app: FastAPI) -> None:
     """Register the handlers on an app."""
-    for exc_class, handler in ((ProblemError, _problem), (RequestValidationError, _invalid),
-                               (StarletteHTTPException, _http), (sqlite3.OperationalError, _store),
-                               (OSError, _os_error), (Exception, _crash)):
+    handlers: list[tuple[type[Exception], Handler]] = [
+        (ProblemError, _problem), (RequestValidationError, _invalid), (StarletteHTTPException, _http),
+        (sqlite3.OperationalError, _store), (OSError, _os_error), (Exception, _crash)]
+    for exc_class, handler in handlers:
         app.add_exception_handler(exc_class, handler)

@@ -60,4 +60,4 @@ def install(app: FastAPI) -> None:
             app.openapi_schema = document(get_openapi(title=app.title, version=app.version,
                                                       description=app.description, routes=app.routes))
         return app.openapi_schema
-    app.openapi = openapi
+    app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented way to extend the schema

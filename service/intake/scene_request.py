@@ -43,18 +43,19 @@ class JobRequest(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
     # None is the "not given" default only; an explicit null is refused by _no_null
-    nose: Nose = Field(None, description="projectile nose (overrides projectile.nose)")
-    impact_velocity: float = Field(None, description="impact speed, m/s")
+    # (the annotations are what a client may send, as the schema shows them: hence the ignores)
+    nose: Nose = Field(None, description="projectile nose (overrides projectile.nose)")  # type: ignore[arg-type]
+    impact_velocity: float = Field(None, description="impact speed, m/s")  # type: ignore[assignment]
     preset: PresetName = Field(DEFAULT_PRESET, description="canonical scene to start from")
     plate: dict[str, Any] = Field(default_factory=dict, description="overrides of plate fields")
     material: dict[str, Any] = Field(default_factory=dict, description="overrides of material fields")
     projectile: dict[str, Any] = Field(default_factory=dict, description="overrides of projectile fields")
     numerics: dict[str, Any] = Field(default_factory=dict, description="overrides of numerics fields")
-    ensemble: int = Field(None, ge=2, le=MAX_MEMBERS,
+    ensemble: int = Field(None, ge=2, le=MAX_MEMBERS,  # type: ignore[assignment]
                           description="run this many members with the lattice shifted under the "
                                       "impact axis (full plate, each a job of its own) and report "
                                       "them as one job: mean, spread and uncertainty")
-    label: str = Field(None, min_length=1, max_length=MAX_LABEL, pattern=LABEL_PATTERN,
+    label: str = Field(None, min_length=1, max_length=MAX_LABEL, pattern=LABEL_PATTERN,  # type: ignore[assignment]
                        description="free text naming the job for people (shown in listings, searched by "
                                    "GET /jobs?q=); not part of the scene, so it never changes the scene_hash")
 
@@ -72,7 +73,7 @@ SECTIONS = {"plate": Plate, "material": Material, "projectile": Projectile, "num
 @cache
 def _strict_type(model: type[BaseModel], name: str) -> TypeAdapter | None:
     field = model.model_fields.get(name)
-    return None if field is None else TypeAdapter(field.annotation)
+    return None if field is None or field.annotation is None else TypeAdapter(field.annotation)
 
 
 def _strict_section_errors(body: dict) -> list:
@@ -118,7 +119,7 @@ def _field_errors(err: ValidationError, prefix: tuple = ()) -> list:
         if m and m.group(1).startswith(loc):
             loc = m.group(1)
         ctx = {k: v for k, v in (e.get("ctx") or {}).items() if k in ("gt", "ge", "lt", "le", "expected")}
-        item = {"field": loc or None, "message": e.get("msg", "").removeprefix("Value error, ")}
+        item: dict[str, Any] = {"field": loc or None, "message": e.get("msg", "").removeprefix("Value error, ")}
         if ctx:
             item["allowed"] = {k: (v if isinstance(v, (int, float, str)) else str(v)) for k, v in ctx.items()}
         out.append(item)

@@ -13,7 +13,7 @@ import threading
 import time
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 import sqlite_utils
 
@@ -69,12 +69,12 @@ class Transaction:
             except sqlite3.Error:
                 pass
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(self, exc_type, exc, tb) -> None:  # never swallows the exception
         if exc_type is not None:
             self._rollback()
             if issubclass(exc_type, sqlite3.OperationalError):
                 FAULTS.record("store", str(exc))
-            return False
+            return
         try:
             self.db.execute("COMMIT")
         except sqlite3.Error as e:
@@ -82,9 +82,12 @@ class Transaction:
             FAULTS.record("store", str(e))
             raise
         FAULTS.clear("store")
-        return False
 
 
+@overload
+def decode(row: dict) -> dict: ...
+@overload
+def decode(row: None) -> None: ...
 def decode(row: dict | None) -> dict | None:
     """A jobs row as the service uses it: JSON columns parsed, flags as booleans."""
     if row is None:

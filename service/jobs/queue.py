@@ -39,7 +39,7 @@ class Queue(JobDatabase):
                            [now, now, r["id"]])
                 log_event(db, r["id"], "cancelled", worker, "cancel requested while it was queued again")
                 member_ended(db, r["id"])
-            fits, params = "", list[Any]()
+            fits, params = "", []
             if room is not None:
                 fits, params = " AND COALESCE(need_bytes, 0) * ? <= ?", [SPACE_MARGIN, room - self.reserved(db)]
             rows = list(db.query(
@@ -80,7 +80,8 @@ class Queue(JobDatabase):
         """Renew the lease (and record progress, and the v(t) rows so far); returns (still owned,
         cancel requested)."""
         now = time.time()
-        sets, params = ["lease_until = ?", "updated_at = ?"], list[Any]([now + lease_s, now])
+        sets = ["lease_until = ?", "updated_at = ?"]
+        params: list[Any] = [now + lease_s, now]
         if progress is not None:
             sets += ["progress = ?", "simulated_time = ?"]
             params += [float(min(max(progress, 0.0), 1.0)), float(simulated_time or 0.0)]
@@ -150,7 +151,7 @@ class Queue(JobDatabase):
 
     # -- the supervisor's side -------------------------------------------------------------
     def running(self) -> list[dict]:
-        return [r for r in map(decode, self.db.query("SELECT * FROM jobs WHERE status = 'running'")) if r is not None]
+        return [decode(r) for r in self.db.query("SELECT * FROM jobs WHERE status = 'running'")]
 
     def requeue(self, job_id: str, worker: str | None, reason: str, max_attempts: int) -> str | None:
         """Put back a running job whose worker is gone, or fail it after max_attempts claims.

@@ -2,6 +2,7 @@
 deletion and the corrupt-result mark."""
 from __future__ import annotations
 
+import builtins
 import json
 import time
 from collections.abc import Iterable
@@ -21,10 +22,11 @@ class Records(JobDatabase):
             [scene_hash, engine_version]))
 
     def list(self, status: str | None = None, limit: int = 50, offset: int = 0,
-             q: str | None = None) -> tuple[list[dict], int]:
+             q: str | None = None) -> tuple[builtins.list[dict], int]:
         """(jobs newest first, total matching); members of a group are listed through it.
         q: text each listed job has in its label, id, nose or preset (case-insensitive)."""
-        where, params = "WHERE parent IS NULL", list[Any]()
+        where = "WHERE parent IS NULL"
+        params: builtins.list[Any] = []
         if status:
             where, params = where + " AND status = ?", params + [status]
         if q:
@@ -35,9 +37,9 @@ class Records(JobDatabase):
         total = self._count(f"SELECT count(*) AS n FROM jobs {where}", params)
         rows = self.db.query(f"SELECT * FROM jobs {where} ORDER BY created_at DESC, rowid DESC "
                              f"LIMIT ? OFFSET ?", params + [limit, offset])
-        return [r for r in map(decode, rows) if r is not None], total
+        return [decode(r) for r in rows], total
 
-    def recent_runs(self, n: int = 20) -> list[dict]:
+    def recent_runs(self, n: int = 20) -> builtins.list[dict]:
         """The newest n simulated (not cached) results: what the estimate of a new job's wall time
         learns this service's speed from."""
         rows = self.db.query("SELECT result FROM jobs WHERE status = 'succeeded' AND cached = 0 AND kind IS NULL "

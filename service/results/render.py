@@ -27,6 +27,7 @@ import threading
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Any
 
 import h5py
 import matplotlib
@@ -34,6 +35,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
+from matplotlib.typing import RcKeyType
 
 from engine.io.hdf5 import mirror_to_full, read_history, read_result, read_snapshot
 
@@ -58,7 +60,7 @@ WIDTH_IN = (1.0, 20.0)  # the range of ?width_in=, inches
 DPI_RANGE = (50, 600)   # the range of ?dpi=
 SCHEMES = ("light", "dark")
 # the dark scheme: the lab page's dark colours (static/lab.css), the damage map and greys unchanged
-DARK = {"figure.facecolor": "#16181d", "savefig.facecolor": "#16181d", "axes.facecolor": "#16181d",
+DARK: dict[RcKeyType, Any] = {"figure.facecolor": "#16181d", "savefig.facecolor": "#16181d", "axes.facecolor": "#16181d",
         "text.color": "#e4e6eb", "axes.labelcolor": "#e4e6eb", "axes.edgecolor": "#9aa0aa",
         "xtick.color": "#c9ccd2", "ytick.color": "#c9ccd2", "grid.color": "#5a5f69",
         "legend.facecolor": "#23262d", "legend.edgecolor": "#5a5f69"}
@@ -240,14 +242,14 @@ def snapshot(h5_path: str | os.PathLike, k: int, fmt: str = "png") -> bytes:
     dx = float(s["dx"])
     mm = 1e3
     fig = _figure(SNAPSHOT_SIZE)
-    top = fig.add_axes([0.05, 0.17, 0.36, 0.70])
-    sec = fig.add_axes([0.47, 0.17, 0.42, 0.70])
-    cax = fig.add_axes([0.92, 0.17, 0.015, 0.70])
+    top = fig.add_axes((0.05, 0.17, 0.36, 0.70))
+    sec = fig.add_axes((0.47, 0.17, 0.42, 0.70))
+    cax = fig.add_axes((0.92, 0.17, 0.015, 0.70))
     extent = float(np.max(np.abs(ref[:, :2]))) * mm + dx * mm
     side_pt = top.bbox.width / (2 * extent / (dx * mm)) * 72 / DPI  # a marker about one lattice cell wide
     free = ~clamped
     order = np.flatnonzero(free)[np.argsort(dmg[free], kind="stable")]  # damaged points drawn last, on top
-    style = dict(vmin=0.0, vmax=1.0, cmap=DAMAGE_CMAP, marker="s", linewidths=0, rasterized=True)
+    style: dict[str, Any] = dict(vmin=0.0, vmax=1.0, cmap=DAMAGE_CMAP, marker="s", linewidths=0, rasterized=True)
     for ax in (top, sec):
         ax.set_facecolor(NO_MATERIAL)
     sc = top.scatter(pos[order, 0] * mm, pos[order, 1] * mm, c=dmg[order], s=max(0.5, side_pt ** 2), **style)
@@ -301,16 +303,18 @@ def render(kind: str, fmt: str, h5_path: str | os.PathLike, k: int | None = None
         raise ValueError(f"format {fmt!r} is not one of {', '.join(MEDIA_TYPES)}")
     if kind not in KINDS:
         raise ValueError(f"figure {kind!r} is not one of {', '.join(KINDS)}")
+    if kind == "snapshot" and k is None:
+        raise ValueError("a snapshot figure needs the snapshot's index k")
     if options.scheme not in SCHEMES:
         raise ValueError(f"scheme {options.scheme!r} is not one of {', '.join(SCHEMES)}")
     _options.value = options
     try:  # rcParams are read as the artists are made: the scheme holds for the whole drawing
-        with matplotlib.rc_context(DARK if options.scheme == "dark" else {}):
+        with matplotlib.rc_context(DARK if options.scheme == "dark" else None):
             if kind == "velocity":
                 return velocity(h5_path, fmt)
             if kind == "energy":
                 return energy(h5_path, fmt)
-            return snapshot(h5_path, int(k), fmt)
+            return snapshot(h5_path, int(k or 0), fmt)
     finally:
         _options.value = DEFAULT
 

@@ -49,12 +49,13 @@ async def job_events(job_id: str, request: Request, store: StoreDep, waiting: Wa
             quiet += SSE_POLL_S
             t += SSE_POLL_S
             try:
-                row = await run_in_threadpool(store.get, job_id)
+                fresh = await run_in_threadpool(store.get, job_id)
             except sqlite3.OperationalError:  # a busy store: keep the last state, look again later
                 continue
-            if row is None:  # deleted meanwhile
+            if fresh is None:  # deleted meanwhile
                 yield "event: end\ndata: null\n\n"
                 return
+            row = fresh
 
     return StreamingResponse(stream(), media_type="text/event-stream",
                              headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})

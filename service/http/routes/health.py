@@ -15,12 +15,14 @@ need a token.
 from __future__ import annotations
 
 import shutil
+from typing import Any
 
 from fastapi import APIRouter
 
 import engine
 from engine.scene import MIN_DT_FRACTION
 
+from ...config import Settings
 from ...faults import FAULTS, RECENT_S
 from ...problems import public_text
 from ..deps import ExecutorDep, SettingsDep, StoreDep
@@ -28,7 +30,7 @@ from ..deps import ExecutorDep, SettingsDep, StoreDep
 router = APIRouter()
 
 
-def _disk(settings) -> dict:
+def _disk(settings: Settings) -> dict[str, Any]:
     try:
         u = shutil.disk_usage(settings.data)
         return {"free_bytes": u.free, "total_bytes": u.total, "min_free_bytes": settings.min_free_bytes}
@@ -39,7 +41,7 @@ def _disk(settings) -> dict:
 
 @router.get("/health", summary="Service, queue and worker status; ok or degraded with causes")
 def health(settings: SettingsDep, store: StoreDep, executor: ExecutorDep) -> dict:
-    causes = []
+    causes: list[dict[str, Any]] = []
     disk = _disk(settings)
     free = disk["free_bytes"]
     if free is not None and (free < settings.min_free_bytes or free == 0):

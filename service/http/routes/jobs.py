@@ -21,6 +21,7 @@ from ..access import (
     WRITE,
     WRITE_HEADER_PARAM,
     WRITE_RESPONSES,
+    Responses,
     client_of,
     json_or_no_body,
     require_json,
@@ -54,8 +55,8 @@ def _unique_keys(pairs: list) -> dict:
 
 MAX_OFFSET = 1_000_000_000  # far past any real listing; larger values would overflow SQLite's integers
 KEY_PATTERN = r"^[\x21-\x7e]([\x20-\x7e]*[\x21-\x7e])?$"  # printable ASCII, not blank, no edge spaces
-NOT_FOUND = {404: {"description": "no such job", **PROBLEM}}
-CONFLICT = {409: {"description": "not in a state that allows this", **PROBLEM}}
+NOT_FOUND: Responses = {404: {"description": "no such job", **PROBLEM}}
+CONFLICT: Responses = {409: {"description": "not in a state that allows this", **PROBLEM}}
 
 
 @router.post("/jobs", status_code=202, summary="Submit a simulation job", dependencies=WRITE,
