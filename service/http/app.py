@@ -27,26 +27,26 @@ from .methods import HeadAndOptions
 from .routes import apidocs, events, exports, health, jobs, page, presets, results
 
 
-def _lifespan(start_pool: bool):
+def _lifespan(start_executor: bool):
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         app.state.settings.results_dir.mkdir(parents=True, exist_ok=True)
         app.state.store.init()
-        if start_pool:
+        if start_executor:
             app.state.executor.start()
         try:
             yield
         finally:
             app.state.figures.close()
-            if start_pool:
+            if start_executor:
                 await run_in_threadpool(app.state.executor.stop)
     return lifespan
 
 
-def create_app(settings: Settings, start_pool: bool = True) -> FastAPI:
-    """The service app. start_pool=False serves the API without starting the executor (tests, or a
+def create_app(settings: Settings, start_executor: bool = True) -> FastAPI:
+    """The service app. start_executor=False serves the API without starting the executor (tests, or a
     second web front-end); jobs then wait in the queue for a service that runs them."""
-    app = FastAPI(title="pdimpact job service", version=engine.__version__, lifespan=_lifespan(start_pool),
+    app = FastAPI(title="pdimpact job service", version=engine.__version__, lifespan=_lifespan(start_executor),
                   docs_url=None, redoc_url=None,  # FastAPI's load from a CDN: /docs is routes.apidocs
                   description="Peridynamic perforation simulations as jobs. SI units; errors are RFC 9457 "
                               "problem+json. See docs/service.md.")

@@ -131,7 +131,7 @@ from fastapi.testclient import TestClient
 from service.http.app import create_app
 from service.config import Settings
 settings = Settings.from_env({{}}, data="data", workers=0)
-with TestClient(create_app(settings, start_pool=False), base_url="http://127.0.0.1") as client:
+with TestClient(create_app(settings, start_executor=False), base_url="http://127.0.0.1") as client:
     page, js = client.get("/"), client.get("/static/lab.js")
 deck = files("pdimpact").joinpath("decks/lammps_plate_pmb.in").read_text()
 from engine.uncertainty import CALIBRATION_FILE

@@ -28,7 +28,7 @@ def api(tmp_path_factory):
 def bare(tmp_path_factory):
     """TestClient over the app without workers: validation and routing only (jobs stay queued)."""
     data = tmp_path_factory.mktemp("bare") / "data"
-    with TestClient(create_app(make_settings(data, workers=0), start_pool=False),
+    with TestClient(create_app(make_settings(data, workers=0), start_executor=False),
                     raise_server_exceptions=False, headers=WRITE_HEADERS) as client:
         yield client
 

@@ -29,7 +29,7 @@ def limited(tmp_path_factory):
     """No workers; the service defaults for everything but a 100 k-step cap."""
     data = tmp_path_factory.mktemp("limits") / "data"
     settings = make_settings(data, workers=0, max_points=500_000, max_steps=100_000)
-    with TestClient(create_app(settings, start_pool=False), raise_server_exceptions=False) as client:
+    with TestClient(create_app(settings, start_executor=False), raise_server_exceptions=False) as client:
         yield client
 
 
