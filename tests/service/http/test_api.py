@@ -308,9 +308,14 @@ def test_an_ensemble_runs_its_members_as_jobs_and_reports_them_as_one(api):
     # members are jobs of their own, with their own impact point; the list shows the ensemble once
     listed = [j["id"] for j in api.get("/jobs?limit=500").json()["jobs"]]
     assert job["id"] in listed and not set(members) & set(listed)
+    for m in members:  # the members end: the ensemble's end is stored by the last one's write, not by a read
+        wait_status(api, m, ("succeeded", "failed"))
+    stored = api.app.state.store.get(job["id"])
+    assert stored["status"] == "succeeded" and stored["result"]["ensemble"]["members"] == 2
     done = wait_status(api, job["id"], ("succeeded", "failed"))
     assert done["status"] == "succeeded", done["error"]
     r = done["result"]
+    assert r == stored["result"]
     assert set(r) == SUMMARY_KEYS | {"ensemble"}
     e = r["ensemble"]
     singles = [api.get(f"/jobs/{m}").json() for m in members]
