@@ -3,12 +3,13 @@
 Problem types are tag URIs (`tag:pdimpact,2025:<name>`, listed in docs/service.md); plain HTTP
 errors use `about:blank` with the status phrase as title, as RFC 9457 §4.2.1 suggests. Workers
 record failures in this format too, so it must not pull FastAPI into their processes; the HTTP
-side (responses, exception handlers) is service.http_errors.
+side (responses, exception handlers) is service.http.errors.
 """
 from __future__ import annotations
 
 import re
 from http import HTTPStatus
+from typing import overload
 
 PROBLEM_JSON = "application/problem+json"
 TYPE_PREFIX = "tag:pdimpact,2025:"
@@ -36,6 +37,10 @@ def public_text(text: str) -> str:
     return _ABS_PATH.sub(lambda m: m.group(1) or "<folder>", text)
 
 
+@overload
+def public_problem(problem: dict) -> dict: ...
+@overload
+def public_problem(problem: None) -> None: ...
 def public_problem(problem: dict | None) -> dict | None:
     if not problem or not isinstance(problem.get("detail"), str):
         return problem

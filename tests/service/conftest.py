@@ -11,7 +11,7 @@ import pytest
 from fastapi.testclient import TestClient
 from svc_helpers import WRITE_HEADERS, LiveServer, make_settings, wait_workers
 
-from service.app import create_app
+from service.http.app import create_app
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +28,7 @@ def api(tmp_path_factory):
 def bare(tmp_path_factory):
     """TestClient over the app without workers: validation and routing only (jobs stay queued)."""
     data = tmp_path_factory.mktemp("bare") / "data"
-    with TestClient(create_app(make_settings(data, workers=0), start_pool=False),
+    with TestClient(create_app(make_settings(data, workers=0), start_executor=False),
                     raise_server_exceptions=False, headers=WRITE_HEADERS) as client:
         yield client
 
