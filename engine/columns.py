@@ -53,6 +53,8 @@ _BY_NAME = {c.name: c for c in HISTORY}
 HISTORY_FIELDS: tuple[str, ...] = tuple(c.name for c in HISTORY)  # the history's columns, in order
 LEDGER_TERMS: tuple[str, ...] = tuple(c.name for c in HISTORY if c.ledger is not None)  # sum to E0
 HISTORY_UNITS: dict[str, str] = {c.name: c.unit for c in HISTORY}
+LEDGER_UNIT: str = HISTORY_UNITS[LEDGER_TERMS[0]]  # every ledger term's (J): they add up to E0
+assert all(HISTORY_UNITS[k] == LEDGER_UNIT for k in LEDGER_TERMS), "the ledger's terms need one unit"
 
 
 def column(name: str) -> Column:

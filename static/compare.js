@@ -1,7 +1,7 @@
 // Several jobs' velocity histories on one plot (its time axis spans the compared runs, first sample
 // to the last one of the longest), with each job's outcome and v_r in a table, downloadable as CSV.
 import { getJSON, problemText } from "./api.js";
-import { $, el, fixed, isNum, us } from "./fmt.js";
+import { $, axis, el, fixed, isNum, us } from "./fmt.js";
 import { plot } from "./plot.js";
 
 let shown = "";  // the ids on show, so that a late answer for an older set is dropped
@@ -44,7 +44,7 @@ export async function showCompare(ids) {
   if (shown !== key) return;
   plot($("compare-plot"), {
     series: jobs.map((j, k) => ({ label: label(j), x: hist[k].time, y: hist[k].velocity })),
-    xScale: 1e6, xLabel: "time (µs)", yLabel: "projectile velocity (m/s)", yZero: true,
+    xScale: 1e6, xLabel: axis(hist[0], "time", "µs"), yLabel: axis(hist[0], "velocity"), yZero: true,
     readout: (hits, t) => `t = ${us(t, 2)} · ` + hits.map((h) => `${h.label}: ${fixed(h.y, 2)} m/s`
                                                           + (h.ended ? ` (its run ended at ${us(h.x)})` : "")).join(" · "),
     label: `Projectile velocity against time of ${jobs.length} jobs`,

@@ -19,6 +19,9 @@ export const isNum = (x) => typeof x === "number" && Number.isFinite(x);
 export const fixed = (x, digits) => (isNum(x) ? x.toFixed(digits) : "n/a");
 export const us = (t, digits = 1) => (isNum(t) ? `${(t * 1e6).toFixed(digits)} µs` : "never");
 export const ms = (v) => `${fixed(v, 2)} m/s`;
+// an axis title from a served time series: the engine's label of column k and its unit, or the
+// unit it is drawn in (GET /jobs/{id}/velocity and /live give labels and units, engine.columns)
+export const axis = (h, k, unit) => `${h.labels[k]} (${unit || h.units[k]})`;
 
 // a number as a person would type it: up to 6 significant digits, no trailing zeros
 export function short(x) {

@@ -2,13 +2,12 @@
 // velocity history and the energy ledger as plots, damage snapshots on a slider, downloads and the
 // curl line for v_r. An ensemble shows its members' spread instead of fields of its own.
 import { getJSON } from "./api.js";
-import { $, ACTIVE, duration, el, fixed, isNum, ms, short, timeLeft, us } from "./fmt.js";
+import { $, ACTIVE, axis, duration, el, fixed, isNum, ms, short, timeLeft, us } from "./fmt.js";
 import { plot, strip } from "./plot.js";
 
-// the ledger's terms, bottom to top of the stacked plot (GET /jobs/{id}/velocity: energies); names and
-// colours (lab.css --e0..--e5, by position here) are the figures' (service.render.LEDGER_STYLE)
-export const ENERGY = [["ke_projectile", "projectile kinetic"], ["ke_plate", "plate kinetic"], ["elastic", "elastic (bonds)"],
-                       ["plastic", "plastic work"], ["broken", "broken bonds"], ["contact_loss", "contact loss"]];
+// the ledger's terms are the served ones (GET /jobs/{id}/velocity: energies, in the engine's order, and
+// their labels), bottom to top of the stacked plot; a term's colour (lab.css --e0..--e5) is by its place
+// in that order, the figures' colours (service.results.render.LEDGER_STYLE)
 const dark = () => window.matchMedia && window.matchMedia("(prefers-color-scheme: dark)").matches;
 
 let drawn = null;  // id of the job whose result is on show (an end event after a reload draws it once)
@@ -44,8 +43,8 @@ async function showLive(job) {
     if (live.id !== job.id || !ACTIVE.has(h.status) || h.time.length < 2) return;
     $("live-plot").hidden = false;
     plot($("live-plot"), {
-      series: [{ label: "velocity so far", x: h.time, y: h.velocity }], xScale: 1e6, xLabel: "time (µs)",
-      yLabel: "projectile velocity (m/s)", readout: velocityReadout,
+      series: [{ label: "velocity so far", x: h.time, y: h.velocity }], xScale: 1e6, xLabel: axis(h, "time", "µs"),
+      yLabel: axis(h, "velocity"), readout: velocityReadout,
       label: `Projectile velocity so far: ${ms(h.velocity[h.velocity.length - 1])} at ${us(h.time[h.time.length - 1])}`,
     });
   } catch { /* the next progress event asks again */ } finally { live.busy = false; }
@@ -172,10 +171,12 @@ async function showHistory(job) {
   // the velocity axis fits the data (a 9 m/s drop is not a flat line); the contact force on the right, in kN,
   // as the PNG has it
   plot($("velocity-plot"), {
-    series: [{ label: "velocity", x: h.time, y: h.velocity }], xScale: 1e6, xLabel: "time (µs)",
-    yLabel: "projectile velocity (m/s)", markers,
-    right: { label: "contact force", x: h.time, y: h.contact_force.map((f) => f / 1e3), yLabel: "contact force (kN)", unit: "kN" },
-    readout: (hits, t, force) => velocityReadout(hits, t) + (force === undefined ? "" : ` · contact force ${fixed(force, 2)} kN`),
+    series: [{ label: "velocity", x: h.time, y: h.velocity }], xScale: 1e6, xLabel: axis(h, "time", "µs"),
+    yLabel: axis(h, "velocity"), markers,
+    right: { label: h.labels.contact_force, x: h.time, y: h.contact_force.map((f) => f / 1e3),
+             yLabel: axis(h, "contact_force", "kN"), unit: "kN" },
+    readout: (hits, t, force) => velocityReadout(hits, t)
+                                 + (force === undefined ? "" : ` · ${h.labels.contact_force} ${fixed(force, 2)} kN`),
     label: `Projectile velocity against time: ${ms(h.velocity[0])} at impact, ${ms(h.velocity[h.velocity.length - 1])} at ${us(h.time[h.time.length - 1])}`
            + (markers.length ? `; the outcome was decided at ${us(r.decided_time)}` : "; undecided"),
   });
@@ -187,14 +188,16 @@ async function showHistory(job) {
 // the ledger stacked; without the projectile's kinetic energy the sheet's share fills the plot
 function energyPlot(h, markers) {
   const withProjectile = $("energy-projectile").checked;
-  const terms = ENERGY.filter(([k]) => h.energies && h.energies[k] && (withProjectile || k !== "ke_projectile"));
+  const all = Object.keys(h.energies || {}), unit = h.units.energies;
+  const terms = all.filter((k) => withProjectile || k !== "ke_projectile");
   plot($("energy-plot"), {
-    series: terms.map(([k, label]) => ({ label, x: h.time, y: h.energies[k], colour: ENERGY.findIndex(([e]) => e === k) })),
+    series: terms.map((k) => ({ label: h.labels[k] || k, x: h.time, y: h.energies[k], colour: all.indexOf(k) })),
     stacked: true, xScale: 1e6,
-    xLabel: "time (µs)", yLabel: "energy (J)", markers,
-    readout: (hits, t) => `t = ${us(t, 2)} · ` + hits.map((x) => `${x.label} ${fixed(x.y, 2)} J`).join(" · ")
-                       + ` · sum ${fixed(hits.reduce((a, x) => a + x.y, 0), 2)} J`,
-    label: "Energy ledger against time, stacked: " + terms.map(([, l]) => l).join(", ") + "; the top is the total, in J",
+    xLabel: axis(h, "time", "µs"), yLabel: `energy (${unit})`, markers,
+    readout: (hits, t) => `t = ${us(t, 2)} · ` + hits.map((x) => `${x.label} ${fixed(x.y, 2)} ${unit}`).join(" · ")
+                       + ` · sum ${fixed(hits.reduce((a, x) => a + x.y, 0), 2)} ${unit}`,
+    label: "Energy ledger against time, stacked: " + terms.map((k) => h.labels[k] || k).join(", ")
+           + `; the top is the total, in ${unit}`,
   });
 }
 
@@ -251,9 +254,11 @@ async function showEnsemble(job) {
   const members = job.ensemble_members || [];
   const hist = await Promise.all(members.map((m) => getJSON(`/jobs/${m.id}/velocity`).catch(() => null)));
   if (drawn !== job.id) return;
+  const any = hist.find(Boolean);  // the axes' labels and units, as served
   plot($("members-plot"), {
     series: hist.map((h, k) => h && { label: `member ${k + 1}`, x: h.time, y: h.velocity }).filter(Boolean),
-    xScale: 1e6, xLabel: "time (µs)", yLabel: "projectile velocity (m/s)", yZero: true, readout: velocityReadout,
+    xScale: 1e6, xLabel: any ? axis(any, "time", "µs") : "", yLabel: any ? axis(any, "velocity") : "", yZero: true,
+    readout: velocityReadout,
     label: `Projectile velocity of each of the ${members.length} members against time`,
   });
 }

@@ -18,12 +18,20 @@ import shutil
 import threading
 from pathlib import Path
 
+from engine.columns import HISTORY_FIELDS
+
 from ..jobs.store import Store
 from .files import job_dir, link_cached
 
 log = logging.getLogger("pdimpact.integrity")
-REQUIRED_HISTORY = ("time", "velocity", "tip_z", "contact_force",
-                    "ke_projectile", "ke_plate", "elastic", "plastic", "broken", "contact_loss")
+# History columns a good file may lack: no reader needs them (the CSV writes the columns a file
+# holds, GET /jobs/{id}/velocity answers balance_error null without it, no figure draws either).
+# Every file the engine wrote holds them too: the history has had all of engine.columns.HISTORY
+# since the engine's first version. A column the engine adds later belongs here (with the version
+# that added it), or every file written before it would read as corrupt.
+OPTIONAL_HISTORY = ("contact_points", "balance_error")
+# the columns the readers use: the velocity series and the ledger's terms (the energy figure)
+REQUIRED_HISTORY = tuple(k for k in HISTORY_FIELDS if k not in OPTIONAL_HISTORY)
 _verified: dict = {}  # (path, size, mtime_ns, inode) -> sha256 already checked in this process
 _verified_lock = threading.Lock()
 

@@ -37,6 +37,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 from matplotlib.typing import RcKeyType
 
+from engine.columns import HISTORY_UNITS, LEDGER_TERMS, LEDGER_UNIT, column
 from engine.io.hdf5 import mirror_to_full, read_history, read_result, read_snapshot
 
 DPI = 100
@@ -49,13 +50,16 @@ KINDS = ("velocity", "energy", "snapshot")
 NO_MATERIAL = "0.6"            # axes background: mid grey, outside viridis
 CLAMP = "0.88"                 # the clamped ring: light grey
 DAMAGE_CMAP = "viridis"        # dark purple (intact) to yellow (broken), no greys
-# the ledger's terms: history column -> (name, colour). One table for the figures and the lab page
-# (static/lab.css .a0-.a5 and job.js ENERGY use the same names and colours, tested in the browser)
-LEDGER_STYLE = {"ke_projectile": ("projectile kinetic", "#1f77b4"), "ke_plate": ("plate kinetic", "#9467bd"),
-                "elastic": ("elastic (bonds)", "#2ca02c"), "plastic": ("plastic work", "#ff7f0e"),
-                "broken": ("broken bonds", "#d62728"), "contact_loss": ("contact loss", "#8c564b")}
-# the sheet's ledger terms, bottom to top (history columns, J)
-LEDGER = tuple((k, LEDGER_STYLE[k][0]) for k in ("elastic", "plastic", "broken", "ke_plate", "contact_loss"))
+# the ledger's colours, by the engine's names (engine.columns.LEDGER_TERMS); presentation, so here.
+# The lab page's are the same, by the terms' place in the engine's order (static/lab.css --e0..--e5),
+# and it takes the names from GET /jobs/{id}/velocity (labels): tested in the browser
+LEDGER_COLOURS = {"ke_projectile": "#1f77b4", "ke_plate": "#9467bd", "elastic": "#2ca02c", "plastic": "#ff7f0e",
+                  "broken": "#d62728", "contact_loss": "#8c564b"}
+# the ledger's terms in the engine's order: history column -> (label, colour), labels the engine's
+LEDGER_STYLE = {k: (column(k).label, LEDGER_COLOURS[k]) for k in LEDGER_TERMS}
+# the sheet's ledger terms, bottom to top of the energy figure: (history column, label)
+SHEET_STACK = ("elastic", "plastic", "broken", "ke_plate", "contact_loss")
+LEDGER = tuple((k, LEDGER_STYLE[k][0]) for k in SHEET_STACK)
 WIDTH_IN = (1.0, 20.0)  # the range of ?width_in=, inches
 DPI_RANGE = (50, 600)   # the range of ?dpi=
 SCHEMES = ("light", "dark")
@@ -154,18 +158,23 @@ def _title(s: dict) -> str:
     return f"{s['nose']} nose at {s['impact_velocity']:g} m/s: {head}"
 
 
+def _axis(name: str, unit: str | None = None) -> str:
+    """The engine's label of a history column and its unit, or the unit it is drawn in (µs, kN)."""
+    return f"{column(name).label} ({unit or HISTORY_UNITS[name]})"
+
+
 def velocity(h5_path: str | os.PathLike, fmt: str = "png") -> bytes:
     s, h = read_history(h5_path)  # the figures of the history need no point fields
     t_us = h["time"] * 1e6
     fig = _figure(VELOCITY_SIZE)
     ax = fig.add_subplot(1, 1, 1)
-    ax.plot(t_us, h["velocity"], color="tab:blue", lw=2, label="projectile velocity (m/s)")
-    ax.set_xlabel("time (µs)")
-    ax.set_ylabel("velocity (m/s)", color="tab:blue")
+    ax.plot(t_us, h["velocity"], color="tab:blue", lw=2, label=_axis("velocity"))
+    ax.set_xlabel(_axis("time", "µs"))
+    ax.set_ylabel(f"velocity ({HISTORY_UNITS['velocity']})", color="tab:blue")
     ax.grid(alpha=0.3)
     ax2 = ax.twinx()
-    ax2.plot(t_us, h["contact_force"] / 1e3, color="tab:red", lw=1, alpha=0.8, label="contact force (kN)")
-    ax2.set_ylabel("contact force (kN)", color="tab:red")
+    ax2.plot(t_us, h["contact_force"] / 1e3, color="tab:red", lw=1, alpha=0.8, label=_axis("contact_force", "kN"))
+    ax2.set_ylabel(_axis("contact_force", "kN"), color="tab:red")
     _mark_decided(ax, s)
     lines = ax.get_legend_handles_labels()
     more = ax2.get_legend_handles_labels()
@@ -190,8 +199,8 @@ def energy(h5_path: str | os.PathLike, fmt: str = "png") -> bytes:
     ax.plot(t_us, e0 - h["ke_projectile"], color=matplotlib.rcParams["text.color"], lw=1.2, ls=":",
             label="projectile's loss of kinetic energy")
     _mark_decided(ax, s)
-    ax.set_xlabel("time (µs)")
-    ax.set_ylabel("energy (J)")
+    ax.set_xlabel(_axis("time", "µs"))
+    ax.set_ylabel(f"energy ({LEDGER_UNIT})")
     ax.set_xlim(t_us[0], 1.02 * t_us[-1])  # room for the decided marker at the end
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)

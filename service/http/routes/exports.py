@@ -10,20 +10,13 @@ import io
 from fastapi import APIRouter
 from fastapi.responses import Response
 
+from engine.columns import HISTORY_FIELDS, HISTORY_UNITS
 from engine.io.hdf5 import read_history
-from engine.result import HISTORY_FIELDS
 
 from ..deps import StoreDep
 from ..lookup import finished_job, reading
 
 router = APIRouter()
-
-# SI unit of each history column (engine.result.HISTORY_FIELDS); "-" is dimensionless or a count
-HISTORY_UNITS = {
-    "time": "s", "tip_z": "m", "velocity": "m/s", "contact_force": "N", "contact_points": "-",
-    "ke_projectile": "J", "ke_plate": "J", "elastic": "J", "plastic": "J", "broken": "J", "contact_loss": "J",
-    "balance_error": "-",
-}
 
 
 def column_order(names) -> list:
@@ -33,7 +26,9 @@ def column_order(names) -> list:
 
 
 def history_csv(history: dict) -> str:
-    """Header `name [unit]`, then one row per history sample; floats as repr (round-trips exactly)."""
+    """Header `name [unit]` (the engine's units, engine.columns: SI, "-" dimensionless, "1" a count;
+    "?" for a column the engine does not know), then one row per history sample; floats as repr
+    (round-trips exactly)."""
     names = column_order(history)
     out = io.StringIO()
     w = csv.writer(out, lineterminator="\n")

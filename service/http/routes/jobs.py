@@ -26,6 +26,7 @@ from ..access import (
     json_or_no_body,
     require_json,
 )
+from ..columns import labels, units
 from ..deps import SettingsDep, StoreDep, WaitingDep, WaitingManyDep
 from ..lookup import load_job
 from ..views import view
@@ -141,7 +142,7 @@ def live_velocity(job_id: str, store: StoreDep) -> dict:
     job = load_job(store, job_id)
     rows = json.loads(job["live"]) if job.get("live") else []
     return {"job_id": job_id, "status": view(store, job, with_scene=False)["status"],
-            "units": {"time": "s", "velocity": "m/s"},
+            "units": units("time", "velocity"), "labels": labels("time", "velocity"),
             "time": [r[0] for r in rows], "velocity": [r[1] for r in rows]}
 
 

@@ -11,10 +11,12 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Depends, Header, Query
 from fastapi.responses import FileResponse, PlainTextResponse, Response
 
+from engine.columns import LEDGER_TERMS, LEDGER_UNIT
 from engine.io.hdf5 import read_history, snapshot_times, xdmf_path
 
 from ...problems import ProblemError
 from ...results.render import DPI_RANGE, MEDIA_TYPES, SCHEMES, WIDTH_IN, Options
+from ..columns import labels, units
 from ..deps import FiguresDep, StoreDep
 from ..lookup import finished_job, load_job, reading
 from ..views import view
@@ -109,19 +111,21 @@ def residual_velocity(job_id: str, store: StoreDep, accept: str = Header("applic
             "outcome": r["outcome"]}
 
 
+SERIES = ("time", "velocity", "tip_z", "contact_force")  # the history columns GET /jobs/{id}/velocity has as arrays
+
+
 @router.get("/jobs/{job_id}/velocity", summary="Time series: velocity, contact force, energies")
 def velocity(job_id: str, store: StoreDep) -> dict:
     job = finished_job(store, job_id)
     with reading(store, job_id):
         _, h = read_history(job["result_path"])
-    energies = ("ke_projectile", "ke_plate", "elastic", "plastic", "broken", "contact_loss")
     return {
         "job_id": job_id,
-        "units": {"time": "s", "velocity": "m/s", "tip_z": "m", "contact_force": "N", "energies": "J",
-                  "balance_error": "-"},
-        "time": h["time"].tolist(), "velocity": h["velocity"].tolist(), "tip_z": h["tip_z"].tolist(),
-        "contact_force": h["contact_force"].tolist(),
-        "energies": {k: h[k].tolist() for k in energies if k in h},
+        "units": {**units(*SERIES), "energies": LEDGER_UNIT, **units("balance_error")},
+        # each column's label (engine.columns), the ledger's terms too: the page's axes and legends
+        "labels": labels(*SERIES, *LEDGER_TERMS, "balance_error"),
+        **{k: h[k].tolist() for k in SERIES},
+        "energies": {k: h[k].tolist() for k in LEDGER_TERMS if k in h},  # the engine's order
         "balance_error": h["balance_error"].tolist() if "balance_error" in h else None,
     }
 
