@@ -7,7 +7,7 @@ import math
 import h5py
 import pytest
 
-from engine.columns import HISTORY, HISTORY_FIELDS, HISTORY_UNITS, LEDGER_TERMS, column, column_table
+from engine.columns import HISTORY, HISTORY_FIELDS, HISTORY_UNITS, LEDGER_TERMS, LEDGER_UNIT, column, column_table
 from engine.io.hdf5 import write_result
 from engine.model import build_model
 from engine.solver.stepper import Stepper
@@ -32,7 +32,7 @@ def test_the_ledger_books_the_table_s_terms_and_they_close_against_the_impact_en
     for i in (0, len(h) // 2, len(h) - 1):
         total = math.fsum(float(h[k][i]) for k in LEDGER_TERMS)
         assert abs(e0 - total) / e0 == pytest.approx(float(h["balance_error"][i]), rel=1e-9, abs=1e-15)
-    assert all(HISTORY_UNITS[k] == "J" for k in LEDGER_TERMS)
+    assert all(HISTORY_UNITS[k] == "J" == LEDGER_UNIT for k in LEDGER_TERMS)
     assert {c.name for c in HISTORY if c.unit == "J"} == set(LEDGER_TERMS)
 
 

@@ -12,6 +12,7 @@ import pytest
 from matplotlib import image as mpimg
 from svc_helpers import SUMMARY_KEYS, assert_problem, long_job, tiny, wait_progress, wait_status
 
+from engine.columns import HISTORY_UNITS, LEDGER_TERMS, LEDGER_UNIT, column
 from service.results.render import DAMAGE_CMAP, ENERGY_SIZE, NO_MATERIAL, SNAPSHOT_SIZE, VELOCITY_SIZE
 
 
@@ -65,6 +66,14 @@ def test_velocity_series_matches_the_hdf5_file(api, done, tmp_path):
     n = len(v["time"])
     assert n > 10 and all(len(v[k]) == n for k in ("velocity", "contact_force", "tip_z"))
     assert set(v["energies"]) >= {"ke_projectile", "ke_plate", "elastic", "plastic", "broken", "contact_loss"}
+    # units and labels are the engine's table (engine.columns), the ledger's terms in its order
+    assert list(v["energies"]) == list(LEDGER_TERMS)
+    series = ("time", "velocity", "tip_z", "contact_force")
+    assert v["units"] == {**{k: HISTORY_UNITS[k] for k in series}, "energies": LEDGER_UNIT,
+                          "balance_error": HISTORY_UNITS["balance_error"]}
+    assert list(v["units"]) == ["time", "velocity", "tip_z", "contact_force", "energies", "balance_error"]
+    assert v["labels"] == {k: column(k).label for k in (*series, *LEDGER_TERMS, "balance_error")}
+    assert v["labels"]["velocity"] == "projectile velocity" and v["units"]["energies"] == "J"
     assert v["velocity"][0] == 150.0 and v["velocity"][-1] == pytest.approx(done["result"]["residual_velocity"])
     h5 = api.get(f"/jobs/{jid}/result.h5")
     assert h5.status_code == 200 and h5.headers["content-type"] == "application/x-hdf5"

@@ -19,6 +19,7 @@ import httpx
 import pytest
 from svc_helpers import ROOT, LiveServer, tiny, wait_status
 
+from engine.columns import LEDGER_TERMS, column
 from engine.presets import preset
 from engine.scene import Material, Numerics, Plate, Projectile
 from service.results.render import LEDGER_STYLE
@@ -264,6 +265,11 @@ def test_a_job_from_the_form_shows_its_result_and_keeps_it_in_the_url(server, pa
     assert y0 <= lo and y1 >= hi and (y1 - y0) < 3 * (hi - lo) + 1, (y0, y1, lo, hi)
     assert page.locator("#velocity-plot svg path.force").count() == 1
     assert "contact force" in page.inner_text("#velocity-plot .legend")
+    # its axes are labelled from the served JSON: the engine's labels and units (engine.columns)
+    axes = page.eval_on_selector_all("#velocity-plot svg text.axis-label", "ts => ts.map(t => t.textContent)")
+    assert sorted(axes) == sorted([f"{column('time').label} (µs)", f"{column('velocity').label} (m/s)",
+                                   f"{column('contact_force').label} (kN)"]), axes
+    assert column("velocity").unit == "m/s" and "projectile velocity (m/s)" in axes
     # the keyboard moves the same cursor: End reads the last sample
     page.focus("#velocity-plot svg")
     page.keyboard.press("End")
@@ -280,7 +286,7 @@ def test_a_job_from_the_form_shows_its_result_and_keeps_it_in_the_url(server, pa
     fills = page.eval_on_selector_all("#energy-plot svg polygon.area", "ps => ps.map(p => getComputedStyle(p).fill)")
     names = page.eval_on_selector_all("#energy-plot .legend li", "ls => ls.map(l => l.textContent)")
     expect = list(LEDGER_STYLE.values())
-    assert names[:6] == [n for n, _ in expect]
+    assert names[:6] == [n for n, _ in expect] == [column(k).label for k in LEDGER_TERMS]
 
     def rgb(hexcolour):
         return "rgb({}, {}, {})".format(*(int(hexcolour[i:i + 2], 16) for i in (1, 3, 5)))

@@ -16,6 +16,7 @@ import pytest
 from svc_helpers import assert_problem, long_job, tiny, wait_status, wait_until
 
 import engine
+from engine.columns import column
 from service.results.render import SNAPSHOT_SIZE
 
 V = 147.25  # a speed no other test module uses: its own scene, no cache hits from elsewhere
@@ -130,6 +131,7 @@ def test_waiting_for_is_worked_out_once_per_listing_and_a_running_job_shows_its_
         return got if len(got["time"]) >= 3 else None
     got = wait_until(live_rows, 60, "the running job's live v(t)")
     assert got["units"] == {"time": "s", "velocity": "m/s"}
+    assert got["labels"] == {"time": column("time").label, "velocity": column("velocity").label}
     assert got["time"] == sorted(got["time"]) and got["time"][0] == 0.0
     assert all(0 < v <= 148.5 + 1e-9 for v in got["velocity"]) and got["velocity"][0] == pytest.approx(148.5)
     assert api.get(f"/jobs/{queued[0]}/live").json()["time"] == []  # queued: nothing yet

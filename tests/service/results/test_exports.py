@@ -7,10 +7,11 @@ import io
 import os
 
 import h5py
+import numpy as np
 from svc_helpers import assert_problem, tiny, wait_status
 
-from engine.result import HISTORY_FIELDS
-from service.http.routes.exports import HISTORY_UNITS, column_order
+from engine.columns import HISTORY, HISTORY_FIELDS, HISTORY_UNITS
+from service.http.routes.exports import column_order, history_csv
 
 
 def submit(client, body) -> dict:
@@ -24,9 +25,12 @@ def read_csv(text: str) -> tuple[list, list]:
     return rows[0], [[float(x) for x in row] for row in rows[1:]]
 
 
-def test_every_history_column_has_a_unit():
-    # a column added to the engine without a unit here would reach the CSV as "[?]"
-    assert set(HISTORY_FIELDS) <= set(HISTORY_UNITS), set(HISTORY_FIELDS) - set(HISTORY_UNITS)
+def test_the_csv_header_is_the_engine_s_table_in_its_order():
+    # the names and units are engine.columns', not a copy: contact_points is a count, "[1]"
+    history = {k: np.arange(3.0) for k in reversed(HISTORY_FIELDS)} | {"extra": np.zeros(3)}
+    header = history_csv(history).splitlines()[0].split(",")
+    assert header == [f"{c.name} [{c.unit}]" for c in HISTORY] + ["extra [?]"]
+    assert "contact_points [1]" in header and "balance_error [-]" in header
 
 
 def test_history_csv_holds_every_column_with_units_and_the_json_numbers(api):
