@@ -478,6 +478,24 @@ def test_an_ensemble_shows_the_spread_of_its_members(server, page):
     assert page.locator("#members a").count() == 2
 
 
+def test_the_plots_are_labelled_from_what_the_server_serves(server, page, finished):
+    # /velocity's labels rewritten on the way: a page with a copy of its own would not show these
+    def relabel(route):
+        response = route.fetch()
+        body = response.json()
+        body["labels"] = {k: f"served {v}" for k, v in body["labels"].items()}
+        route.fulfill(response=response, json=body)
+    page.route(re.compile(r".*/jobs/[0-9a-f]{16}/velocity$"), relabel)
+    page.goto(f"{server.url}/#/jobs/{finished['id']}")
+    wait_result(page)
+    page.wait_for_selector("#energy-plot .legend li")
+    axes = page.eval_on_selector_all("#velocity-plot svg text.axis-label", "ts => ts.map(t => t.textContent)")
+    assert sorted(axes) == sorted([f"served {column('time').label} (µs)", f"served {column('velocity').label} (m/s)",
+                                   f"served {column('contact_force').label} (kN)"]), axes
+    names = page.eval_on_selector_all("#energy-plot .legend li", "ls => ls.map(l => l.textContent)")
+    assert names[:6] == [f"served {column(k).label}" for k in LEDGER_TERMS], names
+
+
 def test_an_undecided_job_says_so_in_large_type(server, page):
     open_form(page, server.url)
     submit_form(page, projectile__nose="hemispherical", projectile__impact_velocity=150, numerics__max_time="20")
