@@ -338,6 +338,12 @@ def _nose(plan: Plan, nose: str, summaries: dict[tuple[str, float], list[dict]])
     return analyse(nose, pts, plan.base.projectile.mass, plan.link)
 
 
+def nose_document(plan: Plan, nose: str, summaries: dict[tuple[str, float], list[dict]]) -> dict[str, Any]:
+    """A nose's document (curve, ballistic limit, fit, energy) from run summaries keyed by (nose,
+    speed in m/s), for callers that run the members themselves (pdimpact validate's run store)."""
+    return _nose(plan, nose, summaries)
+
+
 # --- files -----------------------------------------------------------------------------------
 
 CSV_FIELDS = ("nose", "impact_velocity", "members", "perforated_members", "perforation_probability",

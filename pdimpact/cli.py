@@ -1,4 +1,4 @@
-"""`pdimpact` command line: simulate, sweep, scene, serve, bench (contracts: docs/results.md,
+"""`pdimpact` command line: simulate, sweep, validate, scene, serve, bench (contracts: docs/results.md,
 docs/ballistics.md, docs/service.md)."""
 from __future__ import annotations
 
@@ -55,6 +55,15 @@ examples:
 
 Every run (each ensemble member at each speed) is one shot of the V50 fit. --out DIR writes curve.csv and
 curve.png. Exit codes: 0 done, 1 a guard stopped a run, 2 bad input, 130 interrupted.""",
+    "validate": """\
+examples:
+  pdimpact validate                                  # docs/validation.md on the coarse preset (reuses stored runs)
+  pdimpact validate --preset tiny --velocities 60 --near-limit-ensemble 0 --out /tmp/report
+  pdimpact validate --velocities 30:200:20 --refine-budget 6 --workers 2
+
+Writes OUT/validation.md, its figures in OUT/validation/ and the run store OUT/validation/runs.jsonl
+(a second call runs only what the store lacks; --refresh runs everything again). Exit codes: 0 done,
+1 a guard stopped a run, 2 bad input, 130 interrupted.""",
     "scene": """\
 examples:
   pdimpact scene --preset standard > scene.json     # edit it, then: pdimpact simulate --scene scene.json
@@ -372,6 +381,35 @@ def describe_sweep(doc: dict) -> str:
     return "\n".join(lines)
 
 
+def cmd_validate(args) -> int:
+    from engine import SimulationError
+    from pdimpact.validation import DEFAULT_SPEEDS, Options, ValidationError, validate
+
+    opts = Options(preset=args.preset, out=Path(args.out), velocities=args.velocities or list(DEFAULT_SPEEDS),
+                   workers=args.workers, refresh=args.refresh, refine_budget=args.refine_budget,
+                   tolerance=args.tolerance, near_limit_members=args.near_limit_ensemble)
+    try:
+        study = validate(opts)
+    except ValidationError as e:
+        _fail(str(e))
+    except SimulationError as e:
+        sys.stderr.write(f"pdimpact: simulation stopped: {e}\n")
+        return 1
+    except KeyboardInterrupt:
+        sys.stderr.write("pdimpact: interrupted (finished runs are stored)\n")
+        return 130
+    for d in study["verdicts"]:
+        print(f"({d['finding']}) {d['claim']}: {d['verdict']}")
+    for nose, nd in study["noses"].items():
+        lim, ri = nd["ballistic_limit"], nd["recht_ipson"]
+        lo, hi = lim["interval"]
+        bl = f"v_bl {ri['v_bl']:.1f} +- {ri['v_bl_u']:.1f} m/s" if ri.get("fitted") else "no v_bl fit"
+        print(f"{nose}: V50 {_f(lim['v50'], '.1f')} m/s (95 % {_f(lo, '.1f')} to {_f(hi, '.1f')}), {bl}")
+    print(f"{study['report']} written in {study['wall_s']:.0f} s ({study['new_runs']} runs made, "
+          f"{study['reused_runs']} reused)")
+    return 0
+
+
 def _us(t) -> str:
     return "never" if t is None else f"{t * 1e6:.1f} µs"
 
@@ -482,6 +520,25 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--json", action="store_true", help="print the sweep as one JSON document")
     sw.add_argument("--out", metavar="DIR", help="write curve.csv and curve.png into DIR")
     sw.set_defaults(func=cmd_sweep)
+    va = sub.add_parser("validate", help="regenerate docs/validation.md: the paper's findings, with verdicts",
+                        description="Run (or reuse from the store) the paper's cases and a ballistic sweep per nose and "
+                                    "write the validation report: velocity histories, damage maps, ballistic curves with "
+                                    "V50 and v_bl, absorbed energy, failure modes and a verdict per finding of Kazemi & "
+                                    "Shakouri (2023).", epilog=EXAMPLES["validate"], formatter_class=_Help)
+    from engine.presets import PRESET_NAMES
+    from pdimpact import validation as V
+    va.add_argument("--preset", choices=PRESET_NAMES, default="coarse", help="plate, lattice and numerics of every run")
+    va.add_argument("--out", default="docs", metavar="DIR", help="folder of validation.md (figures and store in DIR/validation)")
+    va.add_argument("--velocities", action="append", metavar="A:B:STEP|V1,V2,...",
+                    help="the sweep's impact speeds, m/s (repeatable; 100 and 180 are always run; default: 30:200:10)")
+    va.add_argument("--workers", type=int, metavar="P", help="runs side by side (default: one per usable core)")
+    va.add_argument("--refresh", action="store_true", help="run everything again instead of reusing the store")
+    va.add_argument("--refine-budget", type=int, default=V.REFINE_BUDGET, metavar="RUNS",
+                    help="runs the bisection of the bracket may add, every nose together (0: none)")
+    va.add_argument("--tolerance", type=float, default=V.REFINE_TOLERANCE, metavar="M/S", help="bisect until V50's interval is this wide")
+    va.add_argument("--near-limit-ensemble", type=int, default=V.NEAR_LIMIT_MEMBERS, metavar="N",
+                    help="lattice registrations (full plate) run at each nose's V50 estimate (0: none)")
+    va.set_defaults(func=cmd_validate)
     sc = sub.add_parser("scene", help="print the fully resolved scene as JSON",
                         description="Print the fully resolved scene (every field, SI units) as JSON.",
                         epilog=EXAMPLES["scene"], formatter_class=_Help)
