@@ -535,7 +535,8 @@ def build_parser() -> argparse.ArgumentParser:
     va.add_argument("--refresh", action="store_true", help="run everything again instead of reusing the store")
     va.add_argument("--refine-budget", type=int, default=V.REFINE_BUDGET, metavar="RUNS",
                     help="runs the bisection of the bracket may add, every nose together (0: none)")
-    va.add_argument("--tolerance", type=float, default=V.REFINE_TOLERANCE, metavar="M/S", help="bisect until V50's interval is this wide")
+    va.add_argument("--tolerance", type=float, default=V.REFINE_TOLERANCE, metavar="M/S",
+                    help="bisect until V50's interval is this wide")
     va.add_argument("--near-limit-ensemble", type=int, default=V.NEAR_LIMIT_MEMBERS, metavar="N",
                     help="lattice registrations (full plate) run at each nose's V50 estimate (0: none)")
     va.set_defaults(func=cmd_validate)

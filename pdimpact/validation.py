@@ -263,7 +263,7 @@ def verdicts(cases: dict[tuple[str, float], dict]) -> list[dict]:
             parts.append(OPEN)
             nums.append(f"{v:g} m/s: no slowdown time")
             continue
-        parts.append(verdict_largest("blunt", vals))  # type: ignore[arg-type]
+        parts.append(verdict_largest("blunt", vals))
         nums.append(f"{v:g} m/s: " + ", ".join(f"{LABEL[n]} {x / 1e6:.3f} ± {_u(u, 1e6)}" for n, (x, u) in vals.items())
                     + f" m/s per µs → {parts[-1]}")
     out.append({"finding": "a", "claim": "the blunt nose slows the projectile fastest (largest mean deceleration "
@@ -278,7 +278,7 @@ def verdicts(cases: dict[tuple[str, float], dict]) -> list[dict]:
              if i < j and u is not None and w is not None]
     out.append({"finding": "c", "claim": "at 180 m/s the three drops are nearly equal",
                 "verdict": verdict_equal(d180, margin),
-                "numbers": _drops(d180) + f"; largest difference {max(x for x, _ in d180.values()) - min(x for x, _ in d180.values()):.2f} m/s, "
+                "numbers": _drops(d180) + f"; largest difference {_spread(d180):.2f} m/s, "
                            f"band {max(bands) if bands else math.nan:.2f} m/s against the 100 m/s contrast {margin:.2f} m/s"})
     modes = []
     for v in PAPER_SPEEDS:
@@ -294,6 +294,11 @@ def verdicts(cases: dict[tuple[str, float], dict]) -> list[dict]:
 
 def _u(u: float | None, scale: float = 1.0) -> str:
     return "?" if u is None else f"{u / scale:.3f}" if scale != 1.0 else f"{u:.2f}"
+
+
+def _spread(vals: dict[str, tuple[float, float | None]]) -> float:
+    xs = [x for x, _ in vals.values()]
+    return max(xs) - min(xs)
 
 
 def _drops(vals: dict[str, tuple[float, float | None]]) -> str:
@@ -343,7 +348,8 @@ def run_study(opts: Options) -> dict[str, Any]:
         summaries[(n, v)] = [rec["summary"]]
         if v in PAPER_SPEEDS:
             paper[(n, v)] = rec
-    budget, added = opts.refine_budget, {n: [] for n in NOSES}  # type: dict[str, list[float]]
+    budget = opts.refine_budget
+    added: dict[str, list[float]] = {n: [] for n in NOSES}
     while budget > 0:
         todo = []
         for n in NOSES:
@@ -445,7 +451,7 @@ def _mirrored(m: dict):
 def damage_figure(paper: dict, noses: Sequence[str], path: Path) -> None:
     """Top view of the final damage (largest over the layers) per nose (rows) and speed (columns)."""
     plt = _plt()
-    fig, axes = plt.subplots(len(noses), 2, figsize=(9, 4.2 * len(noses)), dpi=100, squeeze=False)
+    fig, axes = plt.subplots(len(noses), 2, figsize=(9, 4.2 * len(noses)), dpi=100, squeeze=False, layout="constrained")
     sc = None
     for row, n in zip(axes, noses):
         for ax, v in zip(row, PAPER_SPEEDS):
@@ -607,14 +613,16 @@ def write_report(opts: Options, study: dict, wall_s: float, load_start: tuple, l
         f"- Machine: {u.sysname} {u.release} {u.machine} ({u.nodename}), {os.cpu_count()} cores; load average "
         f"{load_start[0]:.2f} / {load_start[1]:.2f} / {load_start[2]:.2f} (1 / 5 / 15 min) at the start and "
         f"{load_end[0]:.2f} / {load_end[1]:.2f} / {load_end[2]:.2f} at the end.",
-        f"- This call: **{wall_s:.0f} s** wall up to writing this file, {study['new_runs']} run(s) made, {study['reused_runs']} reused from the store.",
+        f"- This call: **{wall_s:.0f} s** wall up to writing this file, {study['new_runs']} run(s) made, "
+        f"{study['reused_runs']} reused from the store.",
         f"- The stored runs of preset `{opts.preset}` took {study['stored_wall_s']:.0f} s of run wall time in all "
         "(summed over runs; they ran side by side, one process of one thread per core).",
         f"- Sweep grid: {_f(min(grid), 'g')} to {_f(max(grid), 'g')} m/s ({len(grid)} speeds"
         + (", the paper's 100 and 180 m/s added" if not set(PAPER_SPEEDS) <= set(grid) else "")
         + f"), one run per speed on the preset's own lattice; the bracket bisected until V50's interval is at most "
         f"{opts.tolerance:g} m/s wide (budget {opts.refine_budget} runs)"
-        + (f"; then {opts.near_limit_members} lattice registrations (full plate) at each nose's V50 estimate." if opts.near_limit_members else "."),
+        + (f"; then {opts.near_limit_members} lattice registrations (full plate) at each nose's V50 estimate."
+           if opts.near_limit_members else "."),
         "",
     ]
     # 1. velocity histories
@@ -626,17 +634,20 @@ def write_report(opts: Options, study: dict, wall_s: float, load_start: tuple, l
     for v in PAPER_SPEEDS:
         for n in NOSES:
             s, c = paper[(n, v)]["summary"], cases[(n, v)]
-            rows.append([f"{n} {v:g}", s["outcome"] + ("" if s["outcome_confidence"] == "high" else f" ({s['outcome_confidence']} confidence)"),
+            conf = "" if s["outcome_confidence"] == "high" else f" ({s['outcome_confidence']} confidence)"
+            rows.append([f"{n} {v:g}", s["outcome"] + conf,
                          f"{s['residual_velocity']:.2f}", f"{s['velocity_drop']:.2f} ± {_u(s['residual_velocity_uncertainty'])}",
                          _f(None if c["tau"] is None else c["tau"] * 1e6, ".1f"),
                          "-" if c["decel"] is None else f"{c['decel'] / 1e6:.3f} ± {_u(c['decel_u'], 1e6)}",
                          _f(None if s["decided_time"] is None else s["decided_time"] * 1e6, ".0f")])
-    L += _table(["case (m/s)", "outcome", "v_r (m/s)", "drop ± u (m/s)", "tau (µs)", "a ± u (m/s per µs)", "decided at (µs)"], rows) + [""]
+    L += _table(["case (m/s)", "outcome", "v_r (m/s)", "drop ± u (m/s)", "tau (µs)", "a ± u (m/s per µs)",
+                 "decided at (µs)"], rows) + [""]
     # 2. damage
     L += ["## 2. Damage (the paper's figs. 7-8)", "",
           "The plate seen from above at the end of the run (the last snapshot): per lattice column the largest damage "
           "(1 - intact / initial bonds) over the layers, in the undeformed sheet; a mirrored model is drawn with its "
-          "mirror images.", "", "![damage, hemispherical nose](validation/damage_hemispherical.png)", "",
+          "mirror images. Material that left (a plug, fragments) is drawn where it was in the sheet.", "",
+          "![damage, hemispherical nose](validation/damage_hemispherical.png)", "",
           "All three noses: [damage_all.png](validation/damage_all.png).", ""]
     # 3. ballistic curves
     L += ["## 3. Ballistic curves (the paper's fig. 6)", "", "![ballistic curves](validation/ballistic_curve.png)", "",
@@ -650,11 +661,13 @@ def write_report(opts: Options, study: dict, wall_s: float, load_start: tuple, l
         lim, ri, br = nd["ballistic_limit"], nd["recht_ipson"], nd["ballistic_limit"]["bracket"]
         lo, hi = lim["interval"]
         fit = (f"{ri['v_bl']:.1f} ± {ri['v_bl_u']:.1f} (95 %: {ri['v_bl_interval'][0]:.1f}-{ri['v_bl_interval'][1]:.1f}); "
-               f"a {ri['a']:.3f} ± {ri['a_u']:.3f}, p {ri['p']:.2f}" + (f" ± {ri['p_u']:.2f}" if ri.get("p_u") is not None else " (fixed)")
+               f"a {ri['a']:.3f} ± {ri['a_u']:.3f}, p {ri['p']:.2f}"
+               + (f" ± {ri['p_u']:.2f}" if ri.get("p_u") is not None else " (fixed)")
                + f"; chi2 {ri['chi2']:.1f} / {ri['dof']}") if ri.get("fitted") else f"no fit ({ri.get('reason')})"
         near = study["near_limit"].get(n)
         ens = [p for p in nd["curve"] if p["members"] > 1]
-        ens_txt = "; ".join(f"{p['perforated_members']} of {p['members']} perforated at {p['impact_velocity']:g}" for p in ens) or "-"
+        ens_txt = "; ".join(f"{p['perforated_members']} of {p['members']} perforated at {p['impact_velocity']:g} m/s"
+                            for p in ens) or "-"
         rows.append([n, f"{_f(br['highest_without_perforation'], 'g')} / {_f(br['lowest_all_perforated'], 'g')}",
                      f"{_f(lim['v50'], '.1f')} ({_f(lo, '.1f')} to {_f(hi, '.1f')}; {lim['method']}, {lim['shots']} shots)",
                      fit, nd["limit_agreement"]["note"], ens_txt if near is not None else "not run"])
@@ -664,7 +677,8 @@ def write_report(opts: Options, study: dict, wall_s: float, load_start: tuple, l
         L += [f"<details><summary>{n}: every point</summary>", ""]
         L += _table(["v_i (m/s)", "runs", "perforated", "v_r ± u (m/s)", "E_abs ± u (J)", "failure", "decided"],
                     [[f"{p['impact_velocity']:g}", str(p["members"]), str(p["perforated_members"]),
-                      f"{p['residual_velocity']:.2f} ± {_u(p['residual_velocity_uncertainty'])}" if p["perforated_members"] else "-",
+                      (f"{p['residual_velocity']:.2f} ± {_u(p['residual_velocity_uncertainty'])}"
+                       if p["perforated_members"] else "-"),
                       f"{p['energy_absorbed']:.2f} ± {_u(p['energy_absorbed_uncertainty'])}",
                       str(p["failure_mode"]), "yes" if p["decided"] else "NO"] for p in nd["curve"]])
         L += ["", "</details>", ""]
@@ -680,7 +694,8 @@ def write_report(opts: Options, study: dict, wall_s: float, load_start: tuple, l
             e, ue = absorbed_energy(mass, v, s["residual_velocity"], s["residual_velocity_uncertainty"])
             rows.append([f"{n} {v:g}", f"{e:.2f} ± {_u(ue)}", f"{led['plastic']:.2f}", f"{led['broken']:.2f}",
                          f"{led['ke_plate']:.2f}", f"{led['elastic']:.2f}", f"{led['contact_loss']:.2f}"])
-    L += _table(["case (m/s)", "E_abs ± u (J)", "plastic work", "broken bonds", "plate kinetic", "elastic", "contact loss"], rows) + [""]
+    L += _table(["case (m/s)", "E_abs ± u (J)", "plastic work", "broken bonds", "plate kinetic", "elastic",
+                 "contact loss"], rows) + [""]
     # 5. failure
     L += ["## 5. Failure mode per case", "",
           "From each run's final state (engine/failure.py; docs/ballistics.md): petals counted on a mirrored model "

@@ -13,7 +13,7 @@ import engine
 from pdimpact.cli import EXAMPLES, build_parser
 
 ROOT = Path(__file__).resolve().parents[2]
-SUBCOMMANDS = ("simulate", "scene", "serve", "bench")
+SUBCOMMANDS = ("simulate", "sweep", "validate", "scene", "serve", "bench")
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
