@@ -33,6 +33,13 @@ SLOWDOWN_FRACTION = 0.9  # the slowdown time is when the projectile has lost thi
 REFINE_TOLERANCE = 2.0  # m/s: the bracket is bisected until V50's interval is at most this wide
 REFINE_BUDGET = 12  # runs the bisection may add, every nose together (3 per nose halve 10 m/s to 1.25)
 NEAR_LIMIT_MEMBERS = 4  # lattice registrations run at each nose's refined V50 estimate (0: none)
+# Where the registrations run: at that estimate, then, while they all agree, NEAR_LIMIT_STEP below it (all
+# perforated) or above (none did), up to NEAR_LIMIT_POINTS speeds. The single runs' symmetric lattice is
+# biased either way (coarse: hemispherical shifted lattices perforate below its limit, conical ones above);
+# the step is half the default grid's 10 m/s, about the registration scatter of the coarse limit (2 of 4
+# shifted registrations perforated at 35 m/s where the symmetric one rebounds to 38.75, docs/ballistics.md)
+NEAR_LIMIT_STEP = 5.0  # m/s
+NEAR_LIMIT_POINTS = 2
 ROOT = Path(__file__).resolve().parents[1]
 ACCURACY_STORE = ROOT / "docs" / "accuracy" / "runs.jsonl"  # the accuracy studies' runs (pdimpact.accuracy)
 HOLDS, FAILS, OPEN = "holds", "does not hold", "not resolved at this uncertainty"
@@ -57,6 +64,7 @@ class Options:
     refine_budget: int = REFINE_BUDGET
     tolerance: float = REFINE_TOLERANCE
     near_limit_members: int = NEAR_LIMIT_MEMBERS
+    near_limit_points: int = NEAR_LIMIT_POINTS
     accuracy_store: Path = ACCURACY_STORE
     log: Any = field(default=sys.stderr)
 
@@ -329,6 +337,20 @@ def _plan(opts: Options, speeds: list[float]):
     return plan
 
 
+def outside(limit: dict[str, Any], tested: Sequence[float], top: float) -> list[float]:
+    """A speed (m/s) to look for a limit the grid does not bracket: half the slowest where every shot
+    perforated, twice the fastest (at most `top`) where none did; nothing where V50 is bracketed."""
+    if limit["v50"] is not None or not tested or not limit["shots"]:
+        return []
+    if limit["perforating_shots"] == limit["shots"]:
+        v = round(0.5 * min(tested), 3)
+    else:
+        v = round(min(2.0 * max(tested), top), 3)
+    from engine.sweep import SPEED_RESOLUTION
+
+    return [v] if all(abs(v - t) >= SPEED_RESOLUTION for t in tested) else []
+
+
 def run_study(opts: Options) -> dict[str, Any]:
     """Run (or read from the store) every run of the report; returns what the report is built from."""
     from engine.sweep import SweepError, nose_document, parse_velocities, propose
@@ -357,7 +379,8 @@ def run_study(opts: Options) -> dict[str, Any]:
             lo, hi = lim["interval"]
             if lo is not None and hi is not None and hi - lo <= opts.tolerance:
                 continue
-            todo += [(n, v) for v in propose(lim, [v for (m, v) in summaries if m == n], plan.limit)]
+            tested = [v for (m, v) in summaries if m == n]
+            todo += [(n, v) for v in propose(lim, tested, plan.limit) or outside(lim, tested, plan.limit)]
         if not todo:
             break
         todo = todo[:budget]
@@ -365,24 +388,36 @@ def run_study(opts: Options) -> dict[str, Any]:
         for (n, v), rec in zip(todo, runner.run([(plan.scene(n, v), False) for n, v in todo])):
             summaries[(n, v)] = [rec["summary"]]
             added[n].append(v)
-    near: dict[str, float] = {}
+    near: dict[str, list[float]] = {}
     if opts.near_limit_members:
         from engine.ensemble import member_scenes
 
-        items, keys = [], []
+        # the speed of each nose's next ensemble, m/s: V50's estimate from the single runs first (None: done)
+        nxt: dict[str, float | None] = {}
         for n in NOSES:
             v50 = nose_document(plan, n, summaries)["ballistic_limit"]["v50"]
-            if v50 is None:
-                continue
-            v = round(float(v50), 2)
-            if (n, v) in summaries:  # a single run there already: the ensemble goes beside it
-                v = round(v + 0.01, 2)
-            near[n] = v
-            for sc in member_scenes(plan.scene(n, v), opts.near_limit_members):
-                items.append((sc, False))
-                keys.append((n, v))
-        for key, rec in zip(keys, runner.run(items)):
-            summaries.setdefault(key, []).append(rec["summary"])
+            nxt[n] = None if v50 is None else round(float(v50), 2)
+        for _ in range(opts.near_limit_points):
+            items, keys = [], []
+            for n in NOSES:
+                w = nxt[n]
+                if w is None or not 0 < w <= plan.limit:
+                    nxt[n] = None
+                    continue
+                if (n, w) in summaries:  # a single run there already: the ensemble goes beside it
+                    w = round(w + 0.01, 2)
+                near.setdefault(n, []).append(w)
+                keys += [(n, w)] * opts.near_limit_members
+                items += [(sc, False) for sc in member_scenes(plan.scene(n, w), opts.near_limit_members)]
+            for key, rec in zip(keys, runner.run(items)):
+                summaries.setdefault(key, []).append(rec["summary"])
+            for n in NOSES:
+                w = nxt[n]
+                if w is None:
+                    continue
+                got = [s["perforated"] for s in summaries[(n, near[n][-1])]]
+                # mixed: the scatter is in view; all perforated: look below; none: above
+                nxt[n] = None if 0 < sum(got) < len(got) else round(w - NEAR_LIMIT_STEP if all(got) else w + NEAR_LIMIT_STEP, 2)
     noses = {n: nose_document(plan, n, summaries) for n in NOSES}
     for n in NOSES:
         noses[n]["refinement"] = {"added": added[n]}
@@ -587,7 +622,7 @@ def write_report(opts: Options, study: dict, wall_s: float, load_start: tuple, l
     velocity_figure(paper, figs / "velocity.png")
     damage_figure(paper, ["hemispherical"], figs / "damage_hemispherical.png")
     damage_figure(paper, list(NOSES), figs / "damage_all.png")
-    members_note = "1" + (f" (+{opts.near_limit_members} registrations at V50)" if study["near_limit"] else "")
+    members_note = "1" + (f" (+{opts.near_limit_members} registrations near V50)" if study["near_limit"] else "")
     write_png({"preset": opts.preset, "members_per_point": members_note, "noses": noses}, str(figs / "ballistic_curve.png"))
     energy_figure(noses, figs / "energy.png")
     cases = paper_cases(paper)
@@ -619,9 +654,12 @@ def write_report(opts: Options, study: dict, wall_s: float, load_start: tuple, l
         "(summed over runs; they ran side by side, one process of one thread per core).",
         f"- Sweep grid: {_f(min(grid), 'g')} to {_f(max(grid), 'g')} m/s ({len(grid)} speeds"
         + (", the paper's 100 and 180 m/s added" if not set(PAPER_SPEEDS) <= set(grid) else "")
-        + f"), one run per speed on the preset's own lattice; the bracket bisected until V50's interval is at most "
+        + f"), one run per speed on the preset's own lattice; where the grid does not bracket a nose's limit, half its "
+        f"slowest speed (or twice its fastest) is added, and the bracket is bisected until V50's interval is at most "
         f"{opts.tolerance:g} m/s wide (budget {opts.refine_budget} runs)"
-        + (f"; then {opts.near_limit_members} lattice registrations (full plate) at each nose's V50 estimate."
+        + (f"; then {opts.near_limit_members} lattice registrations (full plate) at each nose's V50 estimate and, "
+           f"while they all agree, {NEAR_LIMIT_STEP:g} m/s below it (all perforated) or above (none did), up to "
+           f"{opts.near_limit_points} speeds: the registration scatter of the limit."
            if opts.near_limit_members else "."),
         "",
     ]
@@ -655,7 +693,7 @@ def write_report(opts: Options, study: dict, wall_s: float, load_start: tuple, l
           "midpoint and the bracket); v_bl from the Lambert-Jonas fit v_r = a (v_i^p - v_bl^p)^(1/p) to the perforated "
           "points weighted by their u (docs/ballistics.md). **One run per speed on one lattice cannot show the "
           "registration scatter**: a bracket of single runs is that lattice's. The registration ensemble at the V50 "
-          "estimate makes those shots scatter where they do.", ""]
+          "estimate (and a step from it) makes those shots scatter where they do; every one counts in V50.", ""]
     rows = []
     for n, nd in noses.items():
         lim, ri, br = nd["ballistic_limit"], nd["recht_ipson"], nd["ballistic_limit"]["bracket"]

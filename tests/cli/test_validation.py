@@ -72,6 +72,16 @@ def test_slowdown_of_a_constant_deceleration():
     assert V.slowdown(t, v, v0, drop, 1.0, None)["tau"] is None  # never touched
 
 
+def test_a_limit_outside_the_grid_is_looked_for_below_or_above():
+    every = {"v50": None, "shots": 3, "perforating_shots": 3}
+    none = {"v50": None, "shots": 3, "perforating_shots": 0}
+    assert V.outside(every, [30.0, 40.0, 50.0], 400.0) == [15.0]
+    assert V.outside(none, [30.0, 40.0, 50.0], 400.0) == [100.0]
+    assert V.outside(none, [30.0, 40.0, 250.0], 400.0) == [400.0]  # not past the scene's speed limit
+    assert V.outside(none, [30.0, 400.0], 400.0) == []  # the limit was run already
+    assert V.outside({"v50": 35.0, "shots": 3, "perforating_shots": 2}, [30.0, 40.0], 400.0) == []
+
+
 def _case(drop, u, decel, decel_u, mode, perforated=True):
     return {"drop": drop, "u": u, "decel": decel, "decel_u": decel_u, "mode": mode, "perforated": perforated,
             "decided": True}
@@ -96,7 +106,8 @@ def test_the_four_findings_from_constructed_cases():
 
 # --- the report on the tiny plate --------------------------------------------------------------
 
-TINY = dict(preset="tiny", velocities=["30"], refine_budget=3, near_limit_members=2)
+# one registration point per nose (the default adds a second below it): the test's time, not the physics
+TINY = dict(preset="tiny", velocities=["30"], refine_budget=3, near_limit_members=2, near_limit_points=1)
 
 
 @pytest.fixture(scope="module")
@@ -134,14 +145,14 @@ def test_the_report_has_every_section_and_figure(tiny_report):
         assert {30.0, 100.0, 180.0} <= set(speeds)
         added = study["noses"][nose]["refinement"]["added"]
         assert set(added) <= set(speeds) and not set(added) & {30.0, 100.0, 180.0}
-        if nose in study["near_limit"]:  # the registrations are one point of 2 shots at the V50 estimate
-            assert [p["members"] for p in curve if p["impact_velocity"] == study["near_limit"][nose]] == [2]
+        for v in study["near_limit"].get(nose, []):  # the registrations are one point of 2 shots there
+            assert [p["members"] for p in curve if p["impact_velocity"] == v] == [2]
     refined = sum(len(study["noses"][n]["refinement"]["added"]) for n in V.NOSES)
     assert 1 <= refined <= TINY["refine_budget"]
     assert study["near_limit"], "no nose had a V50 estimate to run the registrations at"
     lines = [json.loads(x) for x in V.store_path(out).read_text().splitlines()]
     assert len(lines) == study["new_runs"] == len({r["physics_hash"] for r in lines})
-    assert study["new_runs"] == 9 + refined + 2 * len(study["near_limit"])
+    assert study["new_runs"] == 9 + refined + 2 * sum(len(v) for v in study["near_limit"].values())
     assert all(r["damage_map"] is not None for r in lines if r["impact_velocity"] in V.PAPER_SPEEDS
                and r["registration"] == [0.0, 0.0])
 
