@@ -26,6 +26,9 @@ from typing import Any
 from engine import __version__
 
 NOSES = ("hemispherical", "conical", "blunt")
+# runs handed to the pool at a time, per worker: the store is written after each chunk (what a stopped
+# call keeps), and each chunk starts a pool of fresh processes (a few seconds on 2 cores)
+CHUNK_PER_WORKER = 4
 PAPER_SPEEDS = (100.0, 180.0)  # m/s: the paper's velocity histories (its figs. 9-10) and damage (figs. 7-8)
 DEFAULT_SPEEDS = ("30:200:10",)  # m/s: the sweep's grid (the paper's tests span about 70-180 m/s)
 K = 2.0  # coverage factor of a resolved difference: |x1 - x2| > K sqrt(u1^2 + u2^2) (GUM, JCGM 100:2008, 6.3: k = 2, ~95 %)
@@ -154,7 +157,7 @@ class Runner:
         todo = list({h: (h, sc, keep) for h, sc, keep in todo}.values())
         if todo:
             workers = self.workers or default_workers(len(todo))
-            chunk = max(1, 2 * workers)
+            chunk = max(1, CHUNK_PER_WORKER * workers)
             self.path.parent.mkdir(parents=True, exist_ok=True)
             for start in range(0, len(todo), chunk):
                 part = todo[start:start + chunk]
@@ -652,6 +655,12 @@ def write_report(opts: Options, study: dict, wall_s: float, load_start: tuple, l
         f"{study['reused_runs']} reused from the store.",
         f"- The stored runs of preset `{opts.preset}` took {study['stored_wall_s']:.0f} s of run wall time in all "
         "(summed over runs; they ran side by side, one process of one thread per core).",
+    ]
+    for c in earlier_calls(out, opts.preset):
+        L.append(f"- An earlier call, {c['date']}: {c['wall_s']:.0f} s wall for the whole command, {c['new_runs']} run(s) "
+                 f"made, {c['reused_runs']} reused; load {c['load_start'][0]:.2f} at the start, {c['load_end'][0]:.2f} "
+                 f"at the end ({c['machine']}, {c['cores']} cores).")
+    L += [
         f"- Sweep grid: {_f(min(grid), 'g')} to {_f(max(grid), 'g')} m/s ({len(grid)} speeds"
         + (", the paper's 100 and 180 m/s added" if not set(PAPER_SPEEDS) <= set(grid) else "")
         + f"), one run per speed on the preset's own lattice; where the grid does not bracket a nose's limit, half its "
@@ -774,19 +783,54 @@ def write_report(opts: Options, study: dict, wall_s: float, load_start: tuple, l
           "- JCGM 100:2008, Evaluation of measurement data: Guide to the expression of uncertainty in measurement "
           "(combined and expanded uncertainty, rectangular distributions).",
           "- V50, Lambert-Jonas and Recht-Ipson: the sources in docs/ballistics.md.", ""]
+    L += ["## Summary", ""]
+    for n, nd in noses.items():
+        lim, ri = nd["ballistic_limit"], nd["recht_ipson"]
+        lo, hi = lim["interval"]
+        bl = (f"v_bl {ri['v_bl']:.1f} ± {ri['v_bl_u']:.1f} m/s (95 %: {ri['v_bl_interval'][0]:.1f} to "
+              f"{ri['v_bl_interval'][1]:.1f})") if ri.get("fitted") else "no v_bl"
+        L.append(f"- {n}: V50 {_f(lim['v50'], '.1f')} m/s (95 %: {_f(lo, '.1f')} to {_f(hi, '.1f')}, {lim['method']}); {bl}.")
+    L += [f"- ({d['finding']}) {d['claim']}: **{d['verdict']}**." for d in found]
+    L += [f"- Wall time: this call {wall_s:.0f} s ({study['new_runs']} runs made)"
+          + "".join(f"; the call of {c['date']} {c['wall_s']:.0f} s ({c['new_runs']} runs)"
+                    for c in earlier_calls(out, opts.preset))
+          + f", preset `{opts.preset}`, {os.cpu_count()} cores shared with other work (load above).", ""]
     path = out / "validation.md"
     path.write_text("\n".join(L))
     return path
 
 
+def calls_path(out: Path) -> Path:
+    return Path(out) / "validation" / "calls.jsonl"
+
+
+def earlier_calls(out: Path, preset_name: str) -> list[dict]:
+    """The calls logged before this one for the preset that made runs (their wall time is the report's cost)."""
+    path = calls_path(out)
+    if not path.exists():
+        return []
+    calls = [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+    return [c for c in calls if c["preset"] == preset_name and c["new_runs"] > 0]
+
+
 def validate(opts: Options) -> dict[str, Any]:
-    """Run what is missing and write the report; returns the study with `report` and `wall_s`."""
+    """Run what is missing and write the report; returns the study with `report` and `wall_s`. Each call
+    is logged (OUT/validation/calls.jsonl: date, wall time, runs made and reused, load, machine)."""
     t0 = time.perf_counter()
     load_start = os.getloadavg()
+    started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     study = run_study(opts)
     study["verdicts"] = verdicts(paper_cases(study["paper"]))
     wall = time.perf_counter() - t0
     study["report"] = write_report(opts, study, wall, load_start, os.getloadavg())
     study["wall_s"] = time.perf_counter() - t0
+    u = os.uname()
+    call = {"date": started, "preset": opts.preset, "engine_version": __version__, "wall_s": round(study["wall_s"], 1),
+            "new_runs": study["new_runs"], "reused_runs": study["reused_runs"], "load_start": list(load_start),
+            "load_end": list(os.getloadavg()), "machine": f"{u.sysname} {u.release} {u.machine} ({u.nodename})",
+            "cores": os.cpu_count(), "velocities": list(opts.velocities), "refine_budget": opts.refine_budget,
+            "near_limit_members": opts.near_limit_members}
+    with calls_path(opts.out).open("a") as f:
+        f.write(json.dumps(call) + "\n")
     return study
 

@@ -106,8 +106,9 @@ def test_the_four_findings_from_constructed_cases():
 
 # --- the report on the tiny plate --------------------------------------------------------------
 
-# one registration point per nose (the default adds a second below it): the test's time, not the physics
-TINY = dict(preset="tiny", velocities=["30"], refine_budget=3, near_limit_members=2, near_limit_points=1)
+# one refinement run (the hemispherical nose's bisection) and one registration point per nose: the test's
+# time (about 60 s on 2 cores), not the physics
+TINY = dict(preset="tiny", velocities=["30"], refine_budget=1, near_limit_members=2, near_limit_points=1)
 
 
 @pytest.fixture(scope="module")
