@@ -537,6 +537,16 @@ def _table(head: list[str], rows: list[list[str]]) -> list[str]:
     return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + ["| " + " | ".join(r) + " |" for r in rows]
 
 
+def registration_bracket(curve: Sequence[dict]) -> tuple[float | None, float | None]:
+    """(highest speed at which no registration member perforated, lowest at which all did), m/s, over the
+    curve's ensemble points only (the single runs' lattice left out)."""
+    ens = [p for p in curve if p["members"] > 1]
+    stop = [p["impact_velocity"] for p in ens if p["perforated_members"] == 0]
+    perf = [p["impact_velocity"] for p in ens if p["perforated_members"] == p["members"] - (p.get("undecided_members") or 0)
+            and p["perforated_members"] > 0]
+    return (max(stop) if stop else None), (min(perf) if perf else None)
+
+
 def _next_finer(name: str) -> str | None:
     """The first preset after `name` (in engine.presets' order) with a smaller lattice spacing."""
     from engine.presets import PRESET_NAMES, preset
@@ -720,6 +730,23 @@ def write_report(opts: Options, study: dict, wall_s: float, load_start: tuple, l
                      fit, nd["limit_agreement"]["note"], ens_txt if near is not None else "not run"])
     L += _table(["nose", "bracket (m/s): highest stopped / lowest all perforated", "V50 (m/s, 95 % interval)",
                  "v_bl ± u (m/s) and the fit", "V50 against v_bl", "registration ensemble"], rows) + [""]
+    notes = []
+    for n, nd in noses.items():
+        lo_r, hi_r = registration_bracket(nd["curve"])
+        lim = nd["ballistic_limit"]
+        if lo_r is None and hi_r is None:
+            continue
+        width = f", {hi_r - lo_r:.2f} m/s wide" if lo_r is not None and hi_r is not None else ""
+        inside = ("" if lim["v50"] is None or lo_r is None or hi_r is None else
+                  "; V50 of all shots lies inside it" if lo_r <= lim["v50"] <= hi_r else "; V50 of all shots lies OUTSIDE it")
+        notes.append(f"{n}: the registrations alone bracket the limit between {_f(lo_r, 'g')} and {_f(hi_r, 'g')} m/s"
+                     f"{width}{inside}")
+    if notes:
+        L += ["**Registration scatter.** " + "; ".join(notes) + ". Where the shots stay separated (every stopped shot "
+              "slower than every perforating one), V50's interval is the bracket of all shots, which may pair a run on "
+              "the single runs' lattice with one on a shifted lattice: it is the bracket of the outcomes seen, not a "
+              "confidence interval of the registration scatter; the registrations' own bracket above is the wider "
+              "statement of where the limit lies on this discretisation.", ""]
     for n, nd in noses.items():
         L += [f"<details><summary>{n}: every point</summary>", ""]
         L += _table(["v_i (m/s)", "runs", "perforated", "v_r ± u (m/s)", "E_abs ± u (J)", "failure", "decided"],
@@ -789,7 +816,11 @@ def write_report(opts: Options, study: dict, wall_s: float, load_start: tuple, l
         lo, hi = lim["interval"]
         bl = (f"v_bl {ri['v_bl']:.1f} ± {ri['v_bl_u']:.1f} m/s (95 %: {ri['v_bl_interval'][0]:.1f} to "
               f"{ri['v_bl_interval'][1]:.1f})") if ri.get("fitted") else "no v_bl"
-        L.append(f"- {n}: V50 {_f(lim['v50'], '.1f')} m/s (95 %: {_f(lo, '.1f')} to {_f(hi, '.1f')}, {lim['method']}); {bl}.")
+        lo_r, hi_r = registration_bracket(nd["curve"])
+        reg = ("" if lo_r is None and hi_r is None else
+               f"; the registrations bracket it between {_f(lo_r, 'g')} and {_f(hi_r, 'g')} m/s")
+        L.append(f"- {n}: V50 {_f(lim['v50'], '.1f')} m/s (95 %: {_f(lo, '.1f')} to {_f(hi, '.1f')}, {lim['method']}); "
+                 f"{bl}{reg}.")
     L += [f"- ({d['finding']}) {d['claim']}: **{d['verdict']}**." for d in found]
     L += [f"- Wall time: this call {wall_s:.0f} s ({study['new_runs']} runs made)"
           + "".join(f"; the call of {c['date']} {c['wall_s']:.0f} s ({c['new_runs']} runs)"

@@ -82,6 +82,16 @@ def test_a_limit_outside_the_grid_is_looked_for_below_or_above():
     assert V.outside({"v50": 35.0, "shots": 3, "perforating_shots": 2}, [30.0, 40.0], 400.0) == []
 
 
+def test_the_registrations_own_bracket_leaves_the_single_runs_out():
+    curve = [{"impact_velocity": 38.75, "members": 1, "perforated_members": 0},  # the single runs' lattice
+             {"impact_velocity": 34.4, "members": 4, "perforated_members": 0},
+             {"impact_velocity": 37.0, "members": 4, "perforated_members": 2},
+             {"impact_velocity": 39.4, "members": 4, "perforated_members": 4},
+             {"impact_velocity": 45.0, "members": 1, "perforated_members": 1}]
+    assert V.registration_bracket(curve) == (34.4, 39.4)
+    assert V.registration_bracket(curve[:1] + curve[-1:]) == (None, None)
+
+
 def _case(drop, u, decel, decel_u, mode, perforated=True):
     return {"drop": drop, "u": u, "decel": decel, "decel_u": decel_u, "mode": mode, "perforated": perforated,
             "decided": True}
