@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import subprocess
 from pathlib import Path
 
@@ -45,12 +44,7 @@ def live(tmp_path):
 
     yield make
     for s in servers:
-        try:
-            s.stop(signal.SIGTERM, timeout=30)
-        except subprocess.TimeoutExpired:
-            s.proc.kill()
-            s.proc.wait(10)
-        s.client.close()
+        s.shutdown()
 
 
 @pytest.fixture

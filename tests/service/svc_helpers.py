@@ -154,6 +154,15 @@ class LiveServer:
         finally:
             self._log.close()
 
+    def shutdown(self) -> None:
+        """End of a fixture: SIGTERM with 30 s to drain, then SIGKILL; the client closed."""
+        try:
+            self.stop(signal.SIGTERM, timeout=30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(10)
+        self.client.close()
+
     def worker_pids(self) -> list:
         return [p["pid"] for p in self.client.get("/health").json()["workers"]["processes"] if p["alive"]]
 

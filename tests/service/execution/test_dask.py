@@ -97,12 +97,7 @@ def svc(cluster, tmp_path_factory):
     s = LiveServer(tmp / "data", 0, tmp / "server.log", env={"PDIMPACT_EXECUTOR": f"dask://127.0.0.1:{cluster.port}"})
     s.start()
     yield s
-    try:
-        s.stop(signal.SIGTERM, timeout=30)
-    except subprocess.TimeoutExpired:
-        s.proc.kill()
-        s.proc.wait(10)
-    s.client.close()
+    s.shutdown()
 
 
 def medium_job(v: float) -> dict:

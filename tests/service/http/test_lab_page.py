@@ -12,7 +12,6 @@ import os
 import re
 import shlex
 import shutil
-import signal
 import subprocess
 
 import httpx
@@ -55,12 +54,7 @@ def server(tmp_path_factory):
     s = LiveServer(tmp / "data", 1, tmp / "server.log", env={"PDIMPACT_TOKEN": TOKEN}).start()
     s.client.headers["Authorization"] = f"Bearer {TOKEN}"
     yield s
-    try:
-        s.stop(signal.SIGTERM, timeout=30)
-    except subprocess.TimeoutExpired:
-        s.proc.kill()
-        s.proc.wait(10)
-    s.client.close()
+    s.shutdown()
 
 
 @pytest.fixture(scope="module")
