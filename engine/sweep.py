@@ -156,8 +156,9 @@ class Plan:
 ProgressFn = Callable[[int, int, str], None]  # (runs done, runs planned so far, what finished)
 
 
-def _point(plan: Plan, nose: str, speed: float, summaries: list[dict]) -> dict[str, Any]:
-    """One point of a curve from its members' summaries."""
+def point(plan: Plan, nose: str, speed: float, summaries: list[dict]) -> dict[str, Any]:
+    """One point of a curve from its members' summaries (plain dicts: the CLI's runs or the
+    service's member jobs)."""
     from .ensemble import aggregate, binomial_interval
 
     scene = plan.scene(nose, speed)
@@ -307,12 +308,26 @@ def run_sweep(plan: Plan, progress: ProgressFn | None = None,
         for nose, v in todo:
             lim = _nose(plan, nose, summaries)["ballistic_limit"]
             refinement[nose].append({"added": v, "v50": lim["v50"], "interval": lim["interval"]})
+    return document(plan, summaries, done[0], time.perf_counter() - t0, refinement,
+                    budget if plan.refine else None, stopped)
+
+
+def document(plan: Plan, summaries: dict[tuple[str, float], list[dict]], runs: int, wall_time_s: float,
+             refinement: dict[str, list[dict[str, Any]]] | None = None, budget_left: int | None = None,
+             stopped: str = "not asked") -> dict[str, Any]:
+    """The sweep's document (docs/ballistics.md) from the summaries of the runs that finished, by
+    (nose, speed): what run_sweep returns and what the service serves for a sweep of member jobs
+    (there, partial while members run). A nose without a finished point has an empty curve."""
+    if not plan.limit:
+        plan.limit = speed_limit(plan.base)
+    refinement = refinement if refinement is not None else {n: [] for n in plan.noses}
     out_noses = {}
     for nose in plan.noses:
         doc = _nose(plan, nose, summaries)
         lim = doc["ballistic_limit"]
         doc["refinement"] = {"asked": plan.refine, "tolerance": plan.tolerance if plan.refine else None,
-                             "added": refinement[nose], "interval_width": None if math.isinf(_width(lim)) else _width(lim),
+                             "added": refinement.get(nose, []),
+                             "interval_width": None if math.isinf(_width(lim)) else _width(lim),
                              "met": _width(lim) <= plan.tolerance if plan.refine else None}
         out_noses[nose] = doc
     warnings = []
@@ -328,13 +343,13 @@ def run_sweep(plan: Plan, progress: ProgressFn | None = None,
                         "patterns symmetric about its planes (failure.petals_counted_on); ensemble members run "
                         "the full plate")
     return {"preset": plan.base.preset, "noses": out_noses, "speeds": plan.speeds, "members_per_point": plan.members,
-            "runs": done[0], "run_cap": MAX_SWEEP_MEMBERS, "refinement_budget_left": budget if plan.refine else None,
-            "refinement_stopped": stopped, "speed_limit": plan.limit, "wall_time_s": time.perf_counter() - t0,
+            "runs": runs, "run_cap": MAX_SWEEP_MEMBERS, "refinement_budget_left": budget_left,
+            "refinement_stopped": stopped, "speed_limit": plan.limit, "wall_time_s": wall_time_s,
             "warnings": warnings, "units": {"speed": "m/s", "energy": "J", "mass": "kg", "length": "m"}}
 
 
 def _nose(plan: Plan, nose: str, summaries: dict[tuple[str, float], list[dict]]) -> dict[str, Any]:
-    pts = [_point(plan, n, v, s) for (n, v), s in summaries.items() if n == nose]
+    pts = [point(plan, n, v, s) for (n, v), s in summaries.items() if n == nose]
     return analyse(nose, pts, plan.base.projectile.mass, plan.link)
 
 
@@ -367,30 +382,56 @@ def curve_rows(doc: dict[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
-def write_csv(doc: dict[str, Any], path: str) -> None:
+def csv_text(doc: dict[str, Any]) -> str:
+    """The curve as CSV text: CSV_FIELDS, then curve_rows (empty cells for None)."""
     import csv
+    import io
 
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=list(CSV_FIELDS))
+    w.writeheader()
+    for row in curve_rows(doc):
+        w.writerow({k: "" if v is None else v for k, v in row.items()})
+    return buf.getvalue()
+
+
+def write_csv(doc: dict[str, Any], path: str) -> None:
     with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(CSV_FIELDS))
-        w.writeheader()
-        for row in curve_rows(doc):
-            w.writerow({k: "" if v is None else v for k, v in row.items()})
+        f.write(csv_text(doc))
+
+
+FIGURE_FORMATS = ("png", "svg")
 
 
 def write_png(doc: dict[str, Any], path: str) -> None:
+    """The ballistic curve (curve_figure) as a PNG file."""
+    with open(path, "wb") as f:
+        f.write(curve_figure(doc, "png"))
+
+
+def curve_figure(doc: dict[str, Any], fmt: str = "png") -> bytes:
     """The ballistic curve: residual velocity against impact speed with error bars per nose, the
-    fit, V50 and its band; the probability of perforation (with its interval) on a second axis."""
+    fit, V50 and its band; the probability of perforation (with its interval) on a second axis.
+    fmt: png or svg. matplotlib's object API (no pyplot: safe in threads); a nose without a
+    finished point (a sweep still running) is left out."""
+    import io
+
     import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    fig, ax = plt.subplots(figsize=(8, 5), dpi=110)
+    if fmt not in FIGURE_FORMATS:
+        raise ValueError(f"figure format {fmt!r} (allowed: {', '.join(FIGURE_FORMATS)})")
+    fig = Figure(figsize=(8, 5), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
     ax2 = ax.twinx()
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
     for c, (nose, nd) in zip(colours, doc["noses"].items()):
         pts = nd["curve"]
+        if not pts:
+            continue
         v = np.array([p["impact_velocity"] for p in pts])
         vr = np.array([p["residual_velocity"] for p in pts])
         u = np.array([p["residual_velocity_uncertainty"] or 0.0 for p in pts])
@@ -421,8 +462,10 @@ def write_png(doc: dict[str, Any], path: str) -> None:
     ax2.set_ylabel("probability of perforation (squares: 95 % interval; dotted: the fit)")
     ax2.set_ylim(-0.05, 1.05)
     ax.set_ylim(bottom=0)
-    ax.legend(fontsize=7, loc="lower right")
     ax.set_title(f"ballistic curve, preset {doc['preset']}, {doc['members_per_point']} run(s) per point")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format=fmt)
+    return buf.getvalue()
