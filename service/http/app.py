@@ -24,7 +24,7 @@ from . import body_limit, errors, openapi_doc
 from .access import HostAllowList
 from .edge import Edge, KeepPeer
 from .methods import HeadAndOptions
-from .routes import apidocs, events, exports, health, jobs, page, presets, results
+from .routes import apidocs, events, exports, health, jobs, page, presets, results, sweeps
 
 
 def _lifespan(start_executor: bool):
@@ -64,7 +64,7 @@ def create_app(settings: Settings, start_executor: bool = True) -> FastAPI:
     app.add_middleware(Edge)  # outermost: frame headers, Range units, problem+json for every error
     if page.STATIC_DIR.is_dir():
         app.mount("/static", StaticFiles(directory=page.STATIC_DIR), name="static")
-    for module in (page, health, jobs, events, results):  # in this order: paths match first to last
+    for module in (page, health, jobs, events, results, sweeps):  # in this order: paths match first to last
         app.include_router(module.router)
     for module in (exports, presets, apidocs):  # the lab page's: history CSV, scene fields, offline /docs
         app.include_router(module.router)

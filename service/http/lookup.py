@@ -18,10 +18,26 @@ def not_found(job_id: str) -> ProblemError:
 
 
 def load_job(store: Store, job_id: str) -> dict:
+    """A job or an ensemble by id; a sweep is no job (its routes are /sweeps/{id}): 404 naming them."""
     job = store.get(job_id) if is_job_id(job_id) else None
     if job is None:
         raise not_found(job_id)
+    if job.get("kind") == "sweep":
+        raise ProblemError(404, "job-not-found", "Job not found",
+                           f"{job_id} is a sweep, not a job: see /sweeps/{job_id}", job_id=job_id,
+                           links={"sweep": f"/sweeps/{job_id}"})
     return job
+
+
+def load_sweep(store: Store, sweep_id: str) -> dict:
+    """A sweep by id, or 404 (a job's id too: its routes are /jobs/{id})."""
+    row = store.get(sweep_id) if is_job_id(sweep_id) else None
+    if row is None or row.get("kind") != "sweep":
+        shown = sweep_id if len(sweep_id) <= 64 else sweep_id[:61] + "..."
+        extra = f" ({shown} is a job: see /jobs/{shown})" if row is not None else ""
+        raise ProblemError(404, "sweep-not-found", "Sweep not found", f"no sweep with id {shown!r}{extra}",
+                           sweep_id=shown)
+    return row
 
 
 def corrupt(job_id: str, reason: str) -> ProblemError:

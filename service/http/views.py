@@ -84,12 +84,22 @@ def ensemble_view(row: dict, members: list, with_scene: bool = True, waiting: Wa
 def view(store: Store, row: dict, with_scene: bool = True, waiting: Waiting | None = None) -> dict:
     """The JSON of any record: an ensemble reads its members from the store. waiting: the
     executor's waiting_for, or None (then `waiting_for` is null)."""
-    if row.get("kind") == "ensemble":
+    if row.get("kind") in ("ensemble", "sweep"):
         members = store.members(row["id"])
         if row["status"] not in TERMINAL and members and all(m["status"] in TERMINAL for m in members):
             row = _settled(store, row, members)
+        if row["kind"] == "sweep":
+            return sweep_view(row, members, waiting)[0]
         return ensemble_view(row, members, with_scene, waiting)
     return job_view(row, with_scene, waiting)
+
+
+def sweep_of(store: Store, row: dict) -> tuple[dict, list]:
+    """A sweep record (its end stored now if its members all ended and it was not yet) and its members."""
+    members = store.members(row["id"])
+    if row["status"] not in TERMINAL and members and all(m["status"] in TERMINAL for m in members):
+        row = _settled(store, row, members)
+    return row, members
 
 
 def _settled(store: Store, row: dict, members: list) -> dict:
@@ -109,3 +119,65 @@ def _settled(store: Store, row: dict, members: list) -> dict:
     if status == "succeeded":
         out["result"] = AGGREGATES[row["kind"]](row, members)
     return out
+
+
+def _sweep_common(row: dict, members: list, waiting: Waiting | None) -> dict:
+    from ..jobs.sweeps import plan_of, point_done, points_of
+
+    status = row["status"] if row["status"] in TERMINAL else group_status([m["status"] for m in members])
+    counts = {s: 0 for s in ("queued", "running", "succeeded", "failed", "cancelled")}
+    for m in members:
+        counts[m["status"]] = counts.get(m["status"], 0) + 1
+    first_queued = next((m for m in members if m["status"] == "queued"), None)
+    points = points_of(row, members)
+    plan = plan_of(row)
+    done = [m["finished_at"] for m in members if m["finished_at"]]
+    base = f"/sweeps/{row['id']}"
+    return {
+        "id": row["id"], "kind": "sweep", "status": status,
+        "progress": sum((m["progress"] or 0.0) for m in members) / max(len(members), 1),
+        "members": len(row.get("members") or []), "members_by_status": counts,
+        "points": len(points), "points_done": sum(1 for _, _, ids, rs in points if point_done(ids, rs)),
+        "plan": {"noses": plan.noses, "speeds": plan.speeds, "members_per_point": plan.members,
+                 "link": plan.link, "speed_limit": plan.limit},
+        "preset": row["preset"], "label": row.get("label"),
+        "error": public_problem(row["error"] if row["status"] in TERMINAL and row.get("error") else
+                                next((m["error"] for m in members if m["status"] == "failed"), None)),
+        "cancel_requested": any(m["cancel_requested"] for m in members),
+        "waiting_for": waiting(first_queued) if waiting is not None and first_queued is not None else None,
+        "engine_version": row["engine_version"], "created_at": _iso(row["created_at"]),
+        "started_at": _iso(min([m["started_at"] for m in members if m["started_at"]], default=None)),
+        "finished_at": _iso(max(done)) if status in TERMINAL and done else None,
+        "updated_at": _iso(row["updated_at"]),
+        "links": {"self": base, "cancel": f"{base}/cancel", "curve_png": f"{base}/curve.png",
+                  "curve_svg": f"{base}/curve.svg", "curve_csv": f"{base}/curve.csv"},
+        "_points": points,
+    }
+
+
+def sweep_summary(row: dict, members: list, waiting: Waiting | None = None) -> dict:
+    """A sweep in a listing: status, progress and plan, no curve (GET /sweeps/{id} has it)."""
+    out = _sweep_common(row, members, waiting)
+    out.pop("_points")
+    return out
+
+
+def sweep_view(row: dict, members: list, waiting: Waiting | None = None) -> tuple[dict, dict, bool]:
+    """(the sweep's JSON, its curve document, final). The document (engine.sweep.document: per nose
+    the curve, bracket, V50, Recht-Ipson fit, absorbed energy) is the aggregate stored when the
+    last member ended (final), else computed now from the points whose members all succeeded
+    (partial while members run; what is left of a cancelled or failed sweep)."""
+    from ..jobs.sweeps import sweep_document
+
+    out = _sweep_common(row, members, waiting)
+    points = out.pop("_points")
+    final = out["status"] == "succeeded" and row["status"] == "succeeded" and row["result"] is not None
+    doc = row["result"] if final else sweep_document(row, members)
+    out["final"] = final
+    contract = {k: out.pop(k) for k in ("id", "kind", "status", "progress")}
+    out = {**contract, **doc, **out}
+    out["point_jobs"] = [{"nose": nose, "impact_velocity": v, "jobs": ids,
+                          "status": group_status([r["status"] for r in rows]) if rows else "queued"}
+                         for nose, v, ids, rows in points]
+    out["links"]["members"] = [f"/jobs/{i}" for i in (row.get("members") or [])]
+    return out, doc, final

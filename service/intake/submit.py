@@ -26,12 +26,14 @@ def _key_reused() -> ProblemError:
                         "this Idempotency-Key was used for a different scene; use a new key")
 
 
-def _queue_full(e: QueueFull) -> ProblemError:
+def _queue_full(e: QueueFull, field: str = "ensemble", fewer: str = "fewer ensemble members") -> ProblemError:
+    """429 while the queue is full; 422 naming the cap (and `field`) for a request that alone is
+    over it (fewer: what the client may ask for instead)."""
     if e.adding > e.limit:  # waiting would not help: this request alone is over the cap
         msg = (f"this request queues {e.adding} jobs, over {e.scope} cap of {e.limit} queued jobs "
-               f"(PDIMPACT_MAX_QUEUED, PDIMPACT_MAX_QUEUED_PER_CLIENT): use fewer ensemble members")
+               f"(PDIMPACT_MAX_QUEUED, PDIMPACT_MAX_QUEUED_PER_CLIENT): use {fewer}")
         return ProblemError(422, "over-queue-cap", "Over the queue cap", msg,
-                            errors=[{"field": "ensemble", "message": msg, "allowed": {"le": e.limit}}],
+                            errors=[{"field": field, "message": msg, "allowed": {"le": e.limit}}],
                             limit={"max_queued": e.limit})
     return ProblemError(429, "queue-full", "Queue full",
                         f"{e.scope} queue holds {e.queued} of at most {e.limit} queued jobs and this request adds "

@@ -1,11 +1,12 @@
-"""Groups: a parent record that runs nothing (kind 'ensemble') and member jobs that name it as
+"""Groups: a parent record that runs nothing (kind 'ensemble' or 'sweep') and member jobs that name it as
 their parent. While members run, the group's status is derived from theirs; when the last member
 ends, the group's end (status, times, the first member's problem) and, for a succeeded group, its
 aggregate are stored on the parent once, in the transaction that ended that member. An earlier
 stored end wins, so what a client once read never changes.
 
-Ensembles are the one kind today (engine.ensemble aggregates their members); another kind of
-group (a sweep of speeds) adds its aggregate to AGGREGATES.
+Ensembles (engine.ensemble aggregates their members) and sweeps (service.jobs.sweeps: the
+ballistic curve of engine.sweep from their members) are the kinds; another kind adds its
+aggregate to AGGREGATES.
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ import sqlite_utils
 from .database import TERMINAL, JobDatabase, decode, log_event
 
 log = logging.getLogger("pdimpact.groups")
-GROUP_KINDS = ("ensemble",)
+GROUP_KINDS = ("ensemble", "sweep")
 
 
 def _ensemble_aggregate(group: dict, members: list[dict]) -> dict:
@@ -29,8 +30,15 @@ def _ensemble_aggregate(group: dict, members: list[dict]) -> dict:
     return aggregate(Scene.model_validate(group["scene"]), [m["result"] for m in members])
 
 
+def _sweep_aggregate(group: dict, members: list[dict]) -> dict:
+    from .sweeps import sweep_document
+
+    return sweep_document(group, members)
+
+
 # kind -> the result of a group whose members all succeeded, from the group's record and theirs
-AGGREGATES: dict[str, Callable[[dict, list[dict]], dict]] = {"ensemble": _ensemble_aggregate}
+AGGREGATES: dict[str, Callable[[dict, list[dict]], dict]] = {"ensemble": _ensemble_aggregate,
+                                                             "sweep": _sweep_aggregate}
 
 
 def group_status(statuses: Sequence[str]) -> str:

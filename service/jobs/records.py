@@ -9,7 +9,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from .database import STATUSES, TERMINAL, JobDatabase, decode, log_event
-from .groups import member_ended
+from .groups import member_ended, settle_guarded
 
 
 class Records(JobDatabase):
@@ -22,10 +22,11 @@ class Records(JobDatabase):
             [scene_hash, engine_version]))
 
     def list(self, status: str | None = None, limit: int = 50, offset: int = 0,
-             q: str | None = None) -> tuple[builtins.list[dict], int]:
+             q: str | None = None, sweeps: bool = False) -> tuple[builtins.list[dict], int]:
         """(jobs newest first, total matching); members of a group are listed through it.
-        q: text each listed job has in its label, id, nose or preset (case-insensitive)."""
-        where = "WHERE parent IS NULL"
+        q: text each listed job has in its label, id, nose or preset (case-insensitive).
+        sweeps: the sweeps only (GET /sweeps); else jobs and ensembles, no sweeps (GET /jobs)."""
+        where = "WHERE parent IS NULL AND " + ("kind = 'sweep'" if sweeps else "(kind IS NULL OR kind <> 'sweep')")
         params: builtins.list[Any] = []
         if status:
             where, params = where + " AND status = ?", params + [status]
@@ -70,6 +71,24 @@ class Records(JobDatabase):
                 if cur.rowcount:
                     log_event(db, job_id, "cancel-requested")
         return self.get(job_id)
+
+    def cancel_members(self, group_id: str) -> None:
+        """Cancel every member of a group that has not ended, in one write: queued ones now,
+        running ones flagged (as request_cancel); the group's end is stored if that ended it."""
+        now = time.time()
+        with self._write() as db:
+            rows = list(db.query("SELECT id, status FROM jobs WHERE parent = ? AND status IN ('queued', 'running')",
+                                 [group_id]))
+            for r in rows:
+                if r["status"] == "queued":
+                    db.execute("UPDATE jobs SET status = 'cancelled', cancel_requested = 1, finished_at = ?, "
+                               "updated_at = ? WHERE id = ? AND status = 'queued'", [now, now, r["id"]])
+                    log_event(db, r["id"], "cancelled", None, f"while queued, with its group {group_id}")
+                else:
+                    db.execute("UPDATE jobs SET cancel_requested = 1, updated_at = ? WHERE id = ? "
+                               "AND status = 'running'", [now, r["id"]])
+                    log_event(db, r["id"], "cancel-requested", None, f"with its group {group_id}")
+            settle_guarded(db, group_id)
 
     def delete(self, job_id: str, members: Iterable[str] = ()) -> dict | None:
         """Remove a finished job's record (a group's with its members, all finished); returns

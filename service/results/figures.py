@@ -26,6 +26,16 @@ def render_file(path: str, kind: str, h5_path: str, k: int | None, options: rend
     return render.cached_figure(Path(path), lambda: render.render(kind, fmt, h5_path, k, options))
 
 
+def render_curve(path: str | None, doc: dict, fmt: str) -> bytes:
+    """In a render process: a sweep's ballistic curve (engine.sweep.curve_figure), kept at path
+    the first time when given (a sweep's stored aggregate never changes), else rendered afresh."""
+    from engine.sweep import curve_figure
+
+    if path is None:
+        return curve_figure(doc, fmt)
+    return render.cached_figure(Path(path), lambda: curve_figure(doc, fmt))
+
+
 def _render_init(service_pid: int) -> None:
     """A render process ends with the service, even a SIGKILLed one (service.lifeline; no kernel
     parent-death signal: the pool starts processes from request threads, which come and go)."""
@@ -59,12 +69,27 @@ class FigureCache:
         with lock:  # the first request renders, concurrent ones wait and then read the file
             if path.exists():
                 return path.read_bytes()
-            args = (str(path), kind, str(h5_path), k, options)
-            try:
-                return self._executor().submit(render_file, *args).result()
-            except BrokenProcessPool:  # a render process died (killed, out of memory): a fresh pool, once
-                self.close()
-                return self._executor().submit(render_file, *args).result()
+            return self._run(render_file, str(path), kind, str(h5_path), k, options)
+
+    def curve(self, sweep_id: str, fmt: str, doc: dict, final: bool) -> bytes:
+        """A sweep's curve.<fmt>: rendered once into its folder when final (the stored aggregate),
+        else (a partial curve while members run) rendered on every request."""
+        if not final:
+            return self._run(render_curve, None, doc, fmt)
+        path = figure_path(self.results_dir, sweep_id, f"curve.{fmt}")
+        with self._guard:
+            lock = self._locks.setdefault(str(path), threading.Lock())
+        with lock:
+            if path.exists():
+                return path.read_bytes()
+            return self._run(render_curve, str(path), doc, fmt)
+
+    def _run(self, fn, *args) -> bytes:
+        try:
+            return self._executor().submit(fn, *args).result()
+        except BrokenProcessPool:  # a render process died (killed, out of memory): a fresh pool, once
+            self.close()
+            return self._executor().submit(fn, *args).result()
 
     def close(self) -> None:
         with self._guard:

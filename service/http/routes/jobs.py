@@ -70,7 +70,7 @@ CONFLICT: Responses = {409: {"description": "not in a state that allows this", *
 async def post_job(request: Request, settings: SettingsDep, store: StoreDep, waiting: WaitingDep,
                    idempotency_key: str | None = Header(None, min_length=1, max_length=255, pattern=KEY_PATTERN,
                                                            description="makes retries safe")):
-    body = await _json_body(request)
+    body = await json_body(request)
     priced: dict = {}
     job, replayed = await run_in_threadpool(submit, store, settings, body, idempotency_key,
                                           client_of(request), priced)
@@ -82,7 +82,7 @@ async def post_job(request: Request, settings: SettingsDep, store: StoreDep, wai
     return JSONResponse(shown, status_code=202, headers=headers)
 
 
-async def _json_body(request: Request):
+async def json_body(request: Request):
     require_json(request)
     raw = await request.body()
     try:
@@ -109,7 +109,7 @@ async def post_estimate(request: Request, settings: SettingsDep, store: StoreDep
     """The body of POST /jobs; the answer is its `estimate`: points, steps to the expected end and
     to the cap, a wall-time range on this service's workers, and `large` for a scene far beyond
     the presets."""
-    body = await _json_body(request)
+    body = await json_body(request)
     return {"estimate": await run_in_threadpool(scene_estimate, store, settings, body)}
 
 
@@ -146,15 +146,18 @@ def live_velocity(job_id: str, store: StoreDep) -> dict:
             "time": [r[0] for r in rows], "velocity": [r[1] for r in rows]}
 
 
-def _whole_group(job: dict, action: str) -> None:
-    """A member of an ensemble is cancelled or deleted only with its group: one member gone would
-    change the group's answer (its mean) behind the back of whoever read it."""
+def _whole_group(store, job: dict, action: str) -> None:
+    """A member of an ensemble or a sweep is cancelled or deleted only with its group: one member
+    gone would change the group's answer (its mean, its curve) behind the back of whoever read it."""
     group = job.get("parent")
     if group:
+        parent = store.get(group)
+        kind = (parent or {}).get("kind") or "ensemble"
+        where = f"/sweeps/{group}" if kind == "sweep" else f"/jobs/{group}"
         raise ProblemError(409, "job-in-group", "Job belongs to a group",
-                           f"job {job['id']} is a member of ensemble {group}: {action} the ensemble "
-                           f"(/jobs/{group}), which acts on all its members", group=group,
-                           links={"group": f"/jobs/{group}"})
+                           f"job {job['id']} is a member of {kind} {group}: {action} the {kind} "
+                           f"({where}), which acts on all its members", group=group,
+                           links={"group": where})
 
 
 @router.post("/jobs/{job_id}/cancel", summary="Cancel a queued or running job",
@@ -162,7 +165,7 @@ def _whole_group(job: dict, action: str) -> None:
              responses={**CHANGE_RESPONSES, **NOT_FOUND, **CONFLICT, 202: {"description": "cancel requested"}})
 def cancel_job(job_id: str, store: StoreDep):
     job = load_job(store, job_id)
-    _whole_group(job, "cancel")
+    _whole_group(store, job, "cancel")
     shown = view(store, job)
     if shown["status"] in ("succeeded", "failed"):
         raise ProblemError(409, "job-finished", "Job already finished",
@@ -183,7 +186,7 @@ def cancel_job(job_id: str, store: StoreDep):
                responses={401: WRITE_RESPONSES[401], 400: CHANGE_RESPONSES[400], **NOT_FOUND, **CONFLICT})
 def delete_job(job_id: str, settings: SettingsDep, store: StoreDep):
     job = load_job(store, job_id)
-    _whole_group(job, "delete")
+    _whole_group(store, job, "delete")
     status = view(store, job)["status"]
     members = job.get("members") or []
     if status not in TERMINAL or store.delete(job_id, members) is None:

@@ -1,0 +1,160 @@
+"""POST /sweeps and its routes on the tiny plate (real SQLite, real worker processes): the sweep is one
+record over member jobs; its curve is engine.sweep's from the members' summaries; CSV, PNG and SVG;
+cancel and delete cascade to the members; the queue cap and bad input are 422 naming the field."""
+from __future__ import annotations
+
+import csv
+import io
+import json
+
+import pytest
+from fastapi.testclient import TestClient
+from svc_helpers import JOB_S, WRITE_HEADERS, assert_problem, make_settings, wait_until, wait_workers
+
+from engine import preset
+from engine.sweep import CSV_FIELDS, Plan, document
+from service.http.app import create_app
+
+NOSES = ["hemispherical", "blunt"]
+SPEEDS = [30.0, 150.0]  # tiny: 30 m/s stops both noses, 150 m/s goes through (tests/engine/test_sweep.py)
+
+
+@pytest.fixture(scope="module")
+def two(tmp_path_factory):
+    """TestClient over the app with two real worker processes."""
+    data = tmp_path_factory.mktemp("sweeps") / "data"
+    with TestClient(create_app(make_settings(data, workers=2)), raise_server_exceptions=False,
+                    headers=WRITE_HEADERS) as client:
+        wait_workers(client)
+        yield client
+
+
+def post(client, body: dict, status: int = 202):
+    r = client.post("/sweeps", json=body)
+    assert r.status_code == status, r.text
+    return r
+
+
+def test_a_sweep_runs_its_members_as_jobs_and_serves_the_curve(two):
+    r = post(two, {"noses": NOSES, "velocities": "30,150", "preset": "tiny", "label": "sweep test"})
+    sweep = r.json()
+    sid = sweep["id"]
+    assert r.headers["location"] == f"/sweeps/{sid}" and sweep["status"] in ("queued", "running")
+    assert sweep["members"] == 4 and sweep["points"] == 4 and sweep["plan"]["speeds"] == SPEEDS
+    assert [(p["nose"], p["impact_velocity"]) for p in sweep["point_jobs"]] == [(n, v) for n in NOSES for v in SPEEDS]
+    assert set(sweep["noses"]) == set(NOSES) and sweep["final"] is False and sweep["label"] == "sweep test"
+    members = [j for p in sweep["point_jobs"] for j in p["jobs"]]
+    assert sweep["links"]["members"] == [f"/jobs/{m}" for m in members]
+    seen = []
+
+    def finished():
+        s = two.get(f"/sweeps/{sid}").json()
+        seen.append((s["progress"], s["points_done"], sum(len(nd["curve"]) for nd in s["noses"].values())))
+        return s if s["status"] in ("succeeded", "failed", "cancelled") else None
+    done = wait_until(finished, 2 * JOB_S, f"sweep {sid} to end", interval=0.5)
+    assert done["status"] == "succeeded", done["error"]
+    # the curve grew with the points done, never ahead of them
+    assert all(n == k for _, k, n in seen) and [k for _, k, _ in seen] == sorted(k for _, k, _ in seen)
+    assert done["final"] and done["points_done"] == 4 and done["progress"] == 1.0
+    assert done["members_by_status"]["succeeded"] == 4
+    # the members are ordinary jobs; the sweep's curve is engine.sweep's from their summaries
+    summaries: dict = {}
+    for p in done["point_jobs"]:
+        results = [two.get(f"/jobs/{j}").json()["result"] for j in p["jobs"]]
+        summaries[(p["nose"], p["impact_velocity"])] = results
+    plan = Plan(base=preset("tiny", nose=NOSES[0], impact_velocity=SPEEDS[-1]), noses=NOSES, speeds=SPEEDS)
+    expected = json.loads(json.dumps(document(plan, summaries, 4, 0.0)))
+    assert done["noses"] == expected["noses"] and done["warnings"] == expected["warnings"]
+    for nose in NOSES:
+        nd = done["noses"][nose]
+        assert [pt["impact_velocity"] for pt in nd["curve"]] == SPEEDS
+        assert nd["curve"][0]["perforated_members"] == 0 and nd["curve"][1]["perforated_members"] == 1
+        lim = nd["ballistic_limit"]
+        assert lim["bracket"]["highest_without_perforation"] == 30.0 and lim["bracket"]["lowest_all_perforated"] == 150.0
+        assert {"v50", "interval", "fit"} <= set(lim) and {"fitted", "points"} <= set(nd["recht_ipson"])
+        assert [e["impact_velocity"] for e in nd["energy_absorbed"]] == SPEEDS
+    # the stored aggregate is what GET served
+    assert two.app.state.store.get(sid)["result"]["noses"] == done["noses"]
+    # CSV: engine.sweep's columns, a row per nose and speed
+    c = two.get(f"/sweeps/{sid}/curve.csv")
+    assert c.status_code == 200 and c.headers["content-type"].startswith("text/csv")
+    rows = list(csv.DictReader(io.StringIO(c.text)))
+    assert c.text.splitlines()[0].split(",") == list(CSV_FIELDS)
+    assert [(row["nose"], float(row["impact_velocity"])) for row in rows] == [(n, v) for n in NOSES for v in SPEEDS]
+    png = two.get(f"/sweeps/{sid}/curve.png")
+    assert png.status_code == 200 and png.content[:8] == b"\x89PNG\r\n\x1a\n" and png.headers["content-type"] == "image/png"
+    svg = two.get(f"/sweeps/{sid}/curve.svg")
+    assert svg.status_code == 200 and svg.headers["content-type"].startswith("image/svg+xml") and b"<svg" in svg.content[:600]
+    assert two.get(f"/sweeps/{sid}/curve.png").content == png.content  # kept once rendered
+    # one record: listed under /sweeps, not under /jobs (nor its members); /jobs/{id} points to it
+    assert sid in [s["id"] for s in two.get("/sweeps").json()["sweeps"]]
+    listed = [j["id"] for j in two.get("/jobs?limit=500").json()["jobs"]]
+    assert sid not in listed and not set(members) & set(listed)
+    assert assert_problem(two.get(f"/jobs/{sid}"), 404)["links"]["sweep"] == f"/sweeps/{sid}"
+    # a member goes only with its sweep
+    p = assert_problem(two.delete(f"/jobs/{members[0]}"), 409)
+    assert p["links"]["group"] == f"/sweeps/{sid}"
+    assert assert_problem(two.post(f"/sweeps/{sid}/cancel"), 409)["type"].endswith("sweep-finished")
+    # the same sweep again: every member a cache hit, succeeded at once
+    again = post(two, {"noses": NOSES, "velocities": [150, 30], "preset": "tiny"}).json()
+    assert again["status"] == "succeeded" and again["noses"] == done["noses"]
+    assert two.delete(f"/sweeps/{sid}").status_code == 204
+    assert_problem(two.get(f"/sweeps/{sid}"), 404)
+    assert all(two.get(f"/jobs/{m}").status_code == 404 for m in members)
+    assert two.get(f"/jobs/{again['point_jobs'][0]['jobs'][0]}").status_code == 200  # the other sweep's stay
+
+
+def test_cancel_cascades_to_members_and_delete_waits_for_it(bare):
+    sweep = post(bare, {"noses": ["conical"], "velocities": "40:60:10", "preset": "tiny", "ensemble": 2}).json()
+    sid, members = sweep["id"], [f"/jobs/{j}" for p in sweep["point_jobs"] for j in p["jobs"]]
+    assert sweep["members"] == 6 and sweep["members_per_point"] == 2 and sweep["status"] == "queued"
+    p = assert_problem(bare.delete(f"/sweeps/{sid}"), 409)  # as an ensemble: cancel it first
+    assert p["type"].endswith("sweep-active")
+    r = bare.post(f"/sweeps/{sid}/cancel")
+    assert r.status_code == 200, r.text
+    assert r.json()["status"] == "cancelled" and r.json()["members_by_status"]["cancelled"] == 6
+    assert all(bare.get(m).json()["status"] == "cancelled" for m in members)
+    assert bare.get(f"/sweeps/{sid}/curve.csv").text.splitlines() == [",".join(CSV_FIELDS)]  # no point done
+    assert bare.get(f"/sweeps/{sid}/curve.png").content[:4] == b"\x89PNG"
+    assert bare.delete(f"/sweeps/{sid}").status_code == 204
+    assert all(bare.get(m).status_code == 404 for m in members)
+
+
+def test_a_sweep_larger_than_a_queue_cap_is_422_naming_the_cap(bare):
+    # 21 runs: over the per-client cap of 20 queued jobs (the tests' default settings)
+    p = assert_problem(bare.post("/sweeps", json={"noses": ["blunt"], "velocities": "30:130:5", "preset": "tiny"}), 422)
+    assert p["type"].endswith("over-queue-cap") and "cap of 20 queued jobs" in p["detail"]
+    assert p["errors"][0]["field"] == "velocities" and p["errors"][0]["allowed"] == {"le": 20}
+    assert not bare.get("/sweeps").json()["sweeps"] or all(
+        s["plan"]["speeds"][0] != 30.0 or len(s["plan"]["speeds"]) != 21 for s in bare.get("/sweeps").json()["sweeps"])
+
+
+@pytest.mark.parametrize("change,field,needle", [
+    ({"velocities": "60:30:10"}, "velocities", "empty range"),
+    ({"velocities": "fast"}, "velocities", "not a number"),
+    ({"velocities": [0]}, "velocities", "allowed range 0 < v <="),
+    ({"velocities": [30, 5000]}, "velocities", "allowed range 0 < v <="),
+    ({"velocities": []}, "velocities", "1 to 2000 speeds"),
+    ({"velocities": ["30"]}, "velocities", "a list of numbers"),
+    ({"noses": ["ogive"]}, "noses.0", "hemispherical"),
+    ({"noses": ["blunt", "blunt"]}, "noses", "each nose once"),
+    ({"noses": []}, "noses", "at least 1"),
+    ({"ensemble": 65}, "ensemble", "64"),
+    ({"refine_limit": True}, "refine_limit", "only for now"),
+    ({"projectile": {"nose": "blunt"}}, "projectile.nose", "leave it out"),
+    ({"plate": {"thickness": "2e-3"}}, "plate.thickness", ""),
+    ({"velocity": [30]}, "velocity", ""),
+])
+def test_bad_sweeps_are_422_naming_the_field(bare, change, field, needle):
+    body = {"noses": ["blunt"], "velocities": [30, 60], "preset": "tiny", **change}
+    p = assert_problem(bare.post("/sweeps", json=body), 422)
+    assert any(e["field"] == field for e in p["errors"]), p
+    assert needle in p["detail"], p
+    if change.get("velocities") == [30, 5000]:
+        e = next(e for e in p["errors"] if e["field"] == "velocities")
+        assert e["allowed"]["gt"] == 0 and 30 < e["allowed"]["le"] < 5000
+
+
+def test_an_unknown_sweep_is_404(bare):
+    assert_problem(bare.get("/sweeps/0123456789abcdef0123456789abcdef"), 404)
+    assert_problem(bare.get("/sweeps/nope/curve.png"), 404)
