@@ -43,6 +43,7 @@ def test_a_sweep_runs_its_members_as_jobs_and_serves_the_curve(two):
     assert sweep["members"] == 4 and sweep["points"] == 4 and sweep["plan"]["speeds"] == SPEEDS
     assert [(p["nose"], p["impact_velocity"]) for p in sweep["point_jobs"]] == [(n, v) for n in NOSES for v in SPEEDS]
     assert set(sweep["noses"]) == set(NOSES) and sweep["final"] is False and sweep["label"] == "sweep test"
+    assert sweep["points_done"] == 0 and all(nd["curve"] == [] for nd in sweep["noses"].values())  # nothing ran yet
     members = [j for p in sweep["point_jobs"] for j in p["jobs"]]
     assert sweep["links"]["members"] == [f"/jobs/{m}" for m in members]
     seen = []
