@@ -159,3 +159,23 @@ def test_bad_sweeps_are_422_naming_the_field(bare, change, field, needle):
 def test_an_unknown_sweep_is_404(bare):
     assert_problem(bare.get("/sweeps/0123456789abcdef0123456789abcdef"), 404)
     assert_problem(bare.get("/sweeps/nope/curve.png"), 404)
+
+
+def test_cancel_stops_running_members_too(two):
+    # long members (svc_helpers.long_job's numerics: several seconds each): two run, one waits
+    body = {"noses": ["conical"], "velocities": [151, 152, 153], "preset": "tiny",
+            "numerics": {"dt": 5e-9, "history_points": 1000}}
+    sweep = post(two, body).json()
+    sid, members = sweep["id"], [j for p in sweep["point_jobs"] for j in p["jobs"]]
+    wait_until(lambda: two.get(f"/sweeps/{sid}").json()["members_by_status"]["running"] >= 1, JOB_S,
+               "a member to run", interval=0.2)
+    r = two.post(f"/sweeps/{sid}/cancel")
+    assert r.status_code in (200, 202), r.text
+    assert r.json()["cancel_requested"]
+    done = wait_until(lambda: (s := two.get(f"/sweeps/{sid}").json())["status"] in ("cancelled", "succeeded", "failed")
+                      and s, 60, "the sweep to end", interval=0.2)
+    assert done["status"] == "cancelled", done
+    statuses = [two.get(f"/jobs/{m}").json()["status"] for m in members]
+    assert "cancelled" in statuses and set(statuses) <= {"cancelled", "succeeded"}
+    assert two.app.state.store.get(sid)["status"] == "cancelled"  # stored once, by the last member's end
+    assert two.delete(f"/sweeps/{sid}").status_code == 204
