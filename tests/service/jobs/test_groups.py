@@ -56,3 +56,22 @@ def test_group_status_from_its_members():
     assert group_status(["succeeded", "succeeded"]) == "succeeded"
     assert group_status(["succeeded", "cancelled"]) == "cancelled"
     assert group_status(["failed", "running"]) == "failed"
+
+
+def test_cancel_members_ends_a_group_in_one_write_and_sweeps_list_apart(store):
+    gid, (a, b) = make_group(store)
+    sid, members = new_job_id(), [new_job_id(), new_job_id()]
+    store.insert({"id": sid, "kind": "sweep", "scene": {"x": 1}, "scene_hash": f"sweep-{sid}",
+                  "engine_version": "test", "members": members},
+                 [{"id": m, "scene": {"x": 1}, "scene_hash": m, "engine_version": "test"} for m in members])
+    assert [r["id"] for r in store.list()[0]] == [gid]  # jobs and ensembles, no sweeps
+    assert [r["id"] for r in store.list(sweeps=True)[0]] == [sid]
+    running = store.claim("w", 0, 60.0)["id"]  # the ensemble's first member
+    assert running == a
+    store.cancel_members(gid)  # b queued: cancelled now; a running: flagged, the group not ended yet
+    assert store.get(b)["status"] == "cancelled" and store.get(a)["cancel_requested"]
+    assert store.get(gid)["status"] == "queued"
+    assert store.cancelled(a, "w") and store.get(gid)["status"] == "cancelled"
+    store.cancel_members(sid)  # both queued: the sweep's end is stored by the same write
+    assert store.get(sid)["status"] == "cancelled" and store.get(sid)["result"] is None
+    assert all(store.get(m)["status"] == "cancelled" for m in members)
