@@ -137,10 +137,11 @@ def curve_csv(sweep_id: str, store: StoreDep):
              responses={**CHANGE_RESPONSES, **NOT_FOUND, **CONFLICT, 202: {"description": "cancel requested"}})
 def cancel_sweep(sweep_id: str, store: StoreDep):
     """Queued members are cancelled at once, running ones stop within about a second; members that
-    succeeded stay (the curve keeps their points). 200 once the sweep is cancelled, else 202."""
-    row = load_sweep(store, sweep_id)
-    shown = _read(store, row)
-    if shown["status"] in ("succeeded", "failed"):
+    succeeded stay (the curve keeps their points). 200 once the sweep is cancelled, else 202. A
+    sweep that failed (one member failed) while others still run can be cancelled: they stop."""
+    row, members = sweep_of(store, load_sweep(store, sweep_id))
+    shown = sweep_summary(row, members)
+    if shown["status"] in ("succeeded", "failed") and all(m["status"] in TERMINAL for m in members):
         raise ProblemError(409, "sweep-finished", "Sweep already finished",
                            f"sweep {sweep_id} already {shown['status']}", job_status=shown["status"])
     store.cancel_members(sweep_id)
