@@ -179,3 +179,19 @@ def test_cancel_stops_running_members_too(two):
     assert "cancelled" in statuses and set(statuses) <= {"cancelled", "succeeded"}
     assert two.app.state.store.get(sid)["status"] == "cancelled"  # stored once, by the last member's end
     assert two.delete(f"/sweeps/{sid}").status_code == 204
+
+
+def test_an_ensemble_per_point_counts_every_member_as_a_shot(two):
+    sweep = post(two, {"noses": ["conical"], "velocities": [150], "preset": "tiny", "ensemble": 2}).json()
+    sid = sweep["id"]
+    done = wait_until(lambda: (s := two.get(f"/sweeps/{sid}").json())["status"] in ("succeeded", "failed") and s,
+                      2 * JOB_S, "the sweep to end", interval=0.5)
+    assert done["status"] == "succeeded", done["error"]
+    jobs = done["point_jobs"][0]["jobs"]
+    summaries = [two.get(f"/jobs/{j}").json()["result"] for j in jobs]
+    plan = Plan(base=preset("tiny", nose="conical"), noses=["conical"], speeds=[150.0], members=2)
+    expected = json.loads(json.dumps(document(plan, {("conical", 150.0): summaries}, 2, 0.0)))
+    assert done["noses"] == expected["noses"]
+    pt = done["noses"]["conical"]["curve"][0]
+    assert pt["members"] == 2 and pt["perforated_members"] == 2 and done["noses"]["conical"]["ballistic_limit"]["shots"] == 2
+    assert len({tuple(two.get(f"/jobs/{j}").json()["scene"]["numerics"]["registration"]) for j in jobs}) == 2
