@@ -1,6 +1,7 @@
-// pdimpact lab page: the entry point. The route is in the URL (#/jobs/ID, #/compare/ID,ID, #/ for a
-// new job), so a reload keeps the view and a link can be shared; each route change scrolls to its
-// view and focuses its heading (on a phone the list sits below: the view must not stay off-screen).
+// pdimpact lab page: the entry point. The route is in the URL (#/jobs/ID, #/compare/ID,ID, #/ for a new
+// job; #/sweeps, #/sweeps/ID, #/sweeps/compare/ID,ID for sweeps), so a reload keeps the view and a
+// link can be shared; each route change scrolls to its view and focuses its heading (on a phone the
+// list sits below: the view must not stay off-screen).
 // The job on show is followed over Server-Sent Events (GET /jobs/{id}/events) until it ends; its end
 // is told in the tab title and, where the user allowed it, a browser notification.
 import { Problem, forgetToken, getJSON, problemText, showTokenState, write } from "./api.js";
@@ -9,6 +10,7 @@ import { $ } from "./fmt.js";
 import { estimateText, fill, initForm, showErrors } from "./form.js";
 import { resetJob, showScene, update } from "./job.js";
 import { initJobs, refresh, setCurrent } from "./jobs.js";
+import { openSweep, showSweepCompare, showSweepForm, stopSweep } from "./sweep.js";
 
 let source = null;   // the EventSource of the job on show
 let current = null;  // its id
@@ -16,10 +18,11 @@ let scene = null;    // its scene and preset, for "New job from this scene"
 let routed = false;
 const estimates = new Map();  // id -> the estimate its 202 gave (this tab's own submissions)  // the first route is the page's load: it keeps the browser's scroll position
 const TITLE = document.title;
-const HEADINGS = { new: "new-title", job: "job-title", compare: "compare-title" };
+const HEADINGS = { new: "new-title", job: "job-title", compare: "compare-title", sweeps: "sweeps-title", sweep: "sweep-title",
+                   "sweep-compare": "sweep-compare-title" };
 
 function view(name) {
-  for (const v of ["new", "job", "compare"]) $(v).hidden = v !== name;
+  for (const v of Object.keys(HEADINGS)) $(v).hidden = v !== name;
   document.title = TITLE;
   if (routed || location.hash.length > 2) {  // a route change, or a link straight to a job: go there
     const h = $(HEADINGS[name]);
@@ -79,9 +82,18 @@ function route() {
   const h = location.hash;
   if (h && !h.startsWith("#/")) return;  // an anchor in the page (#recent, #content): not a route
   let m;
-  if ((m = h.match(/^#\/jobs\/([0-9a-f]{1,64})$/))) { openJob(m[1]); return; }
+  if ((m = h.match(/^#\/jobs\/([0-9a-f]{1,64})$/))) { stopSweep(); openJob(m[1]); return; }
   if (source) { source.close(); source = null; }
   current = null;
+  if (h.startsWith("#/sweeps")) {
+    setCurrent(null);
+    if ((m = h.match(/^#\/sweeps\/compare\/([0-9a-f,]{1,200})$/))) { view("sweep-compare"); showSweepCompare(m[1].split(",").filter(Boolean)); return; }
+    if ((m = h.match(/^#\/sweeps\/([0-9a-f]{1,64})$/))) { view("sweep"); openSweep(m[1]); return; }
+    view("sweeps");
+    showSweepForm();
+    return;
+  }
+  stopSweep();
   if ((m = h.match(/^#\/compare\/([0-9a-f,]{1,2000})$/))) {
     const ids = m[1].split(",").filter(Boolean);
     setCurrent(null, ids);
