@@ -16,6 +16,7 @@ let shown = null;              // the id of the sweep on show
 let timer = null, polls = 0;
 const picked = new Set();      // sweeps picked in the list for a comparison
 let ready = null;
+let listTimer = null;          // the list is read again every few seconds while a sweep in it runs and it is on show
 
 function svgEl(tag, attrs = {}, text) {
   const e = document.createElementNS(NS, tag);
@@ -25,12 +26,33 @@ function svgEl(tag, attrs = {}, text) {
 }
 
 const colourOf = (nose) => { const k = NOSES.indexOf(nose); return k < 0 ? 7 : k; };
+// an interval [low, high]; a null bound is a side the shots leave open
+function interval(iv, digits = 2) {
+  const [lo, hi] = iv || [];
+  if (isNum(lo) && isNum(hi)) return `${fixed(lo, digits)} to ${fixed(hi, digits)}`;
+  if (isNum(hi)) return `up to ${fixed(hi, digits)}`;
+  if (isNum(lo)) return `from ${fixed(lo, digits)}`;
+  return "none";
+}
 const speedUnit = (doc) => (doc.units && doc.units.speed) || "m/s";
 
 /** The Recht-Ipson residual velocity, v_r = a (v^p - v_bl^p)^(1/p) for v > v_bl, else 0
  *  (R. F. Recht and T. W. Ipson, "Ballistic perforation dynamics", J. Appl. Mech. 30 (1963) 384-390). */
 export function rechtIpson(v, { a, p, v_bl: vbl }) {
   return v > vbl ? a * (v ** p - vbl ** p) ** (1 / p) : 0;
+}
+
+// erf, to 1.5e-7 (Abramowitz and Stegun 7.1.26): enough to draw the fitted law of perforation
+function erf(x) {
+  const t = 1 / (1 + 0.3275911 * Math.abs(x));
+  const y = 1 - ((((1.061405429 * t - 1.453152027) * t + 1.421413741) * t - 0.284496736) * t + 0.254829592) * t * Math.exp(-x * x);
+  return x < 0 ? -y : y;
+}
+
+/** The fitted probability of perforation at v (ballistic_limit: v50, spread, fit probit or logistic), as the figure draws it. */
+export function perforationLaw(v, { v50, spread, fit }) {
+  const z = (v - v50) / spread;
+  return fit === "logistic" ? 1 / (1 + Math.exp(-z)) : 0.5 * (1 + erf(z / Math.SQRT2));
 }
 
 /**
@@ -51,7 +73,7 @@ export function curvePlot(box, { sets, unit, label }) {
     legend.append(el("li", {}, el("span", { class: `sw s${c}${set.hollow ? " hollow-sw" : ""}` }),
                      `${set.name ? `${set.name}: ` : ""}${n.nose}`));
   }
-  legend.append(el("li", {}, el("span", { class: "sw marker-sw" }), "V50 and its interval (band)"));
+  legend.append(el("li", {}, el("span", { class: "sw marker-sw" }), "V50, its 95 % interval as a band (and a bar above the plot); below, dotted: the fitted law of perforation"));
   if (!pts.length) return;
   const bl = (n) => n.ballistic_limit || {};
   const xsAll = pts.map((p) => p.impact_velocity)
@@ -63,7 +85,9 @@ export function curvePlot(box, { sets, unit, label }) {
   const ys = pts.map((p) => (p.residual_velocity || 0) + (p.residual_velocity_uncertainty || 0)).concat(fitTop, [0]);
   const yt = ticks(0, Math.max(...ys), 5);
   const y1 = yt[yt.length - 1];
-  const M = { left: 62, right: 14, top: 14, gap: 46, bottom: 42 };
+  // above the upper panel a strip with each nose's V50 interval as a bar, clear of the points
+  const barred = all.filter(({ n }) => isNum(bl(n).v50));
+  const M = { left: 62, right: 14, top: 14 + 8 * barred.length, gap: 46, bottom: 42 };
   const width = Math.max(300, holder.clientWidth || 700);
   const hMain = Math.round(Math.min(340, Math.max(200, width * 0.42))), hP = 110;
   const height = M.top + hMain + M.gap + hP + M.bottom;
@@ -74,22 +98,33 @@ export function curvePlot(box, { sets, unit, label }) {
   const pp = (q) => pTop + (1 - q) * hP;
   const svg = svgEl("svg", { width, height, viewBox: `0 0 ${width} ${height}`, role: "img", "aria-label": label, class: "chart curve" });
   const clamp = (x) => Math.min(x1, Math.max(x0, x));
-  // the V50 bands first, under everything, in both panels
-  for (const { set, n } of all) {
+  // the V50 bands first, under everything, in both panels (a side the shots leave open reaches the axis'
+  // end, as in the figure); on top of the upper panel each nose's interval again as a bar, so that
+  // bands over one another can be told apart
+  barred.forEach(({ set, n }, k) => {
     const b = bl(n), c = colourOf(n.nose);
-    if (!isNum(b.v50)) continue;
-    const [lo, hi] = (b.interval || []).map((x) => (isNum(x) ? clamp(x) : null));
+    const [lo, hi] = [0, 1].map((j) => (isNum((b.interval || [])[j]) ? clamp(b.interval[j]) : j ? x1 : x0));
+    const yb = 8 + 8 * k;
+    const bar = svgEl("path", { class: `v50-bar s${c}${set.hollow ? " second" : ""}`, "data-nose": n.nose,
+                                d: `M${px(lo)},${yb - 3}V${yb + 3}M${px(lo)},${yb}H${px(hi)}M${px(hi)},${yb - 3}V${yb + 3}` });
+    bar.append(svgEl("title", {}, `${set.name ? `${set.name}, ` : ""}${n.nose}: V50 ${short(b.v50)} ${unit}, interval `
+                                  + `${interval(b.interval, 1)} (${b.method})`));
     for (const [top, h] of [[M.top, hMain], [pTop, hP]]) {
-      if (isNum(lo) && isNum(hi)) {
-        svg.append(svgEl("rect", { class: `v50-band fill-s${c}`, x: px(lo), y: top, width: Math.max(1, px(hi) - px(lo)), height: h,
-                                   "data-nose": n.nose }));
-      }
+      svg.append(svgEl("rect", { class: `v50-band fill-s${c}`, x: px(lo), y: top, width: Math.max(1, px(hi) - px(lo)), height: h,
+                                 "data-nose": n.nose }));
       const v = svgEl("line", { class: `v50 s${c}${set.hollow ? " second" : ""}`, x1: px(b.v50), x2: px(b.v50), y1: top, y2: top + h,
                                 "data-nose": n.nose });
       v.append(svgEl("title", {}, `${set.name ? `${set.name}, ` : ""}${n.nose}: V50 ${short(b.v50)} ${unit}`));
       svg.append(v);
     }
-  }
+    svg.append(bar);
+    // the fitted law of perforation, dotted, where the fit gave a spread
+    if (isNum(b.spread) && b.spread > 0) {
+      const d = [];
+      for (let i = 0; i <= 120; i++) { const v = x0 + ((x1 - x0) * i) / 120; d.push(`${i ? "L" : "M"}${px(v).toFixed(1)},${pp(perforationLaw(v, b)).toFixed(1)}`); }
+      svg.append(svgEl("path", { class: `pfit s${c}`, d: d.join(""), "data-nose": n.nose }));
+    }
+  });
   // axes and grids
   for (const t of yt) {
     svg.append(svgEl("line", { class: "grid", x1: M.left, x2: M.left + pw, y1: py(t), y2: py(t) }));
@@ -123,10 +158,11 @@ export function curvePlot(box, { sets, unit, label }) {
     svg.append(path);
   }
   // the points, with error bars: v_r ± u above, P with its interval below
-  for (const { set, n } of all) {
+  all.forEach(({ set, n }, k) => {
     const c = colourOf(n.nose), cls = set.hollow ? `pt hollow s${c}` : `dot pt s${c}`;
+    const dx = (k - (all.length - 1) / 2) * 4;  // the noses' P markers side by side where they coincide
     for (const p of n.curve) {
-      const x = px(p.impact_velocity), vr = p.residual_velocity, u = p.residual_velocity_uncertainty;
+      const x = px(p.impact_velocity), xq = x + dx, vr = p.residual_velocity, u = p.residual_velocity_uncertainty;
       if (isNum(vr) && isNum(u) && u > 0) {
         svg.append(svgEl("path", { class: `errbar s${c}`, d: `M${x - 4},${py(vr - u)}H${x + 4}M${x},${py(vr - u)}V${py(vr + u)}M${x - 4},${py(vr + u)}H${x + 4}` }));
       }
@@ -136,14 +172,14 @@ export function curvePlot(box, { sets, unit, label }) {
                                     + `${p.decided ? p.outcome : "UNDECIDED"}, v_r ${fixed(vr, 2)}${isNum(u) ? ` ± ${fixed(u, 2)}` : ""} ${unit}`));
       svg.append(dot);
       const [lo, hi] = p.perforation_interval || [];
-      if (isNum(lo) && isNum(hi)) svg.append(svgEl("line", { class: `errbar s${c}`, x1: x, x2: x, y1: pp(lo), y2: pp(hi) }));
-      const q = svgEl("circle", { class: `${set.hollow ? "hollow" : "dot"} ppt s${c}`, cx: x, cy: pp(p.perforation_probability), r: 4,
+      if (isNum(lo) && isNum(hi)) svg.append(svgEl("line", { class: `errbar pbar s${c}`, x1: xq, x2: xq, y1: pp(lo), y2: pp(hi) }));
+      const q = svgEl("circle", { class: `${set.hollow ? "hollow" : "dot"} ppt s${c}`, cx: xq, cy: pp(p.perforation_probability), r: 4,
                                   "data-nose": n.nose, "data-v": p.impact_velocity });
       q.append(svgEl("title", {}, `${n.nose} at ${short(p.impact_velocity)} ${unit}: P ${fixed(p.perforation_probability, 2)} `
                                   + `(${isNum(lo) ? `${fixed(lo, 2)} to ${fixed(hi, 2)}` : "no interval"})`));
       svg.append(q);
     }
-  }
+  });
   holder.replaceChildren(svg);
 }
 
@@ -244,6 +280,7 @@ function updatePickButton() {
 }
 
 export async function refreshSweeps() {
+  clearTimeout(listTimer);
   let data;
   try { data = await getJSON("/sweeps?limit=50"); $("sweep-list-error").hidden = true; }
   catch (e) { $("sweep-list-error").textContent = `The sweeps could not be read: ${problemText(e.body)}`; $("sweep-list-error").hidden = false; return; }
@@ -260,6 +297,7 @@ export async function refreshSweeps() {
               el("div", {}, el("code", { class: "job-code", text: s.id }), s.label ? el("span", { class: "when", text: planText(s) }) : null));
   }) : [el("li", { class: "muted", text: "No sweeps yet: start one above." })]));
   updatePickButton();
+  if (data.sweeps.some((s) => ACTIVE.has(s.status)) && !$("sweeps").hidden && !document.hidden) listTimer = setTimeout(refreshSweeps, 2000);
 }
 
 /** The form and the list (#/sweeps). */
@@ -285,7 +323,6 @@ function stateText(s) {
   return parts.join(" · ");
 }
 
-const interval = (iv, digits = 2) => (iv && isNum(iv[0]) && isNum(iv[1]) ? `${fixed(iv[0], digits)} to ${fixed(iv[1], digits)}` : "none");
 
 function limitItems(doc, prefix = "") {
   const unit = speedUnit(doc);

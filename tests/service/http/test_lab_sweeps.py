@@ -112,7 +112,8 @@ def test_a_sweep_from_the_form_shows_its_curve_table_and_links(server, page):
     assert plot.locator("line.v50").count() == 2 * len(with_v50)  # in both panels
     assert f'impact velocity ({doc["units"]["speed"]})' in plot.text_content()
     for nose in with_v50:
-        assert f'V50 {doc["noses"][nose]["ballistic_limit"]["v50"]:.1f}' in page.inner_text(f'#sweep-limits li[data-nose="{nose}"]')
+        v50 = doc["noses"][nose]["ballistic_limit"]["v50"]
+        assert f"V50 {v50:.1f}" in page.inner_text(f'#sweep-limits li[data-nose="{nose}"]')
     # the downloads: the CSV is text/csv, the PNG a PNG
     csv_href = page.get_attribute("#sweep-csv", "href")
     r = server.client.get(csv_href)
@@ -192,3 +193,16 @@ def test_two_sweeps_are_compared_on_one_plot(server, page):
     assert page.locator("#sweep-compare-plot .legend li").count() == 3 + 1  # three curves and the V50 key
     text = page.inner_text("#sweep-compare-limits")
     assert "1. " in text and "2. " in text
+    shot(page, "sweep-compare.png", full=True)
+    # the dark scheme draws the same, on a dark background; the comparison is in the URL
+    ctx = page.context.browser.new_context(viewport=DESKTOP, color_scheme="dark")
+    dark = ctx.new_page()
+    dark.goto(page.url)
+    dark.wait_for_selector("#sweep-compare-plot svg circle.pt")
+    assert dark.locator("#sweep-compare-plot svg circle.pt").count() == sum(n)
+    bg = dark.evaluate("getComputedStyle(document.body).backgroundColor")
+    assert sum(int(x) for x in re.findall(r"\d+", bg)[:3]) < 150, bg
+    tick = dark.eval_on_selector("#sweep-compare-plot svg text.tick", "e => getComputedStyle(e).fill")
+    assert sum(int(x) for x in re.findall(r"\d+", tick)[:3]) > 300, tick  # light ticks on the dark ground
+    shot(dark, "sweep-compare-dark.png", full=True)
+    ctx.close()
