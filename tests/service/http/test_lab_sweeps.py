@@ -50,7 +50,8 @@ def page(browser, tmp_path):
 def wait_sweep(client: httpx.Client, sid: str) -> dict:
     def ended():
         s = client.get(f"/sweeps/{sid}").json()
-        return s if s["status"] in ("succeeded", "failed", "cancelled") and s["final"] else None
+        by = s["members_by_status"]  # every member ended (a sweep is final only once all succeeded)
+        return s if s["status"] in ("succeeded", "failed", "cancelled") and not by["queued"] and not by["running"] else None
     return wait_until(ended, SWEEP_S, f"sweep {sid} to end", interval=0.2)
 
 
@@ -206,3 +207,24 @@ def test_two_sweeps_are_compared_on_one_plot(server, page):
     assert sum(int(x) for x in re.findall(r"\d+", tick)[:3]) > 300, tick  # light ticks on the dark ground
     shot(dark, "sweep-compare-dark.png", full=True)
     ctx.close()
+
+
+def test_a_running_sweep_shows_its_progress_and_is_cancelled(server, page):
+    # runs of about 5 s each on one thread: the sweep is still running when the page cancels it
+    body = {"noses": ["conical"], "velocities": "100:150:10", "preset": "tiny", "numerics": {"dt": 5e-9, "history_points": 1000}}
+    sid = server.client.post("/sweeps", json=body).json()["id"]
+    page.goto(f"{server.url}/#/sweeps/{sid}")
+    page.wait_for_selector("#sweep-cancel:not([hidden])")
+    assert page.is_visible("#sweep-progress") and "of 6 points done" in page.inner_text("#sweep-state")
+    assert page.is_hidden("#sweep-delete")
+    page.click("#sweep-cancel")
+    page.wait_for_function("document.getElementById('sweep-status').textContent === 'cancelled'")
+    doc = wait_sweep(server.client, sid)
+    assert doc["status"] == "cancelled"
+    # the points done stay, in the table and on the plot; Cancel gives way to Delete
+    done = sum(len(n["curve"]) for n in doc["noses"].values())
+    page.wait_for_selector("#sweep-delete:not([hidden])")
+    assert page.locator("#sweep-table tr[data-nose]:not(.pending)").count() == done
+    assert page.locator("#sweep-plot svg circle.pt").count() == done
+    assert "Cancelled" in page.inner_text("#sweep-error")
+    assert page.is_hidden("#sweep-cancel")
