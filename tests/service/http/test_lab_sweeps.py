@@ -1,8 +1,9 @@
 """The lab page's sweeps (issue 18) in a real headless Chromium against a real `pdimpact serve` with
 one worker and tiny plates: a sweep of 2 noses x 2 speeds from the form to its final curve (the table's
 values are GET /sweeps/{id}'s, a marker per point, the CSV and PNG links, a point's link to its member
-job), a bad speed spec's error under its field, and two sweeps compared on one plot. The screenshot
-docs/screenshots/sweep.png is taken here, as test_lab_page.py takes the others."""
+job, delete), a bad speed spec's error under its field, two sweeps compared on one plot (light and
+dark), and a running sweep cancelled. The screenshots docs/screenshots/sweep*.png are taken here, as
+test_lab_page.py takes the others."""
 from __future__ import annotations
 
 import re
@@ -10,7 +11,7 @@ import re
 import httpx
 import pytest
 from svc_helpers import LiveServer, wait_until
-from test_lab_page import ARGS, CHROMIUM, DESKTOP, WAIT_MS, shot
+from test_lab_page import ARGS, CHROMIUM, DESKTOP, PHONE, WAIT_MS, shot
 
 playwright = pytest.importorskip("playwright.sync_api")
 
@@ -123,9 +124,13 @@ def test_a_sweep_from_the_form_shows_its_curve_table_and_links(server, page):
     r = server.client.get(page.get_attribute("#sweep-png", "href"))
     assert r.headers["content-type"] == "image/png" and r.content[:4] == b"\x89PNG"
     shot(page, "sweep.png", full=True)
-    # the sweep is listed; a reload keeps the view
+    # a reload keeps the view; on a phone the page does not scroll sideways (the table scrolls in its box)
+    page.set_viewport_size(PHONE)
     page.reload()
     page.wait_for_selector("#sweep-plot svg circle.pt")
+    assert page.evaluate("Math.max(document.documentElement.scrollWidth, document.body.scrollWidth)") <= PHONE["width"]
+    assert page.locator("#sweep-plot svg circle.pt").count() == 4
+    page.set_viewport_size(DESKTOP)
     # a point's link opens its member job in the job view, by keyboard
     nose, p = points[-1]
     member = jobs_of[(nose, p["impact_velocity"])][0]
@@ -158,6 +163,7 @@ def test_a_bad_speed_spec_shows_the_error_under_its_field(server, page):
     assert page.evaluate("document.activeElement.id") == "sw-velocities"  # the focus goes to the field to fix
     assert "Invalid sweep (422)" in page.inner_text("#sweep-form-error")
     assert page.url.endswith("#/sweeps")  # nothing was started
+    shot(page, "sweep-form.png")
     # no nose: the server's error under the noses
     choose_noses(page, ())
     page.fill("#sw-velocities", "30")
