@@ -48,11 +48,17 @@ def _member(r) -> bool:
     return r["study"] in ("registration", "registration-column")
 
 
+def _paper_projectile(r) -> bool:
+    """The run's projectile is the paper's (no projectile overrides: a held-out case, a 45 degree
+    cone or an off-centre axis, is keyed by nose and speed like a paper case)."""
+    return not (r.get("overrides") or {}).get("projectile")
+
+
 def centred(records) -> list:
     """The canonical runs: decided, not registration-study members, and of the paper's projectile
     (a held-out case, a 45 degree cone or an off-centre axis, is keyed by nose and speed like a
     paper case and must not stand in for one)."""
-    return [r for r in records if _ok(r) and not _member(r) and not (r.get("overrides") or {}).get("projectile")]
+    return [r for r in records if _ok(r) and not _member(r) and _paper_projectile(r)]
 
 
 def reference(records) -> dict:
@@ -86,7 +92,10 @@ def registration(records, case=("hemispherical", 100.0)) -> dict:
     members = defaultdict(list)
     for r in records:
         k = _disc(r)
-        if _ok(r) and _case(r) == case and (r["study"] == "registration" or (not _member(r) and any(k[7]))):
+        # the registration study shifts the axis by projectile overrides (its registrations); any
+        # other run with projectile overrides is a held-out case, not a registration of this one
+        if _ok(r) and _case(r) == case and (r["study"] == "registration"
+                                            or (not _member(r) and any(k[7]) and _paper_projectile(r))):
             members[k[:7] + ((0.0, 0.0),)].append(r["velocity_drop"])
     cen = by_disc(records)
     return {k: (cen.get(k, {}).get(case, {}).get("velocity_drop"), v) for k, v in members.items()}

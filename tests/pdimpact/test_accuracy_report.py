@@ -1,0 +1,35 @@
+"""The accuracy report's pooling of stored runs (pdimpact/accuracy_report.py), on the real store."""
+import json
+from pathlib import Path
+
+from pdimpact.accuracy import PAPER_CASES
+from pdimpact.accuracy_report import calibrate, registration, registration_spread
+
+STORE = Path(__file__).resolve().parents[2] / "docs" / "accuracy" / "runs.jsonl"
+
+
+def _records() -> list:
+    return [json.loads(line) for line in STORE.read_text().splitlines() if line.strip()]
+
+
+def _paper(r) -> bool:
+    """Not a held-out case: the paper's projectile, or the registration study's sub-cell axis shifts
+    (its registrations, given as projectile overrides)."""
+    return r["study"] in ("registration", "registration-column") or not (r.get("overrides") or {}).get("projectile")
+
+
+def test_the_store_holds_held_out_runs_at_a_paper_case_s_nose_and_speed():
+    # what the next test guards against must be in the store, or that test cannot fail
+    paper = {(n, float(v)) for n, v in PAPER_CASES}
+    assert any(not _paper(r) and (r["nose"], float(r["impact_velocity"])) in paper for r in _records())
+
+
+def test_held_out_projectiles_do_not_enter_the_registration_spread_or_the_calibration():
+    # a 45 degree cone or an off-centre axis at 100 m/s is another case than the paper's cone at
+    # 100 m/s: pooled with its registrations it would widen the spread (and u) by a case difference
+    records = _records()
+    only_paper = [r for r in records if _paper(r)]
+    for case in PAPER_CASES:
+        assert registration(records, case) == registration(only_paper, case), case
+    assert registration_spread(records) == registration_spread(only_paper)
+    assert calibrate(records) == calibrate(only_paper)
