@@ -34,13 +34,26 @@ LABEL_PATTERN = r"^[^\x00-\x1f\x7f]*$"  # any text but control characters (one l
 PresetName = Literal[PRESET_NAMES]  # type: ignore[valid-type]
 
 
-class JobRequest(BaseModel):
+class StrictBody(BaseModel):
+    """A request body as the HTTP edge takes it: unknown keys and type coercion refused, and no
+    field given as null (leave a field out for its default)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_null(cls, v):
+        if v is None:
+            raise ValueError("null is not allowed here: leave the field out for its default")
+        return v
+
+
+class JobRequest(StrictBody):
     """Body of POST /jobs. Sections are partial: the fields given override the preset's.
 
     Strict at the HTTP edge: no coercion (`true` or `"100"` is not a number) and an explicit
     null is refused where it would only mean "not given" (leave the field out instead)."""
 
-    model_config = ConfigDict(extra="forbid", strict=True)
 
     # None is the "not given" default only; an explicit null is refused by _no_null
     # (the annotations are what a client may send, as the schema shows them: hence the ignores)
@@ -58,13 +71,6 @@ class JobRequest(BaseModel):
     label: str = Field(None, min_length=1, max_length=MAX_LABEL, pattern=LABEL_PATTERN,  # type: ignore[assignment]
                        description="free text naming the job for people (shown in listings, searched by "
                                    "GET /jobs?q=); not part of the scene, so it never changes the scene_hash")
-
-    @field_validator("*", mode="before")
-    @classmethod
-    def _no_null(cls, v):
-        if v is None:
-            raise ValueError("null is not allowed here: leave the field out for its default")
-        return v
 
 
 SECTIONS = {"plate": Plate, "material": Material, "projectile": Projectile, "numerics": Numerics}

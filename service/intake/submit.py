@@ -104,15 +104,23 @@ def submit(store: Store, settings: Settings, body, key: str | None, client: str 
         raise
 
 
+def replayed(store: Store, key: str | None, scene_hash: str) -> dict | None:
+    """The record an earlier request with this Idempotency-Key made (None: none, or no key); 422
+    when that request was for another scene (or sweep)."""
+    if key is None:
+        return None
+    prior = store.by_idempotency_key(key)
+    if prior is not None and prior["scene_hash"] != scene_hash:
+        raise _key_reused()
+    return prior
+
+
 def _submit(store: Store, settings: Settings, body, key: str | None, scene, members,
             client: str | None) -> tuple[dict, bool]:
     h = scene.scene_hash() + (f"-x{len(members)}" if members else "")
-    if key is not None:
-        prior = store.by_idempotency_key(key)
-        if prior is not None:
-            if prior["scene_hash"] != h:
-                raise _key_reused()
-            return prior, True
+    prior = replayed(store, key, h)
+    if prior is not None:
+        return prior, True
     check_space(settings.data, settings.min_free_bytes)  # 507 while the disk is (nearly) full
     record = new_record(store, settings, scene, body, key, cache=not members, client=client)
     member_records = [new_record(store, settings, sc, None, client=client) for sc in members]

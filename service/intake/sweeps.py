@@ -13,7 +13,7 @@ import json
 import sqlite3
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import Field, ValidationError, field_validator
 
 import engine
 from engine.ballistics import LINKS
@@ -36,20 +36,19 @@ from .scene_request import (
     MAX_LABEL,
     PresetName,
     SceneRejected,
+    StrictBody,
     _field_errors,
     _strict_section_errors,
 )
-from .submit import _key_reused, _queue_full, new_record
+from .submit import _key_reused, _queue_full, new_record, replayed
 
 DEFAULT_SWEEP_PRESET = "coarse"  # as `pdimpact sweep`
 MAX_NOSES = 3
 MAX_SPEC = 200  # characters of a velocities string
 
 
-class SweepRequest(BaseModel):
+class SweepRequest(StrictBody):
     """Body of POST /sweeps. Strict at the HTTP edge like POST /jobs (no coercion, no nulls)."""
-
-    model_config = ConfigDict(extra="forbid", strict=True)
 
     noses: list[Nose] = Field(..., min_length=1, max_length=MAX_NOSES,
                               description="projectile noses, each a curve of its own (unique)")
@@ -71,13 +70,6 @@ class SweepRequest(BaseModel):
                                                   "for now (true is refused)")
     label: str = Field(None, min_length=1, max_length=MAX_LABEL, pattern=LABEL_PATTERN,  # type: ignore[assignment]
                        description="free text naming the sweep for people")
-
-    @field_validator("*", mode="before")
-    @classmethod
-    def _no_null(cls, v):
-        if v is None:
-            raise ValueError("null is not allowed here: leave the field out for its default")
-        return v
 
     @field_validator("noses")
     @classmethod
@@ -198,12 +190,9 @@ def submit_sweep(store: Store, settings: Settings, body: Any, key: str | None,
     plan = checked_plan(settings, body)
     h = sweep_hash(plan)
     try:
-        if key is not None:
-            prior = store.by_idempotency_key(key)
-            if prior is not None:
-                if prior["scene_hash"] != h:
-                    raise _key_reused()
-                return prior, True
+        prior = replayed(store, key, h)
+        if prior is not None:
+            return prior, True
         check_space(settings.data, settings.min_free_bytes)
         members = [new_record(store, settings, sc, None, client=client)
                    for nose in plan.noses for v in plan.speeds for sc in plan.member_scenes(nose, v)]

@@ -187,11 +187,15 @@ def cancel_job(job_id: str, store: StoreDep):
 def delete_job(job_id: str, settings: SettingsDep, store: StoreDep):
     job = load_job(store, job_id)
     _whole_group(store, job, "delete")
-    status = view(store, job)["status"]
-    members = job.get("members") or []
-    if status not in TERMINAL or store.delete(job_id, members) is None:
-        raise ProblemError(409, "job-active", "Job not finished",
-                           f"job {job_id} is {status}: cancel it first", job_status=status)
-    for jid in [job_id, *members]:
+    return delete_finished(settings, store, "job", job_id, job.get("members") or [], view(store, job)["status"])
+
+
+def delete_finished(settings, store, noun: str, record_id: str, members: list, status: str) -> Response:
+    """Delete a finished job or group with its members and their files (204), or 409 `{noun}-active`
+    while it is queued or running."""
+    if status not in TERMINAL or store.delete(record_id, members) is None:
+        raise ProblemError(409, f"{noun}-active", f"{noun.capitalize()} not finished",
+                           f"{noun} {record_id} is {status}: cancel it first", job_status=status)
+    for jid in [record_id, *members]:
         remove_job_files(settings.results_dir, jid)
     return Response(status_code=204)

@@ -18,7 +18,6 @@ from ...intake.scene_request import MAX_LABEL
 from ...intake.sweeps import request_schema, submit_sweep
 from ...jobs.database import STATUSES, TERMINAL
 from ...problems import ProblemError
-from ...results.files import remove_job_files
 from ...results.render import MEDIA_TYPES
 from ..access import (
     CHANGE,
@@ -34,7 +33,7 @@ from ..access import (
 from ..deps import FiguresDep, SettingsDep, StoreDep, WaitingDep, WaitingManyDep
 from ..lookup import load_sweep
 from ..views import sweep_of, sweep_summary, sweep_view
-from .jobs import KEY_PATTERN, MAX_OFFSET, json_body
+from .jobs import KEY_PATTERN, MAX_OFFSET, delete_finished, json_body
 
 router = APIRouter()
 
@@ -155,11 +154,5 @@ def cancel_sweep(sweep_id: str, store: StoreDep):
 def delete_sweep(sweep_id: str, settings: SettingsDep, store: StoreDep):
     """As a finished ensemble: 409 while any member is queued or running (cancel it first)."""
     row, members = sweep_of(store, load_sweep(store, sweep_id))
-    status = sweep_summary(row, members)["status"]
-    ids = row.get("members") or []
-    if status not in TERMINAL or store.delete(sweep_id, ids) is None:
-        raise ProblemError(409, "sweep-active", "Sweep not finished",
-                           f"sweep {sweep_id} is {status}: cancel it first", job_status=status)
-    for jid in [sweep_id, *ids]:
-        remove_job_files(settings.results_dir, jid)
-    return Response(status_code=204)
+    return delete_finished(settings, store, "sweep", sweep_id, row.get("members") or [],
+                           sweep_summary(row, members)["status"])
