@@ -20,13 +20,30 @@ def axis_r2(y: np.ndarray, state: np.ndarray) -> np.ndarray:
     return (y[0] - state[P_AXIS_X]) ** 2 + (y[1] - state[P_AXIS_Y]) ** 2
 
 
-def candidates(y: np.ndarray, kind: np.ndarray, dx: float, state: np.ndarray, radius: float,
+def candidates(x: np.ndarray, u: np.ndarray, kind: np.ndarray, dx: float, state: np.ndarray, radius: float,
                horizon_time: float, vmax: float) -> np.ndarray:
-    """Free points at positions y (3, n) the projectile (Body.state, radius m) can reach within
-    horizon_time (s), given the fastest point's speed vmax (m/s): contact work only near it."""
+    """Free points at positions x + u ((3, n) each, m) the projectile (Body.state, radius m) can
+    reach within horizon_time (s), given the fastest point's speed vmax (m/s): contact work only
+    near it. Compiled (_near): on a small plate this search is run once per chunk of a few steps."""
     reach = 2.0 * dx + (vmax + abs(state[P_VZ])) * horizon_time * 1.5
-    near = (axis_r2(y, state) < (radius + reach) ** 2) & (y[2] > state[P_Z] - reach)
-    return np.flatnonzero(near & (kind == FREE)).astype(np.int64)
+    out = np.empty(kind.shape[0], np.int64)
+    return out[:_near(x, u, kind, state[P_AXIS_X], state[P_AXIS_Y], (radius + reach) ** 2, state[P_Z] - reach, out)]
+
+
+@njit(cache=True)
+def _near(x, u, kind, ax, ay, r2_max, z_min, out):
+    """Writes to out the free points with (x - ax)^2 + (y - ay)^2 < r2_max and z > z_min (current
+    positions x + u, m); returns their count. The same operations as axis_r2, point by point."""
+    count = 0
+    for i in range(kind.shape[0]):
+        if kind[i] != FREE:
+            continue
+        dxa = (x[0, i] + u[0, i]) - ax
+        dya = (x[1, i] + u[1, i]) - ay
+        if dxa ** 2 + dya ** 2 < r2_max and x[2, i] + u[2, i] > z_min:
+            out[count] = i
+            count += 1
+    return count
 
 
 @njit(cache=True, error_model="numpy")

@@ -153,13 +153,16 @@ def _pair_run(n, i0, j0, b0, ux, uy, uz, ax, ay, az, kind, w, sp, xk, yk, zk, L,
 
 
 @njit(inline="always", **_VEC)
-def _settle(n, i0, j0, b0, ux, uy, uz, w, sp, xk, yk, zk, L, iL, sy, sb):
-    """Books the pairs of a lean (elastic, ghost-free) run that yielded or broke in this step: the
-    same stretch and law as _pair_run with sp = 0; stores their plastic stretch and zero weight and
-    returns (sum of w |d sp|, sum of the broken pairs' w s_e^2, pairs that yielded, intact pairs
-    left). Rare: a run passes here in the step its first pair yields (or, for a brittle law, a pair
-    breaks)."""
-    zero = type(L)(0.0)
+def _settle(n, i0, j0, b0, ux, uy, uz, kind, w, sp, xk, yk, zk, L, iL, sy, sb, mirror):
+    """Books the pairs of a lean (elastic) run that yielded or broke in this step: the same stretch
+    and law as _pair_run with sp = 0; stores their plastic stretch and zero weight and returns
+    (sum of w |d sp|, sum of the broken pairs' w s_e^2, pairs that yielded, intact pairs left), a
+    pair with a mirror ghost counted half as in _pair_run (`mirror`, a literal: the run has a ghost
+    partner). Rare: a run passes here in the step its first pair yields (or, for a brittle law, a
+    pair breaks)."""
+    T = type(L)
+    zero = T(0.0)
+    one = T(1.0)
     epk = zero
     ebk = zero
     n_yield = 0
@@ -169,11 +172,12 @@ def _settle(n, i0, j0, b0, ux, uy, uz, w, sp, xk, yk, zk, L, iL, sy, sb):
         j = j0 + np.uint64(t)
         b = b0 + np.uint64(t)
         _, _, _, s, _ = _pair_stretch(ux, uy, uz, i, j, xk, yk, zk, L, iL)
-        wb = type(L)(w[b])
+        wb = T(w[b])
         se, d_sp, broken = ductile(s, zero, sy, sb)
         wn = zero if broken else wb
-        ebk += (wb - wn) * se * se
-        epk += wn * abs(d_sp)
+        sh = (T(0.5) if kind[j] == GHOST else one) if mirror else one
+        ebk += sh * (wb - wn) * se * se
+        epk += sh * wn * abs(d_sp)
         if broken:
             w[b] = zero
         if d_sp != zero:
@@ -193,7 +197,9 @@ def forces(st, bonds, law, u, a):
     Blocks of one colour run in parallel and never share a node, split into st.parts runs of
     equal work; the result does not depend on the split. Adds to a, which kick_drift zeroes.
     A dead run (bonds.runs) is skipped (broken bonds cost nothing once the last of a run is gone),
-    a yielded one reads its plastic stretch, an elastic one takes the lean path.
+    a yielded one reads its plastic stretch, an elastic one takes the lean path, with or without a
+    mirror-ghost partner (a third of a small quarter plate's pairs: only the energy shares of the
+    pairs that yield or break depend on the ghost, and _settle books those).
 
     The inner loop (_pair_run) covers one run, a row with one offset, with no branch, so that LLVM
     vectorises it; it has one division and one square root, and reads the row's pair block front
@@ -232,19 +238,26 @@ def forces(st, bonds, law, u, a):
                         state = runs[r, q - q0]
                         if state == RUN_DEAD:  # every bond of the run broken (or none from the start)
                             continue
-                        if ghosts_before[j0 + n] > ghosts_before[j0]:
-                            epk, ebk, n_yield, n_intact = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w, sp,
-                                                                    xk, yk, zk, L, iL, sy, sb, irho, True, True)
-                        elif state == RUN_YIELDED:
-                            epk, ebk, n_yield, n_intact = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w, sp,
-                                                                    xk, yk, zk, L, iL, sy, sb, irho, False, True)
-                        else:  # most runs: no ghost partner and elastic so far
+                        ghost = ghosts_before[j0 + n] > ghosts_before[j0]  # a mirror ghost among the partners
+                        if state == RUN_YIELDED:
+                            if ghost:
+                                epk, ebk, n_yield, n_intact = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w,
+                                                                        sp, xk, yk, zk, L, iL, sy, sb, irho, True, True)
+                            else:
+                                epk, ebk, n_yield, n_intact = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w,
+                                                                        sp, xk, yk, zk, L, iL, sy, sb, irho, False, True)
+                        else:  # most runs: elastic so far (a ghost's forces are never read: only the
+                            # energy shares of _settle depend on it)
                             epk, ebk, n_event, n_intact = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w, sp,
                                                                     xk, yk, zk, L, iL, sy, sb, irho, False, False)
                             n_yield = 0
                             if n_event > 0:
-                                epk, ebk, n_yield, n_intact = _settle(n, iu, ju, bu, ux, uy, uz, w, sp, xk, yk, zk, L,
-                                                                      iL, sy, sb)
+                                if ghost:
+                                    epk, ebk, n_yield, n_intact = _settle(n, iu, ju, bu, ux, uy, uz, kind, w, sp, xk,
+                                                                          yk, zk, L, iL, sy, sb, True)
+                                else:
+                                    epk, ebk, n_yield, n_intact = _settle(n, iu, ju, bu, ux, uy, uz, kind, w, sp, xk,
+                                                                          yk, zk, L, iL, sy, sb, False)
                         if n_intact == 0:
                             runs[r, q - q0] = RUN_DEAD
                         elif n_yield > 0:

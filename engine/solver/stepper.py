@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+from numba import njit
 
 from ..discretization.lattice import CLAMP, FREE
 from ..errors import SimulationError
@@ -93,7 +94,7 @@ class Stepper:
         looks for contact candidates afresh over its own steps; the search is conservative, so the
         points touched, and the results, are the same as in one call."""
         m = self.model
-        cand = candidates(self.positions(), m.points.kind, m.points.dx, self.body.state, self.body.radius,
+        cand = candidates(m.points.x, self.field.u, m.points.kind, m.points.dx, self.body.state, self.body.radius,
                           n_steps * m.dt, self.vmax)
         scratch = Scratch(cand, self._index, self._impulse, self._a_cand)
         n_in = run_steps(n_steps, m.dt, self.field, self.mirror, self.stencil(), self.bonds, self.law, self.body,
@@ -115,9 +116,8 @@ class Stepper:
         return _ledger.damage(self.stencil(), self.bonds.w, self.model.bonds.n_initial, self._intact)
 
     def max_speed(self) -> float:
-        """Fastest point of the sheet, m/s."""
-        v = self.field.v
-        return float(np.sqrt(np.max(np.sum(v * v, axis=0))))
+        """Fastest point of the sheet, m/s (NaN if a velocity is not finite)."""
+        return float(_max_speed(self.field.v))
 
     def pieces(self) -> tuple[np.ndarray, np.ndarray]:
         """((n,) bool joined to the clamp, (n,) piece label of each node)."""
@@ -192,10 +192,10 @@ class Stepper:
         the energy test waits for the next booked one)."""
         m, f = self.model, self.field
         where = f"at step {self.steps} (t = {self.time * 1e6:.2f} us)"
-        if not (np.isfinite(self.body.state).all() and np.isfinite(f.u).all() and np.isfinite(f.v).all()):
+        vmax = self.max_speed()  # NaN where a velocity is not finite
+        if not (np.isfinite(self.body.state).all() and _finite(f.u) and vmax >= 0.0):
             raise SimulationError(f"non-finite state {where}: lower numerics.dt_safety or use a finer numerics.dx")
         vlim = 0.25 * m.points.dx / m.dt
-        vmax = self.max_speed()
         if vmax > vlim:
             raise SimulationError(
                 f"a point moves at {vmax:.4g} m/s {where}, over the stability limit dx/(4 dt) = {vlim:.4g} m/s: "
@@ -205,3 +205,25 @@ class Stepper:
             raise SimulationError(
                 f"energy balance error {energy['balance_error']:.3g} over numerics.max_energy_error = {lim} {where}: "
                 f"lower numerics.dt_safety or use a finer numerics.dx")
+
+
+@njit(cache=True)
+def _max_speed(v):
+    """max_i |v_i| of a (3, n) velocity, m/s, summed as np.sum(v * v, axis=0); NaN if one is not finite."""
+    top = 0.0
+    for i in range(v.shape[1]):
+        s2 = v[0, i] * v[0, i] + v[1, i] * v[1, i] + v[2, i] * v[2, i]
+        if not np.isfinite(s2):
+            return np.nan
+        top = max(top, s2)
+    return np.sqrt(top)
+
+
+@njit(cache=True)
+def _finite(a):
+    """Every entry of a 2-D array is finite."""
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            if not np.isfinite(a[i, j]):
+                return False
+    return True
