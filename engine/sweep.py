@@ -286,35 +286,60 @@ def run_sweep(plan: Plan, progress: ProgressFn | None = None,
     budget = plan.budget if plan.refine else 0
     stopped = "" if plan.refine else "not asked"
     while plan.refine:
-        todo: list[tuple[str, float]] = []
-        for nose in plan.noses:
-            limit = _nose(plan, nose, summaries)["ballistic_limit"]
-            if _width(limit) <= plan.tolerance:
-                continue
-            tested = [v for (n, v) in summaries if n == nose]
-            todo += [(nose, v) for v in propose(limit, tested, plan.limit)]
+        todo, stopped = next_speeds(plan, summaries, budget)
         if not todo:
-            stopped = ("every nose's V50 interval is within the tolerance" if all(
-                _width(_nose(plan, n, summaries)["ballistic_limit"]) <= plan.tolerance for n in plan.noses)
-                else "no speed left to add inside the bracket (see each nose's refinement)")
             break
-        fit = budget // plan.members
-        if fit == 0:
-            stopped = "the refinement budget is spent"
-            break
-        todo = todo[:fit]
-        budget -= len(todo) * plan.members
-        run_points(todo)
-        for nose, v in todo:
-            lim = _nose(plan, nose, summaries)["ballistic_limit"]
-            refinement[nose].append({"added": v, "v50": lim["v50"], "interval": lim["interval"]})
+        budget -= sum(len(vs) for vs in todo.values()) * plan.members
+        run_points([(nose, v) for nose, vs in todo.items() for v in vs])
+        record_round(plan, summaries, todo, refinement)
     return document(plan, summaries, done[0], time.perf_counter() - t0, refinement,
                     budget if plan.refine else None, stopped)
 
 
+WITHIN_TOLERANCE = "every nose's V50 interval is within the tolerance"
+NO_SPEED_LEFT = "no speed left to add inside the bracket (see each nose's refinement)"
+BUDGET_SPENT = "the refinement budget is spent"
+
+
+def next_speeds(plan: Plan, summaries: dict[tuple[str, float], list[dict]],
+                budget_left: int) -> tuple[dict[str, list[float]], str]:
+    """A refinement's next round from the points run so far (summaries by (nose, speed m/s)): the
+    speeds to add per nose (propose, for each nose whose V50 interval is wider than the tolerance;
+    at most budget_left runs in all, nose by nose), or none and why the refinement stops. What
+    run_sweep's loop and the service's refining sweeps (service.jobs.sweeps) both ask."""
+    todo: list[tuple[str, float]] = []
+    within = True
+    for nose in plan.noses:
+        limit = _nose(plan, nose, summaries)["ballistic_limit"]
+        if _width(limit) <= plan.tolerance:
+            continue
+        within = False
+        tested = [v for (n, v) in summaries if n == nose]
+        todo += [(nose, v) for v in propose(limit, tested, plan.limit)]
+    if not todo:
+        return {}, WITHIN_TOLERANCE if within else NO_SPEED_LEFT
+    fit = budget_left // plan.members
+    if fit == 0:
+        return {}, BUDGET_SPENT
+    out: dict[str, list[float]] = {}
+    for nose, v in todo[:fit]:
+        out.setdefault(nose, []).append(v)
+    return out, ""
+
+
+def record_round(plan: Plan, summaries: dict[tuple[str, float], list[dict]], added: dict[str, list[float]],
+                 refinement: dict[str, list[dict[str, Any]]]) -> None:
+    """Append a finished round (the speeds next_speeds gave, now in summaries) to each nose's
+    refinement record: the speed added and V50 with its interval once the round ran."""
+    for nose, speeds in added.items():
+        lim = _nose(plan, nose, summaries)["ballistic_limit"]
+        refinement.setdefault(nose, []).extend({"added": v, "v50": lim["v50"], "interval": lim["interval"]}
+                                               for v in speeds)
+
+
 def document(plan: Plan, summaries: dict[tuple[str, float], list[dict]], runs: int, wall_time_s: float,
              refinement: dict[str, list[dict[str, Any]]] | None = None, budget_left: int | None = None,
-             stopped: str = "not asked") -> dict[str, Any]:
+             stopped: str | None = "not asked") -> dict[str, Any]:
     """The sweep's document (docs/ballistics.md) from the summaries of the runs that finished, by
     (nose, speed): what run_sweep returns and what the service serves for a sweep of member jobs
     (there, partial while members run). A nose without a finished point has an empty curve."""

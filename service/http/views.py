@@ -85,21 +85,26 @@ def view(store: Store, row: dict, with_scene: bool = True, waiting: Waiting | No
     """The JSON of any record: an ensemble reads its members from the store. waiting: the
     executor's waiting_for, or None (then `waiting_for` is null)."""
     if row.get("kind") in ("ensemble", "sweep"):
-        members = store.members(row["id"])
-        if row["status"] not in TERMINAL and members and all(m["status"] in TERMINAL for m in members):
-            row = _settled(store, row, members)
+        row, members = group_of(store, row)
         if row["kind"] == "sweep":
             return sweep_view(row, members, waiting)[0]
         return ensemble_view(row, members, with_scene, waiting)
     return job_view(row, with_scene, waiting)
 
 
-def sweep_of(store: Store, row: dict) -> tuple[dict, list]:
-    """A sweep record (its end stored now if its members all ended and it was not yet) and its members."""
+def group_of(store: Store, row: dict) -> tuple[dict, list]:
+    """A group record (its end stored now if its members all ended and it was not yet) and its
+    members; a refining sweep that added members instead of ending is read again, with them."""
     members = store.members(row["id"])
     if row["status"] not in TERMINAL and members and all(m["status"] in TERMINAL for m in members):
         row = _settled(store, row, members)
+        if row["status"] not in TERMINAL:
+            row = store.get(row["id"]) or row
+            members = store.members(row["id"])
     return row, members
+
+
+sweep_of = group_of  # the routes' name for a sweep
 
 
 def _settled(store: Store, row: dict, members: list) -> dict:
@@ -113,8 +118,11 @@ def _settled(store: Store, row: dict, members: list) -> dict:
     if stored is not None:
         return stored
     from ..jobs.groups import AGGREGATES
+    from ..jobs.sweeps import refine_state
 
     status = group_status([m["status"] for m in members])
+    if status == "succeeded" and refine_state(row) is not None:
+        return row  # a refining sweep may add members: shown running until its next round is stored
     out: dict[str, Any] = {**row, "status": status}
     if status == "succeeded":
         out["result"] = AGGREGATES[row["kind"]](row, members)
@@ -122,9 +130,11 @@ def _settled(store: Store, row: dict, members: list) -> dict:
 
 
 def _sweep_common(row: dict, members: list, waiting: Waiting | None) -> dict:
-    from ..jobs.sweeps import plan_of, point_done, points_of
+    from ..jobs.sweeps import plan_of, point_done, points_of, runs_left
 
     status = row["status"] if row["status"] in TERMINAL else group_status([m["status"] for m in members])
+    if status == "succeeded" and row["status"] not in TERMINAL:
+        status = "running"  # its end (or a refinement's next round) is not stored yet
     counts = {s: 0 for s in ("queued", "running", "succeeded", "failed", "cancelled")}
     for m in members:
         counts[m["status"]] = counts.get(m["status"], 0) + 1
@@ -135,11 +145,15 @@ def _sweep_common(row: dict, members: list, waiting: Waiting | None) -> dict:
     base = f"/sweeps/{row['id']}"
     return {
         "id": row["id"], "kind": "sweep", "status": status,
-        "progress": sum((m["progress"] or 0.0) for m in members) / max(len(members), 1),
+        # over the runs it may take: a refinement's budget left counts, so progress never falls as
+        # rounds are added; it rises to 1 when the refinement stops short of its budget
+        "progress": sum((m["progress"] or 0.0) for m in members) / max(len(members) + runs_left(row), 1),
         "members": len(row.get("members") or []), "members_by_status": counts,
         "points": len(points), "points_done": sum(1 for _, _, ids, rs in points if point_done(ids, rs)),
         "plan": {"noses": plan.noses, "speeds": plan.speeds, "members_per_point": plan.members,
-                 "link": plan.link, "speed_limit": plan.limit},
+                 "link": plan.link, "speed_limit": plan.limit,
+                 "refine_limit": plan.refine, "tolerance": plan.tolerance if plan.refine else None,
+                 "budget": plan.budget if plan.refine else None},
         "preset": row["preset"], "label": row.get("label"),
         "error": public_problem(row["error"] if row["status"] in TERMINAL and row.get("error") else
                                 next((m["error"] for m in members if m["status"] == "failed"), None)),

@@ -4,7 +4,9 @@ The plan is the engine's (engine.sweep.Plan.check: the noses, the speeds the dis
 allows, members per point, the run cap), so the HTTP API and `pdimpact sweep` accept the same
 sweeps; every point's scene is also held to the service's limits as a POST /jobs scene is. The
 members are ordinary jobs (cached, cancellable, run by whichever executor runs the service) and
-count against the queue caps: a sweep that alone is larger than a cap is 422 naming the cap.
+count against the queue caps: a sweep that alone is larger than a cap is 422 naming the cap. A
+refining sweep's budget counts there too (its runs are queued later, round by round, without a
+check of their own: service.jobs.sweeps), so refinement never meets a full queue half-way.
 """
 from __future__ import annotations
 
@@ -20,7 +22,15 @@ from engine.ballistics import LINKS
 from engine.ensemble import MAX_MEMBERS
 from engine.presets import preset as make_preset
 from engine.scene import Nose, describe_error
-from engine.sweep import MAX_SWEEP_MEMBERS, Plan, SweepError, parse_velocities
+from engine.sweep import (
+    DEFAULT_BUDGET,
+    DEFAULT_TOLERANCE,
+    MAX_SPEED,
+    MAX_SWEEP_MEMBERS,
+    Plan,
+    SweepError,
+    parse_velocities,
+)
 
 from ..config import Settings
 from ..faults import check_space, insufficient_storage, is_disk_full
@@ -66,8 +76,17 @@ class SweepRequest(StrictBody):
                           description="runs per point: 1 = the scene itself; 2 to 64 = lattice registrations "
                                       "(full plate), every member one shot of V50")
     link: Literal[LINKS] = Field("probit", description="the V50 fit's link function")  # type: ignore[valid-type]
-    refine_limit: bool = Field(False, description="refinement of the limit: `pdimpact sweep --refine-limit` only "
-                                                  "for now (true is refused)")
+    refine_limit: bool = Field(False, description="after the given speeds ran, add speeds inside each nose's bracket "
+                                                  "(bisection, then at V50's estimate) round by round until V50's 95 % "
+                                                  "interval is at most `tolerance` wide or `budget` runs were added, "
+                                                  "as `pdimpact sweep --refine-limit`")
+    tolerance: float = Field(DEFAULT_TOLERANCE, gt=0, le=MAX_SPEED,
+                             description=f"with refine_limit: the width of V50's 95 % interval to reach, m/s "
+                                         f"(0 < tolerance <= {MAX_SPEED:g})")
+    budget: int = Field(DEFAULT_BUDGET, ge=1, le=MAX_SWEEP_MEMBERS,
+                        description=f"with refine_limit: member runs the refinement may add, every nose together "
+                                    f"(at least `ensemble`, at most {MAX_SWEEP_MEMBERS} with the given points); "
+                                    f"counted with the sweep's first members against the queue caps")
     label: str = Field(None, min_length=1, max_length=MAX_LABEL, pattern=LABEL_PATTERN,  # type: ignore[assignment]
                        description="free text naming the sweep for people")
 
@@ -95,7 +114,8 @@ def request_schema() -> dict:
     return schema
 
 
-_FLAG_FIELDS = {"--velocities": "velocities", "--nose": "noses", "--ensemble": "ensemble", "--link": "link"}
+_FLAG_FIELDS = {"--velocities": "velocities", "--nose": "noses", "--ensemble": "ensemble", "--link": "link",
+                "--tolerance": "tolerance", "--budget": "budget"}
 
 
 def _rejected(message: str, field: str | None, allowed: Any = None, title: str = "Invalid sweep") -> ProblemError:
@@ -124,9 +144,9 @@ def checked_plan(settings: Settings, body: Any) -> Plan:
     if strict:
         raise ProblemError(422, "invalid-sweep", "Invalid sweep",
                            "; ".join(f"{e['field']}: {e['message']}" for e in strict), errors=strict)
-    if req.refine_limit:
-        raise _rejected("refinement of the limit is `pdimpact sweep --refine-limit` only for now: give the speeds "
-                        "to run (leave refine_limit out)", "refine_limit", False)
+    for key in ("tolerance", "budget"):
+        if key in body and not req.refine_limit:
+            raise _rejected("only with refine_limit: true (it sets the refinement)", key)
     for key in ("nose", "impact_velocity"):
         if key in req.projectile:
             raise _rejected(f"the sweep gives the {key} of each point (noses, velocities): leave it out",
@@ -143,7 +163,8 @@ def checked_plan(settings: Settings, body: Any) -> Plan:
         raise ProblemError(422, "invalid-scene", "Invalid scene", describe_error(e), errors=_field_errors(e)) from None
     except ValueError as e:
         raise _rejected(str(e), None, title="Invalid scene") from None
-    plan = Plan(base=base, noses=list(req.noses), speeds=speeds, members=req.ensemble, link=req.link)
+    plan = Plan(base=base, noses=list(req.noses), speeds=speeds, members=req.ensemble, link=req.link,
+                refine=req.refine_limit, tolerance=req.tolerance, budget=req.budget)
     try:
         plan.check()
     except SweepError as e:
@@ -156,6 +177,10 @@ def checked_plan(settings: Settings, body: Any) -> Plan:
             allowed = {"runs": MAX_SWEEP_MEMBERS}
         elif field == "ensemble":
             allowed = {"ge": 1, "le": MAX_MEMBERS}
+        elif field == "tolerance":
+            allowed = {"gt": 0, "le": MAX_SPEED}
+        elif field == "budget":
+            allowed = {"ge": plan.members, "le": MAX_SWEEP_MEMBERS}
         raise _rejected(msg, field, allowed) from None
     try:  # the service's limits, on every point's (first member's) scene; the time step once per nose
         for nose in plan.noses:
@@ -173,8 +198,11 @@ def checked_plan(settings: Settings, body: Any) -> Plan:
 
 def plan_record(plan: Plan) -> dict[str, Any]:
     """What service.jobs.sweeps reads back: the plan, in the record's request."""
-    return {"noses": plan.noses, "speeds": plan.speeds, "members_per_point": plan.members, "link": plan.link,
-            "speed_limit": plan.limit}
+    out = {"noses": plan.noses, "speeds": plan.speeds, "members_per_point": plan.members, "link": plan.link,
+           "speed_limit": plan.limit}
+    if plan.refine:  # only then: a plain sweep's record (and its hash) stays as it was
+        out["refine"] = {"tolerance": plan.tolerance, "budget": plan.budget}
+    return out
 
 
 def sweep_hash(plan: Plan) -> str:
@@ -194,18 +222,23 @@ def submit_sweep(store: Store, settings: Settings, body: Any, key: str | None,
         if prior is not None:
             return prior, True
         check_space(settings.data, settings.min_free_bytes)
+        reserve = plan.budget if plan.refine else 0  # runs the refinement may queue later
+        # a refining sweep's rounds so far and its budget left (service.jobs.sweeps)
+        refinement = {"refinement": {"budget_left": plan.budget, "rounds": []}} if plan.refine else {}
         members = [new_record(store, settings, sc, None, client=client)
                    for nose in plan.noses for v in plan.speeds for sc in plan.member_scenes(nose, v)]
         record = {"id": new_job_id(), "status": "queued", "kind": KIND, "scene": plan.base.model_dump(mode="json"),
                   "scene_hash": h, "engine_version": engine.__version__, "preset": plan.base.preset,
-                  "request": {"plan": plan_record(plan), "body": body}, "idempotency_key": key,
+                  "request": {"plan": plan_record(plan), "body": body, **refinement}, "idempotency_key": key,
                   "client": client, "label": body.get("label"), "members": [m["id"] for m in members]}
         try:
-            job, created = store.insert(record, members,
-                                        admit=(client, settings.max_queued, settings.max_queued_per_client))
+            job, created = store.insert(record, members, admit=(client, settings.max_queued,
+                                                                settings.max_queued_per_client, reserve))
         except QueueFull as e:
             for r in [record, *members]:
                 remove_job_files(settings.results_dir, r["id"])
+            if reserve and e.adding - reserve <= e.limit:  # the budget tipped it over
+                raise _queue_full(e, "budget", "a smaller refinement budget") from None
             raise _queue_full(e, "velocities", "fewer noses, speeds or members per point (ensemble)") from None
         except Exception:
             for r in [record, *members]:

@@ -4,12 +4,11 @@ that concurrent posts cannot overshoot. Idempotency keys make a retried submissi
 job it made the first time."""
 from __future__ import annotations
 
-import json
 import sqlite3
 import time
 from collections.abc import Iterable
 
-from .database import JOB_COLUMNS, JSON_COLUMNS, JobDatabase, log_event
+from .database import JobDatabase, log_event, row_of
 from .groups import settle_guarded
 
 
@@ -26,22 +25,13 @@ class Admission(JobDatabase):
         """Insert a new job (with a group's member jobs, in the same transaction); returns
         (job, created). With an idempotency key already used, returns the existing job and
         created=False (the unique index settles concurrent retries). admit = (client, max_queued,
-        max_queued_per_client): raise QueueFull, inside the same write transaction (so concurrent
-        posts cannot overshoot), when the queued jobs this adds would pass either cap."""
+        max_queued_per_client[, reserve]): raise QueueFull, inside the same write transaction (so
+        concurrent posts cannot overshoot), when the queued jobs this adds would pass either cap.
+        reserve: jobs the record may queue later (a refining sweep's budget, added as it runs
+        without a check of its own), counted with these against the caps' size alone."""
         now = time.time()
-
-        def row_of(rec: dict) -> dict:
-            row = {k: rec.get(k) for k in JOB_COLUMNS if k in rec}
-            for k in JSON_COLUMNS:
-                if k in row and row[k] is not None and not isinstance(row[k], str):
-                    row[k] = json.dumps(row[k])
-            row.setdefault("created_at", now)
-            row["updated_at"] = now
-            row.setdefault("status", "queued")
-            return row
-
-        row = row_of(record)
-        mrows = [row_of({**m, "parent": row["id"]}) for m in members]
+        row = row_of(record, now)
+        mrows = [row_of({**m, "parent": row["id"]}, now) for m in members]
         try:
             with self._write() as db:
                 if admit is not None:
@@ -71,16 +61,17 @@ class Admission(JobDatabase):
         return self._count(sql + (" AND client = ?" if client is not None else ""),
                            [client] if client is not None else [])
 
-    def _admit(self, rows: list[dict], client: str | None, max_queued: int, max_per_client: int) -> None:
+    def _admit(self, rows: list[dict], client: str | None, max_queued: int, max_per_client: int,
+               reserve: int = 0) -> None:
         adding = sum(1 for r in rows if r.get("status") == "queued" and r.get("kind") is None)
-        if adding == 0:  # a cached answer queues nothing
+        if adding + reserve == 0:  # a cached answer queues nothing
             return
         caps = [("the service's", max_queued, self.queued())]
         if client is not None:
             caps.append(("this client's", max_per_client, self.queued(client)))
         for scope, limit, n in caps:  # too big to ever fit first: waiting would not help
-            if adding > limit:
-                raise QueueFull(scope, limit, n, adding)
+            if adding + reserve > limit:
+                raise QueueFull(scope, limit, n, adding + reserve)
         for scope, limit, n in caps:
             if n + adding > limit:
                 raise QueueFull(scope, limit, n, adding)

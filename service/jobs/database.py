@@ -101,6 +101,18 @@ def decode(row: dict | None) -> dict | None:
     return out
 
 
+def row_of(rec: dict, now: float) -> dict:
+    """A record as a new jobs row: its known columns, JSON columns as text, queued unless told."""
+    row = {k: rec.get(k) for k in JOB_COLUMNS if k in rec}
+    for k in JSON_COLUMNS:
+        if k in row and row[k] is not None and not isinstance(row[k], str):
+            row[k] = json.dumps(row[k])
+    row.setdefault("created_at", now)
+    row["updated_at"] = now
+    row.setdefault("status", "queued")
+    return row
+
+
 def log_event(db: sqlite_utils.Database, job_id: str, kind: str, worker: str | None = None, detail: str = "") -> None:
     db.execute("INSERT INTO events (job_id, at, kind, worker, detail) VALUES (?, ?, ?, ?, ?)",
                [job_id, time.time(), kind, worker, detail])

@@ -6,7 +6,8 @@ stored end wins, so what a client once read never changes.
 
 Ensembles (engine.ensemble aggregates their members) and sweeps (service.jobs.sweeps: the
 ballistic curve of engine.sweep from their members) are the kinds; another kind adds its
-aggregate to AGGREGATES.
+aggregate to AGGREGATES. A kind in GROWTH may add members instead of ending when the last one
+succeeded (a refining sweep's next round), in that same transaction: the group runs on.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from collections.abc import Callable, Sequence
 
 import sqlite_utils
 
-from .database import TERMINAL, JobDatabase, decode, log_event
+from .database import TERMINAL, JobDatabase, decode, log_event, row_of
 
 log = logging.getLogger("pdimpact.groups")
 GROUP_KINDS = ("ensemble", "sweep")
@@ -31,14 +32,23 @@ def _ensemble_aggregate(group: dict, members: list[dict]) -> dict:
 
 
 def _sweep_aggregate(group: dict, members: list[dict]) -> dict:
-    from .sweeps import sweep_document
+    from .sweeps import final_document
 
-    return sweep_document(group, members)
+    return final_document(group, members)
+
+
+def _sweep_growth(group: dict, members: list[dict]) -> tuple[list[dict], dict] | None:
+    from .sweeps import grow
+
+    return grow(group, members)
 
 
 # kind -> the result of a group whose members all succeeded, from the group's record and theirs
 AGGREGATES: dict[str, Callable[[dict, list[dict]], dict]] = {"ensemble": _ensemble_aggregate,
                                                              "sweep": _sweep_aggregate}
+# kind -> (new member records, the group's new request) a group whose members all succeeded adds
+# instead of ending (a refining sweep's next round), or None: it ends
+GROWTH: dict[str, Callable[[dict, list[dict]], tuple[list[dict], dict] | None]] = {"sweep": _sweep_growth}
 
 
 def group_status(statuses: Sequence[str]) -> str:
@@ -73,6 +83,8 @@ def settle(db: sqlite_utils.Database, group_id: str) -> dict | None:
     if not members or any(m["status"] not in TERMINAL for m in members):
         return None
     status = group_status([m["status"] for m in members])
+    if status == "succeeded" and group["result"] is None and _grew(db, group, members):
+        return None  # a refining sweep added its next round: it runs on
     result = None
     if status == "succeeded":  # one an older version recorded when first read is kept
         result = group["result"] if group["result"] is not None else AGGREGATES[group["kind"]](group, members)
@@ -86,6 +98,28 @@ def settle(db: sqlite_utils.Database, group_id: str) -> dict | None:
                 max(finished, default=None), time.time(), group_id])
     log_event(db, group_id, status, None, "its last member ended")
     return decode(next(iter(db.query("SELECT * FROM jobs WHERE id = ?", [group_id])), None))
+
+
+def _grew(db: sqlite_utils.Database, group: dict, members: list[dict]) -> bool:
+    """Insert the members the group's kind adds now (GROWTH), appended to its members, with its
+    new request; False when it adds none. Inside settle's transaction, so the members that were
+    all ended a moment ago gain the new ones atomically: a second settle (another process, or
+    the same write again) finds members queued and adds nothing."""
+    grow = GROWTH.get(group["kind"])
+    added = grow(group, members) if grow is not None else None
+    if not added:
+        return False
+    records, request = added
+    now = time.time()
+    jobs = db.table("jobs")
+    for rec in records:
+        jobs.insert(row_of({**rec, "parent": group["id"]}, now))
+        log_event(db, rec["id"], "submitted", None, f"member of {group['id']}, added by its refinement")
+    ids = [*(group.get("members") or []), *(r["id"] for r in records)]
+    db.execute("UPDATE jobs SET members = ?, request = ?, updated_at = ? WHERE id = ?",
+               [json.dumps(ids), json.dumps(request), now, group["id"]])
+    log_event(db, group["id"], "refined", None, f"{len(records)} member(s) added inside the bracket")
+    return True
 
 
 def settle_guarded(db: sqlite_utils.Database, group_id: str) -> None:

@@ -98,10 +98,10 @@ class Records(JobDatabase):
             row = self._one("SELECT * FROM jobs WHERE id = ?", [job_id])
             if row is None or (row["kind"] is None and row["status"] not in TERMINAL) or row["parent"] is not None:
                 return None  # a group member goes only with its group
-            for m in members:
-                r = self._one("SELECT status FROM jobs WHERE id = ? AND parent = ?", [m, job_id])
-                if r is not None and r["status"] not in TERMINAL:
-                    return None
+            # every member, those listed and any added since they were read (a refining sweep's)
+            if self._one("SELECT 1 AS x FROM jobs WHERE parent = ? AND status NOT IN (?, ?, ?) LIMIT 1",
+                         [job_id, *TERMINAL]):
+                return None
             for m in members:
                 db.execute("DELETE FROM jobs WHERE id = ? AND parent = ?", [m, job_id])
                 log_event(db, m, "deleted", None, f"member of {job_id}")

@@ -1,0 +1,116 @@
+"""engine.sweep.next_speeds, the refinement's next round that `pdimpact sweep --refine-limit` and the
+service's refining sweeps both ask, on synthetic shots (no simulation): what it adds, why it stops,
+and that run_sweep's loop over it adds the same speeds as the loop it replaced."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from engine import preset
+from engine.sweep import (
+    BUDGET_SPENT,
+    NO_SPEED_LEFT,
+    WITHIN_TOLERANCE,
+    Plan,
+    _nose,
+    _width,
+    next_speeds,
+    propose,
+    record_round,
+    speed_limit,
+)
+
+LIMITS = {"hemispherical": 47.3, "blunt": 61.8}  # m/s: the synthetic plates' ballistic limits
+
+
+def shot(nose: str, v: float) -> dict:
+    """A run's summary as engine.result.Result.summary gives it (the keys engine.sweep.point reads):
+    perforated above the nose's limit, then the Lambert-Jonas residual velocity with a = 1, p = 2."""
+    through = v > LIMITS[nose]
+    vr = math.sqrt(v**2 - LIMITS[nose] ** 2) if through else 0.0  # Lambert & Jonas (1976), a = 1, p = 2
+    return {"nose": nose, "impact_velocity": v, "perforated": through, "decided": True,
+            "outcome": "perforated" if through else "stopped", "residual_velocity": vr,
+            "residual_velocity_uncertainty": 0.5 if through else None, "rebound_velocity": None,
+            "failure": {"mode": "plug" if through else "none"}, "wall_time_s": 1.0, "warnings": []}
+
+
+def plan_of(speeds, tolerance=2.0, budget=48, noses=("hemispherical", "blunt")) -> Plan:
+    plan = Plan(base=preset("tiny"), noses=list(noses), speeds=list(speeds), refine=True, tolerance=tolerance,
+                budget=budget)
+    plan.limit = speed_limit(plan.base)
+    return plan
+
+
+def ran(plan: Plan, speeds_by_nose: dict[str, list[float]] | None = None) -> dict:
+    out = {(n, v): [shot(n, v)] for n in plan.noses for v in plan.speeds}
+    for n, vs in (speeds_by_nose or {}).items():
+        out.update({(n, v): [shot(n, v)] for v in vs})
+    return out
+
+
+def test_a_separated_bracket_is_bisected_nose_by_nose_within_the_budget():
+    plan = plan_of([30.0, 150.0])
+    assert next_speeds(plan, ran(plan), 48) == ({"hemispherical": [90.0], "blunt": [90.0]}, "")
+    assert next_speeds(plan, ran(plan), 1) == ({"hemispherical": [90.0]}, "")  # one run left: the first nose's
+
+
+@pytest.mark.parametrize("budget,tolerance,noses,speeds,why", [
+    (0, 2.0, ("hemispherical",), [30.0, 150.0], BUDGET_SPENT),
+    (48, 500.0, ("hemispherical", "blunt"), [30.0, 150.0], WITHIN_TOLERANCE),  # 30 to 150 m/s is narrower
+    (48, 2.0, ("hemispherical",), [100.0, 150.0], NO_SPEED_LEFT),  # every shot perforated: no bracket
+])
+def test_it_stops_and_says_why(budget, tolerance, noses, speeds, why):
+    plan = plan_of(speeds, tolerance, noses=noses)
+    assert next_speeds(plan, ran(plan), budget) == ({}, why)
+
+
+def replaced_loop(plan: Plan, summaries: dict) -> tuple[list[tuple[str, float]], str]:
+    """run_sweep's refinement loop as it was before next_speeds (commit 8ee2769), on synthetic shots."""
+    budget, stopped, added = plan.budget, "", []
+    while True:
+        todo = []
+        for nose in plan.noses:
+            limit = _nose(plan, nose, summaries)["ballistic_limit"]
+            if _width(limit) <= plan.tolerance:
+                continue
+            tested = [v for (n, v) in summaries if n == nose]
+            todo += [(nose, v) for v in propose(limit, tested, plan.limit)]
+        if not todo:
+            stopped = (WITHIN_TOLERANCE if all(_width(_nose(plan, n, summaries)["ballistic_limit"]) <= plan.tolerance
+                                               for n in plan.noses) else NO_SPEED_LEFT)
+            break
+        fit = budget // plan.members
+        if fit == 0:
+            stopped = BUDGET_SPENT
+            break
+        todo = todo[:fit]
+        budget -= len(todo) * plan.members
+        summaries.update({(n, v): [shot(n, v)] for n, v in todo})
+        added += todo
+    return added, stopped
+
+
+def new_loop(plan: Plan, summaries: dict) -> tuple[list[tuple[str, float]], str, dict]:
+    """run_sweep's loop now: next_speeds, then record_round once the round ran."""
+    budget, added, refinement = plan.budget, [], {n: [] for n in plan.noses}
+    while True:
+        todo, stopped = next_speeds(plan, summaries, budget)
+        if not todo:
+            return added, stopped, refinement
+        pairs = [(n, v) for n, vs in todo.items() for v in vs]
+        budget -= len(pairs) * plan.members
+        summaries.update({(n, v): [shot(n, v)] for n, v in pairs})
+        record_round(plan, summaries, todo, refinement)
+        added += pairs
+
+
+@pytest.mark.parametrize("budget,tolerance", [(7, 2.0), (48, 2.0), (48, 10.0), (3, 0.01)])
+def test_run_sweeps_loop_adds_what_the_replaced_loop_added(budget, tolerance):
+    plan = plan_of([30.0, 150.0], tolerance, budget)
+    before, why_before = replaced_loop(plan, ran(plan))
+    after, why_after, refinement = new_loop(plan, ran(plan))
+    assert after == before and why_after == why_before and len(before) >= 2
+    # each nose's record lists its added speeds in order, each inside the bracket it refined
+    assert [(n, e["added"]) for n in plan.noses for e in refinement[n]] == sorted(before, key=lambda p: plan.noses.index(p[0]))
+    assert all(30.0 < e["added"] < 150.0 for es in refinement.values() for e in es)
