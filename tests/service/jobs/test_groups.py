@@ -75,3 +75,86 @@ def test_cancel_members_ends_a_group_in_one_write_and_sweeps_list_apart(store):
     store.cancel_members(sid)  # both queued: the sweep's end is stored by the same write
     assert store.get(sid)["status"] == "cancelled" and store.get(sid)["result"] is None
     assert all(store.get(m)["status"] == "cancelled" for m in members)
+
+
+# -- a refining sweep (service.jobs.sweeps): its next round is added by the write that ended the last member
+
+def shot(nose: str, v: float) -> dict:
+    """A member's summary (the keys engine.sweep.point reads): the synthetic plate stops below 47.3 m/s."""
+    through = v > 47.3
+    return {"nose": nose, "impact_velocity": v, "perforated": through, "decided": True,
+            "outcome": "perforated" if through else "stopped", "residual_velocity": 0.5 * v if through else 0.0,
+            "residual_velocity_uncertainty": 0.5 if through else None, "rebound_velocity": None,
+            "failure": {"mode": "plug" if through else "none"}, "wall_time_s": 1.0, "warnings": []}
+
+
+def make_refining_sweep(store: Store, budget: int = 2) -> tuple[str, list[str]]:
+    from engine import preset
+    from engine.sweep import Plan
+    from service.intake.sweeps import plan_record
+
+    plan = Plan(base=preset("tiny", nose="hemispherical", impact_velocity=150.0), noses=["hemispherical"],
+                speeds=[30.0, 150.0], refine=True, tolerance=2.0, budget=budget)
+    plan.check()
+    sid = new_job_id()
+    members = [{"id": new_job_id(), "scene": plan.scene("hemispherical", v).model_dump(mode="json"),
+                "scene_hash": f"h{v}", "engine_version": "test", "need_bytes": 1000} for v in plan.speeds]
+    store.insert({"id": sid, "kind": "sweep", "scene": plan.base.model_dump(mode="json"), "scene_hash": f"sweep-{sid}",
+                  "engine_version": "test", "members": [m["id"] for m in members],
+                  "request": {"plan": plan_record(plan), "refinement": {"budget_left": budget, "rounds": []}}},
+                 members)
+    return sid, [m["id"] for m in members]
+
+
+def run_one(store: Store) -> str:
+    """Claim and succeed the oldest queued job, as a worker would, with the synthetic plate's outcome."""
+    job = store.claim("w", 0, 60.0)
+    p = job["scene"]["projectile"]
+    assert store.succeed(job["id"], "w", shot(p["nose"], p["impact_velocity"]), "/nowhere")
+    return job["id"]
+
+
+def test_a_refining_sweep_adds_its_rounds_once_and_ends_with_the_refinement(store):
+    from engine.sweep import BUDGET_SPENT
+
+    sid, first = make_refining_sweep(store)
+    assert run_one(store) == first[0] and len(store.get(sid)["members"]) == 2  # a member still queued: no round
+    assert run_one(store) == first[1]
+    group = store.get(sid)
+    assert group["status"] == "queued" and len(group["members"]) == 3  # round 1 was added by the last end
+    added = store.get(group["members"][2])
+    assert added["scene"]["projectile"]["impact_velocity"] == 90.0 and added["status"] == "queued"  # bisection
+    assert added["need_bytes"] == 1000 and added["parent"] == sid and added["kind"] is None
+    assert group["request"]["refinement"] == {"budget_left": 1, "rounds": [[["hemispherical", 90.0]]]}
+    assert store.settle_group(sid) is None and len(store.get(sid)["members"]) == 3  # settled again: nothing added
+    assert run_one(store) == added["id"]
+    assert len(store.get(sid)["members"]) == 4  # round 2
+    assert store.settle_group(sid) is None and len(store.get(sid)["members"]) == 4
+    run_one(store)
+    group = store.get(sid)
+    assert group["status"] == "succeeded" and len(group["members"]) == 4 and group["progress"] == 1.0
+    doc = group["result"]
+    assert doc["refinement_stopped"] == BUDGET_SPENT and doc["refinement_budget_left"] == 0
+    steps = doc["noses"]["hemispherical"]["refinement"]["added"]
+    assert [e["added"] for e in steps] == [90.0, 60.0] and doc["runs"] == 4  # 47.3 < 90, then bisect 30..90
+    assert steps[0]["interval"] == [30.0, 90.0] and steps[1]["interval"] == [30.0, 60.0]  # V50's, once each ran
+    assert [p["impact_velocity"] for p in doc["noses"]["hemispherical"]["curve"]] == [30.0, 60.0, 90.0, 150.0]
+    assert store.settle_group(sid)["finished_at"] == group["finished_at"]  # an earlier end wins
+    assert [e["kind"] for e in store.events(sid)].count("refined") == 2
+    assert store.claim("w", 0, 60.0) is None
+
+
+def test_cancel_and_delete_reach_the_members_a_refinement_added(store):
+    sid, first = make_refining_sweep(store, budget=4)
+    for m in first:  # the first round only: the added member stays queued
+        job = store.claim("w", 0, 60.0)
+        assert job["id"] == m
+        p = job["scene"]["projectile"]
+        store.succeed(m, "w", shot(p["nose"], p["impact_velocity"]), "/nowhere")
+    added = store.get(sid)["members"][2:]
+    assert len(added) == 1 and store.get(added[0])["status"] == "queued"
+    assert store.delete(sid, first) is None  # a member added since the list was read still runs
+    store.cancel_members(sid)
+    assert store.get(added[0])["status"] == "cancelled" and store.get(sid)["status"] == "cancelled"
+    assert store.delete(sid, store.get(sid)["members"]) is not None
+    assert all(store.get(m) is None for m in first + added)
