@@ -107,6 +107,9 @@ class SweepRequest(StrictBody):
         return v
 
 
+RANGES = {"tolerance": {"gt": 0, "le": MAX_SPEED}, "budget": {"ge": 1, "le": MAX_SWEEP_MEMBERS}}
+
+
 def request_schema() -> dict:
     schema = SweepRequest.model_json_schema()
     schema["properties"]["label"].pop("default", None)
@@ -139,6 +142,9 @@ def checked_plan(settings: Settings, body: Any) -> Plan:
             errors.append({"field": "velocities", "message": msg})
             raise ProblemError(422, "invalid-sweep", "Invalid sweep",
                                "; ".join(f"{x['field']}: {x['message']}" for x in errors), errors=errors) from None
+        for x in errors:  # the whole range, not only the bound that failed
+            if x["field"] in RANGES:
+                x["allowed"] = RANGES[x["field"]]
         raise ProblemError(422, "invalid-sweep", "Invalid sweep", describe_error(e), errors=errors) from None
     strict = _strict_section_errors(body)
     if strict:
@@ -178,7 +184,7 @@ def checked_plan(settings: Settings, body: Any) -> Plan:
         elif field == "ensemble":
             allowed = {"ge": 1, "le": MAX_MEMBERS}
         elif field == "tolerance":
-            allowed = {"gt": 0, "le": MAX_SPEED}
+            allowed = RANGES["tolerance"]
         elif field == "budget":
             allowed = {"ge": plan.members, "le": MAX_SWEEP_MEMBERS}
         raise _rejected(msg, field, allowed) from None

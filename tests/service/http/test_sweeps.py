@@ -12,7 +12,7 @@ from fastapi.testclient import TestClient
 from svc_helpers import JOB_S, WRITE_HEADERS, assert_problem, make_settings, wait_until, wait_workers
 
 from engine import preset
-from engine.sweep import CSV_FIELDS, Plan, document
+from engine.sweep import BUDGET_SPENT, CSV_FIELDS, WITHIN_TOLERANCE, Plan, document, run_sweep
 from service.http.app import create_app
 
 NOSES = ["hemispherical", "blunt"]
@@ -141,7 +141,14 @@ def test_a_sweep_larger_than_a_queue_cap_is_422_naming_the_cap(bare):
     ({"noses": ["blunt", "blunt"]}, "noses", "each nose once"),
     ({"noses": []}, "noses", "at least 1"),
     ({"ensemble": 65}, "ensemble", "64"),
-    ({"refine_limit": True}, "refine_limit", "only for now"),
+    ({"refine_limit": True, "tolerance": 0}, "tolerance", "greater than 0"),
+    ({"refine_limit": True, "tolerance": -2.0}, "tolerance", "greater than 0"),
+    ({"refine_limit": True, "budget": 0}, "budget", "greater than or equal to 1"),
+    ({"refine_limit": True, "budget": 2001}, "budget", "less than or equal to 2000"),
+    ({"refine_limit": True, "budget": "4"}, "budget", "integer"),
+    ({"refine_limit": True, "budget": 1, "ensemble": 2}, "budget", "at least 2"),
+    ({"tolerance": 1.0}, "tolerance", "only with refine_limit"),
+    ({"budget": 4}, "budget", "only with refine_limit"),
     ({"projectile": {"nose": "blunt"}}, "projectile.nose", "leave it out"),
     ({"plate": {"thickness": "2e-3"}}, "plate.thickness", ""),
     ({"velocity": [30]}, "velocity", ""),
@@ -151,6 +158,10 @@ def test_bad_sweeps_are_422_naming_the_field(bare, change, field, needle):
     p = assert_problem(bare.post("/sweeps", json=body), 422)
     assert any(e["field"] == field for e in p["errors"]), p
     assert needle in p["detail"], p
+    if field in ("tolerance", "budget") and "only with" not in needle:  # the whole allowed range, units in the schema
+        e = next(e for e in p["errors"] if e["field"] == field)
+        assert e["allowed"] == ({"gt": 0, "le": 1500.0} if field == "tolerance" else
+                                {"ge": 2 if "ensemble" in change else 1, "le": 2000}), e
     if change.get("velocities") == [30, 5000]:
         e = next(e for e in p["errors"] if e["field"] == "velocities")
         assert e["allowed"]["gt"] == 0 and 30 < e["allowed"]["le"] < 5000
@@ -195,3 +206,75 @@ def test_an_ensemble_per_point_counts_every_member_as_a_shot(two):
     pt = done["noses"]["conical"]["curve"][0]
     assert pt["members"] == 2 and pt["perforated_members"] == 2 and done["noses"]["conical"]["ballistic_limit"]["shots"] == 2
     assert len({tuple(two.get(f"/jobs/{j}").json()["scene"]["numerics"]["registration"]) for j in jobs}) == 2
+
+
+# -- refine_limit: rounds of members added inside the bracket (service.jobs.sweeps), as `pdimpact sweep --refine-limit`
+
+def test_a_refining_sweep_adds_members_inside_the_bracket_and_says_why_it_stopped(two):
+    # tiny hemispherical: 30 m/s stops, 60 m/s goes through (a separated bracket: bisected), 2 runs to add
+    body = {"noses": ["hemispherical"], "velocities": [30, 60], "preset": "tiny", "refine_limit": True,
+            "tolerance": 2.0, "budget": 2}
+    sweep = post(two, body).json()
+    sid = sweep["id"]
+    assert sweep["plan"]["refine_limit"] and sweep["plan"]["tolerance"] == 2.0 and sweep["plan"]["budget"] == 2
+    assert sweep["refinement_stopped"] is None and sweep["refinement_budget_left"] == 2  # still refining
+    seen = []
+
+    def finished():
+        s = two.get(f"/sweeps/{sid}").json()
+        seen.append((s["progress"], s["members"], s["points_done"], len(s["noses"]["hemispherical"]["curve"])))
+        return s if s["status"] in ("succeeded", "failed", "cancelled") else None
+    done = wait_until(finished, 4 * JOB_S, f"sweep {sid} to end", interval=0.3)
+    assert done["status"] == "succeeded", done["error"]
+    # progress is over the runs the sweep may take (its first members + the budget left): it never falls
+    assert [p for p, *_ in seen] == sorted(p for p, *_ in seen), seen
+    assert {m for _, m, _, _ in seen} <= {2, 3, 4} and seen[-1][1] == 4 and done["progress"] == 1.0
+    assert all(k == n for _, _, k, n in seen)  # the added points show on the curve as they finish
+    assert done["members"] == 4 and done["points"] == 4 and done["plan"]["speeds"] == [30.0, 60.0]  # as given
+    assert [p["impact_velocity"] for p in done["point_jobs"][:2]] == [30.0, 60.0]
+    assert done["refinement_stopped"] == BUDGET_SPENT and done["refinement_budget_left"] == 0 and done["runs"] == 4
+    ref = done["noses"]["hemispherical"]["refinement"]
+    steps = [e["added"] for e in ref["added"]]
+    assert ref["asked"] and ref["tolerance"] == 2.0 and steps[0] == 45.0 and 30.0 < steps[1] < 60.0  # bisection
+    assert [p["impact_velocity"] for p in done["noses"]["hemispherical"]["curve"]] == sorted([30.0, 60.0, *steps])
+    lim = done["noses"]["hemispherical"]["ballistic_limit"]
+    assert ref["added"][-1]["interval"] == lim["interval"] and ref["interval_width"] == lim["interval"][1] - lim["interval"][0]
+    assert two.app.state.store.get(sid)["result"]["refinement_stopped"] == BUDGET_SPENT  # the stored aggregate
+    # the CLI's run_sweep on the same plan adds the same speeds and stops for the same reason
+    cli = run_sweep(Plan(base=preset("tiny", nose="hemispherical", impact_velocity=60.0), noses=["hemispherical"],
+                         speeds=[30.0, 60.0], refine=True, tolerance=2.0, budget=2, workers=1))
+    assert [e["added"] for e in cli["noses"]["hemispherical"]["refinement"]["added"]] == steps
+    assert cli["refinement_stopped"] == done["refinement_stopped"] and cli["refinement_budget_left"] == 0
+    assert cli["noses"]["hemispherical"]["ballistic_limit"]["interval"] == lim["interval"]
+    # the added members are ordinary jobs of this sweep, and go with it
+    added = [j for p in done["point_jobs"][2:] for j in p["jobs"]]
+    assert all(two.get(f"/jobs/{j}").json()["status"] == "succeeded" for j in added)
+    assert two.delete(f"/sweeps/{sid}").status_code == 204
+    assert all(two.get(f"/jobs/{j}").status_code == 404 for j in added)
+
+
+def test_a_refinement_already_within_the_tolerance_adds_nothing(two):
+    # 30 to 60 m/s brackets V50 in a 30 m/s wide interval: a 40 m/s tolerance is met before any round
+    body = {"noses": ["hemispherical"], "velocities": [30, 60], "preset": "tiny", "refine_limit": True,
+            "tolerance": 40.0, "budget": 3}
+    sid = post(two, body).json()["id"]
+    done = wait_until(lambda: (s := two.get(f"/sweeps/{sid}").json())["status"] in ("succeeded", "failed") and s,
+                      2 * JOB_S, "the sweep to end", interval=0.3)
+    assert done["status"] == "succeeded" and done["members"] == 2 and done["progress"] == 1.0
+    assert done["refinement_stopped"] == WITHIN_TOLERANCE and done["refinement_budget_left"] == 3
+    ref = done["noses"]["hemispherical"]["refinement"]
+    assert ref["added"] == [] and ref["met"] is True
+
+
+def test_a_refinement_budget_over_a_queue_cap_is_422_naming_the_cap(bare):
+    # 2 first runs + 19 to add: over the per-client cap of 20 queued jobs (the tests' settings)
+    body = {"noses": ["blunt"], "velocities": [30, 60], "preset": "tiny", "refine_limit": True}
+    p = assert_problem(bare.post("/sweeps", json={**body, "budget": 19}), 422)
+    assert p["type"].endswith("over-queue-cap") and "cap of 20 queued jobs" in p["detail"] and "21 jobs" in p["detail"]
+    assert p["errors"][0]["field"] == "budget" and p["errors"][0]["allowed"] == {"le": 20}
+    p = assert_problem(bare.post("/sweeps", json=body), 422)  # the default budget, 48 runs, as the CLI's
+    assert p["errors"][0]["field"] == "budget"
+    ok = post(bare, {**body, "budget": 18}).json()  # 20 in all: fits
+    assert ok["members"] == 2 and ok["plan"]["budget"] == 18 and ok["progress"] == 0.0
+    assert bare.post(f"/sweeps/{ok['id']}/cancel").json()["status"] == "cancelled"
+    assert bare.delete(f"/sweeps/{ok['id']}").status_code == 204
