@@ -2,8 +2,8 @@
 processes (the venv's `dask` command, free ports), and a real `pdimpact serve` with
 PDIMPACT_EXECUTOR=dask://127.0.0.1:PORT. The service starts before the scheduler, so the first
 test sees it unreachable; the tests after it share the cluster, in this order: a sweep on both
-workers, cancel of a running job, a worker killed mid-job, the scheduler killed and restarted, and
-a graceful stop of the service mid-job.
+workers, a refining sweep's added members, cancel of a running job, a worker killed mid-job, the
+scheduler killed and restarted, and a graceful stop of the service mid-job.
 
 Every wait is bounded; every process started here is killed (its whole process group) at the end.
 """
@@ -178,6 +178,26 @@ def test_sweep_runs_on_both_workers_and_results_land_in_the_service_data(svc, cl
         assert svc.events(j["id"]) == ["submitted", "claimed", "succeeded"]
     again = c.post("/jobs", json=tiny("conical", 160.0)).json()  # the same scene: the result cache
     assert again["status"] == "succeeded" and again["cached_from"] == ids[0]
+
+
+def test_a_refining_sweeps_added_members_run_on_dask_too(svc, cluster):
+    # the next round is queued by the write that ended the last member (here the service's Dask
+    # thread); the executor claims it from the queue as any job
+    cluster.start()
+    ready_workers(svc, 1)
+    c = svc.client
+    body = {"noses": ["hemispherical"], "velocities": [31, 61], "preset": "tiny", "refine_limit": True, "budget": 1}
+    r = c.post("/sweeps", json=body)
+    assert r.status_code == 202, r.text
+    sid = r.json()["id"]
+    done = wait_until(lambda: (s := c.get(f"/sweeps/{sid}").json())["status"] in ("succeeded", "failed", "cancelled")
+                      and s, 3 * JOB_S, "the refining sweep to end", interval=0.3)
+    assert done["status"] == "succeeded", (done, cluster.logs())
+    assert done["members"] == 3 and done["refinement_stopped"] == "the refinement budget is spent"
+    (step,) = done["noses"]["hemispherical"]["refinement"]["added"]
+    assert step["added"] == 46.0  # the bracket's midpoint
+    added = c.get(f"/jobs/{done['point_jobs'][2]['jobs'][0]}").json()
+    assert added["status"] == "succeeded" and ran_on(added) in cluster.workers
 
 
 def test_cancel_of_a_running_job_stops_its_task(svc, cluster):
