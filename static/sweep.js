@@ -197,7 +197,21 @@ function sweepBody() {
   if (n !== "" && Number(n) !== 1) out.ensemble = Number.isInteger(Number(n)) ? Number(n) : n;
   const label = $("sw-label").value.trim();
   if (label) out.label = label;
+  if ($("sw-refine").checked) {  // tolerance and budget are the refinement's: sent only with it
+    out.refine_limit = true;
+    out.tolerance = numberOrText($("sw-tolerance").value);
+    out.budget = numberOrText($("sw-budget").value);
+  }
   return out;
+}
+
+/** A number input's value as a number, or as typed when it is none (its 422 says why). */
+const numberOrText = (v) => (v.trim() !== "" && Number.isFinite(Number(v)) ? Number(v) : v);
+
+function showRefineSettings() {
+  const on = $("sw-refine").checked;
+  $("sw-refine-settings").hidden = !on;
+  $("sw-tolerance").disabled = $("sw-budget").disabled = !on;
 }
 
 function clearSweepErrors() {
@@ -255,6 +269,8 @@ export function initSweeps() {
     $("sw-preset").replaceChildren(...names.map((p) => el("option", { value: p, text: p })));
     $("sw-preset").value = names.includes(PAGE_PRESET) ? PAGE_PRESET : presets.default;
     $("sweep-form").addEventListener("submit", submitSweep);
+    $("sw-refine").addEventListener("change", showRefineSettings);
+    showRefineSettings();
     $("sweep-refresh").addEventListener("click", refreshSweeps);
     $("sweep-compare-selected").addEventListener("click", () => { location.hash = `#/sweeps/compare/${[...picked].join(",")}`; });
     $("sweep-cancel").addEventListener("click", () => act("cancel"));
@@ -270,8 +286,20 @@ const planText = (s) => {
   const p = s.plan || {};
   const speeds = p.speeds || [];
   const sp = speeds.length > 4 ? `${short(speeds[0])} to ${short(speeds[speeds.length - 1])} (${speeds.length} speeds)` : speeds.map(short).join(", ");
-  return `${(p.noses || []).join(", ")} · ${sp} m/s · ${s.preset || ""}${p.members_per_point > 1 ? ` · ${p.members_per_point} runs per point` : ""}`;
+  return `${(p.noses || []).join(", ")} · ${sp} m/s · ${s.preset || ""}${p.members_per_point > 1 ? ` · ${p.members_per_point} runs per point` : ""}`
+    + (p.refine_limit ? ` · refined to ${short(p.tolerance)} m/s, up to ${p.budget} runs` : "");
 };
+
+/** A refining sweep's state: the speeds added per nose, the budget left and why it stopped (or that it goes on). */
+function refinementText(s) {
+  if (!(s.plan || {}).refine_limit) return "";
+  const added = Object.values(s.noses || {}).map((n) => {
+    const a = ((n.refinement || {}).added || []).map((e) => short(e.added));
+    return `${n.nose}: ${a.length ? a.join(", ") + " m/s added" : "none added"}`;
+  });
+  const why = s.refinement_stopped ? `stopped: ${s.refinement_stopped}` : "refining";
+  return `Refinement (${why}; ${s.refinement_budget_left} runs of the budget left): ${added.join("; ")}`;
+}
 
 function updatePickButton() {
   const b = $("sweep-compare-selected");
@@ -389,6 +417,8 @@ function drawSweep(s) {
     label: `Residual against impact velocity, ${noses.map((n) => `${n.nose}: ${n.curve.length} points`).join("; ")}; `
            + "below, the probability of perforation" });
   $("sweep-limits").replaceChildren(...limitItems(s));
+  $("sweep-refinement").textContent = refinementText(s);
+  $("sweep-refinement").hidden = !$("sweep-refinement").textContent;
   $("sweep-warnings").textContent = (s.warnings || []).join("\n");
   $("sweep-warnings").hidden = !(s.warnings || []).length;
   $("sweep-table").replaceChildren(...pointRows(s));

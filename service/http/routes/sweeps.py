@@ -1,7 +1,8 @@
 """Sweeps: submit, list, read (the curve so far), the curve as PNG, SVG and CSV, cancel, delete.
 
 A sweep is one record (kind 'sweep', service.jobs.sweeps) over member jobs, one per run: ordinary
-jobs (cached, cancellable, run on the local pool or on Dask) that count against the queue caps.
+jobs (cached, cancellable, run on the local pool or on Dask) that count against the queue caps; a
+refining sweep adds members round by round, through the same queue.
 """
 from __future__ import annotations
 

@@ -1,7 +1,8 @@
 """The lab page's sweeps (issue 18) in a real headless Chromium against a real `pdimpact serve` with
 one worker and tiny plates: a sweep of 2 noses x 2 speeds from the form to its final curve (the table's
 values are GET /sweeps/{id}'s, a marker per point, the CSV and PNG links, a point's link to its member
-job, delete), a bad speed spec's error under its field, two sweeps compared on one plot (light and
+job, delete), a refining sweep from the form (every field it shows sent, the rounds shown), a bad
+speed spec's error under its field, two sweeps compared on one plot (light and
 dark), and a running sweep cancelled. The screenshots docs/screenshots/sweep*.png are taken here, as
 test_lab_page.py takes the others."""
 from __future__ import annotations
@@ -68,9 +69,10 @@ def choose_noses(pg, noses) -> None:
 
 def test_a_sweep_from_the_form_shows_its_curve_table_and_links(server, page):
     open_sweeps(page, server.url)
-    # refine is the CLI's for now: shown, disabled, with the reason
-    assert page.is_disabled("#sw-refine")
-    assert "CLI-only" in page.inner_text("#sw-refine-hint")
+    # refinement is off until asked: its tolerance and budget hidden and not sent
+    assert not page.is_checked("#sw-refine") and page.is_hidden("#sw-tolerance") and page.is_hidden("#sw-budget")
+    sent = []
+    page.on("request", lambda r: sent.append(r.post_data_json) if r.method == "POST" and r.url.endswith("/sweeps") else None)
     # every control has a name a screen reader reads
     unnamed = page.evaluate("""[...document.querySelectorAll('#sweep-form input, #sweep-form select')]
         .filter(e => !(e.labels && e.labels.length) && !e.getAttribute('aria-label')).map(e => e.id)""")
@@ -84,6 +86,8 @@ def test_a_sweep_from_the_form_shows_its_curve_table_and_links(server, page):
     page.click("#sweep-submit")
     page.wait_for_url(re.compile(r".*#/sweeps/[0-9a-f]{16}$"))
     sid = page.url.rsplit("/", 1)[1]
+    assert sent == [{"noses": ["hemispherical", "blunt"], "velocities": [30, 150], "preset": "tiny",
+                     "label": "browser sweep"}]  # runs per point 1: the server's default, left out
     doc = wait_sweep(server.client, sid)
     assert doc["status"] == "succeeded" and doc["label"] == "browser sweep"
     assert doc["plan"]["speeds"] == [30.0, 150.0] and doc["plan"]["noses"] == ["hemispherical", "blunt"]
@@ -170,6 +174,40 @@ def test_a_bad_speed_spec_shows_the_error_under_its_field(server, page):
     page.click("#sweep-submit")
     page.wait_for_selector("#sw-noses-error:not([hidden])")
     assert page.is_hidden("#sw-velocities-error")
+
+
+def test_a_refining_sweep_from_the_form_sends_every_field_and_shows_its_rounds(server, page):
+    open_sweeps(page, server.url)
+    choose_noses(page, ("hemispherical",))
+    page.fill("#sw-velocities", "30, 60")
+    page.select_option("#sw-preset", "tiny")
+    page.fill("#sw-ensemble", "2")
+    page.fill("#sw-label", "refined in the browser")
+    page.check("#sw-refine")
+    assert page.is_visible("#sw-tolerance") and page.is_visible("#sw-budget")
+    # a tolerance out of range: the server's error under its field, the range with it
+    page.fill("#sw-tolerance", "0")
+    page.click("#sweep-submit")
+    page.wait_for_selector("#sw-tolerance-error:not([hidden])")
+    assert "greater than 0" in page.inner_text("#sw-tolerance-error") and "le 1500" in page.inner_text("#sw-tolerance-error")
+    assert page.evaluate("document.activeElement.id") == "sw-tolerance" and page.url.endswith("#/sweeps")
+    sent = []
+    page.on("request", lambda r: sent.append(r.post_data_json) if r.method == "POST" and r.url.endswith("/sweeps") else None)
+    page.fill("#sw-tolerance", "2")
+    page.fill("#sw-budget", "2")
+    page.click("#sweep-submit")
+    page.wait_for_url(re.compile(r".*#/sweeps/[0-9a-f]{16}$"))
+    assert sent == [{"noses": ["hemispherical"], "velocities": [30, 60], "preset": "tiny", "ensemble": 2,
+                     "label": "refined in the browser", "refine_limit": True, "tolerance": 2, "budget": 2}]
+    sid = page.url.rsplit("/", 1)[1]
+    doc = wait_sweep(server.client, sid)
+    assert doc["status"] == "succeeded" and doc["members"] == 6 and doc["refinement_budget_left"] == 0
+    page.wait_for_function("document.getElementById('sweep-status').textContent === 'succeeded'", timeout=30_000)
+    (step,) = doc["noses"]["hemispherical"]["refinement"]["added"]  # one point of 2 members: the budget
+    text = page.inner_text("#sweep-refinement")
+    assert "stopped: the refinement budget is spent" in text and f"hemispherical: {step['added']:g} m/s added" in text
+    assert "refined to 2 m/s, up to 2 runs" in page.inner_text("#sweep-plan")
+    assert page.locator("#sweep-table tr[data-nose]:not(.pending)").count() == 3  # the added point on the table
 
 
 def test_two_sweeps_are_compared_on_one_plot(server, page):
