@@ -274,7 +274,13 @@ def test_a_refinement_budget_over_a_queue_cap_is_422_naming_the_cap(bare):
     assert p["errors"][0]["field"] == "budget" and p["errors"][0]["allowed"] == {"le": 20}
     p = assert_problem(bare.post("/sweeps", json=body), 422)  # the default budget, 48 runs, as the CLI's
     assert p["errors"][0]["field"] == "budget"
-    ok = post(bare, {**body, "budget": 18}).json()  # 20 in all: fits
+    r = bare.post("/sweeps", json={**body, "budget": 18}, headers={"Idempotency-Key": "refine-18"})  # 20 in all: fits
+    assert r.status_code == 202, r.text
+    ok = r.json()
     assert ok["members"] == 2 and ok["plan"]["budget"] == 18 and ok["progress"] == 0.0
+    # the refinement is part of the sweep's identity: the key again with another budget is refused
+    p = assert_problem(bare.post("/sweeps", json={**body, "budget": 17}, headers={"Idempotency-Key": "refine-18"}), 422)
+    assert p["type"].endswith("idempotency-key-reused")
+    assert bare.post("/sweeps", json={**body, "budget": 18}, headers={"Idempotency-Key": "refine-18"}).json()["id"] == ok["id"]
     assert bare.post(f"/sweeps/{ok['id']}/cancel").json()["status"] == "cancelled"
     assert bare.delete(f"/sweeps/{ok['id']}").status_code == 204
