@@ -139,7 +139,7 @@ def grow(group: dict, members: list[dict]) -> tuple[list[dict], dict] | None:
     if not todo:
         return None
     plan = plan_of(group)
-    m, first = plan.members, {r["id"]: r for r in members}
+    m, rows = plan.members, {r["id"]: r for r in members}
     ids = group.get("members") or []
     records, points = [], []
     for nose, speeds in todo.items():
@@ -147,7 +147,7 @@ def grow(group: dict, members: list[dict]) -> tuple[list[dict], dict] | None:
         for v in speeds:
             points.append([nose, v])
             for j, sc in enumerate(plan.member_scenes(nose, v)):
-                records.append(_new_member(group, sc, (first.get(ids[base + j]) or {}).get("need_bytes")))
+                records.append(_new_member(group, sc, (rows.get(ids[base + j]) or {}).get("need_bytes")))
     left = int(state["budget_left"]) - len(records)
     request = {**group["request"], "refinement": {"budget_left": left, "rounds": [*state["rounds"], points]}}
     return records, request
