@@ -101,24 +101,20 @@ def _pair_stretch(ux, uy, uz, i, j, xk, yk, zk, L, iL):
 
 
 @njit(inline="always", **_VEC)
-def _pair_run(n, i0, j0, b0, ux, uy, uz, ax, ay, az, kind, w, sp, xk, yk, zk, L, iL, sy, sb, irho, mirror, plastic):
-    """The pairs of one row with one offset: forces to both ends, bond law, breaking. Returns
-    (sum of w |d sp|, sum of the broken pairs' w s_e^2, pairs that yielded (lean path: or broke),
-    intact pairs left (lean path: n, not counted)), a pair with a mirror ghost counted half.
-    `mirror` and `plastic` are literals at each call. mirror=False (no ghost partner in the run)
-    drops the ghost test. plastic=False (no pair of the run has yielded
-    yet, so sp = 0) is the lean path most runs take: sp is neither read nor written, nothing is
-    stored and no energy is summed; when a pair yields or breaks, the caller books it with _settle.
+def _pair_run(n, i0, j0, b0, ux, uy, uz, ax, ay, az, w, sp, xk, yk, zk, L, iL, sy, sb, irho, plastic):
+    """The pairs of one row with one offset: their forces to both ends under the bond law, nothing
+    stored and no energy summed. Returns how many intact pairs yield (or yield further) or break in
+    this step: the caller books those with _settle, the same arithmetic again. `plastic` is a
+    literal at each call: False for a run none of whose pairs has yielded (sp = 0, not read), True
+    for a yielded run (sp read). A broken pair (w = 0) adds nothing and is no event: its plastic
+    stretch is never read again.
     Nodes i0 + t pair with j0 + t in slot b0 + t (unsigned: Numba adds no negative-index test, and
     no view is made per run: each view costs a call and an atomic update of its array's reference
-    count, which both threads share; docs/performance.md)."""
+    count, which both threads share; docs/performance.md). No stores and no float sums, so the
+    loop stays branch-free and LLVM vectorises it; most runs in most steps have no event."""
     T = type(L)
     zero = T(0.0)
-    one = T(1.0)
-    epk = zero
-    ebk = zero
     n_event = 0
-    n_intact = 0
     for t in range(n):
         i = i0 + np.uint64(t)
         j = j0 + np.uint64(t)
@@ -127,18 +123,7 @@ def _pair_run(n, i0, j0, b0, ux, uy, uz, ax, ay, az, kind, w, sp, xk, yk, zk, L,
         wb = T(w[b])
         se, d_sp, broken = ductile(s, T(sp[b]) if plastic else zero, sy, sb)
         wn = zero if broken else wb  # a weight of 0 (no bond, broken) adds nothing
-        if plastic or mirror:
-            sh = (T(0.5) if kind[j] == GHOST else one) if mirror else one
-            ebk += sh * (wb - wn) * se * se
-            epk += sh * wn * abs(d_sp)
-            if broken:
-                w[b] = zero
-            if d_sp != zero:
-                sp[b] = s - se
-            n_event += 1 if d_sp != zero else 0
-            n_intact += 1 if wn != zero else 0
-        else:
-            n_event += 1 if (d_sp != zero) | broken else 0
+        n_event += 1 if ((d_sp != zero) | broken) & (wb != zero) else 0
         f = wn * se * irho * inv_d
         fx = f * rx
         fy = f * ry
@@ -149,17 +134,16 @@ def _pair_run(n, i0, j0, b0, ux, uy, uz, ax, ay, az, kind, w, sp, xk, yk, zk, L,
         ax[j] -= fx
         ay[j] -= fy
         az[j] -= fz
-    return epk, ebk, n_event, (n_intact if plastic or mirror else n)
+    return n_event
 
 
 @njit(inline="always", **_VEC)
-def _settle(n, i0, j0, b0, ux, uy, uz, kind, w, sp, xk, yk, zk, L, iL, sy, sb, mirror):
-    """Books the pairs of a lean (elastic) run that yielded or broke in this step: the same stretch
-    and law as _pair_run with sp = 0; stores their plastic stretch and zero weight and returns
-    (sum of w |d sp|, sum of the broken pairs' w s_e^2, pairs that yielded, intact pairs left), a
-    pair with a mirror ghost counted half as in _pair_run (`mirror`, a literal: the run has a ghost
-    partner). Rare: a run passes here in the step its first pair yields (or, for a brittle law, a
-    pair breaks)."""
+def _settle(n, i0, j0, b0, ux, uy, uz, kind, w, sp, xk, yk, zk, L, iL, sy, sb, mirror, plastic):
+    """Books the pairs of a run with an event in this step (_pair_run): the same stretch and law
+    (sp read where `plastic`); stores the new plastic stretches and the broken pairs' zero weight
+    and returns (sum of w |d sp|, sum of the broken pairs' w s_e^2, pairs with a plastic increment,
+    intact pairs left), a pair with a mirror ghost counted half (it is shared with the mirrored part
+    of the plate). `mirror` (the run has a ghost partner) and `plastic` are literals."""
     T = type(L)
     zero = T(0.0)
     one = T(1.0)
@@ -173,7 +157,7 @@ def _settle(n, i0, j0, b0, ux, uy, uz, kind, w, sp, xk, yk, zk, L, iL, sy, sb, m
         b = b0 + np.uint64(t)
         _, _, _, s, _ = _pair_stretch(ux, uy, uz, i, j, xk, yk, zk, L, iL)
         wb = T(w[b])
-        se, d_sp, broken = ductile(s, zero, sy, sb)
+        se, d_sp, broken = ductile(s, T(sp[b]) if plastic else zero, sy, sb)
         wn = zero if broken else wb
         sh = (T(0.5) if kind[j] == GHOST else one) if mirror else one
         ebk += sh * (wb - wn) * se * se
@@ -196,10 +180,11 @@ def forces(st, bonds, law, u, a):
     st.inv_length); bonds.w and bonds.sp may be stored narrower (read widened to T).
     Blocks of one colour run in parallel and never share a node, split into st.parts runs of
     equal work; the result does not depend on the split. Adds to a, which kick_drift zeroes.
-    A dead run (bonds.runs) is skipped (broken bonds cost nothing once the last of a run is gone),
-    a yielded one reads its plastic stretch, an elastic one takes the lean path, with or without a
-    mirror-ghost partner (a third of a small quarter plate's pairs: only the energy shares of the
-    pairs that yield or break depend on the ghost, and _settle books those).
+    A dead run (bonds.runs) is skipped (broken bonds cost nothing once the last of a run is gone);
+    every other run takes one force pass (_pair_run, a yielded one reading its plastic stretch) and
+    a booking pass (_settle) only in a step where one of its intact pairs yields or breaks: that is
+    where the plastic stretch, the zero weight, the energies and the mirror-ghost shares are
+    written (on a small plate most runs yield early and then mostly hold or unload elastically).
 
     The inner loop (_pair_run) covers one run, a row with one offset, with no branch, so that LLVM
     vectorises it; it has one division and one square root, and reads the row's pair block front
@@ -238,26 +223,27 @@ def forces(st, bonds, law, u, a):
                         state = runs[r, q - q0]
                         if state == RUN_DEAD:  # every bond of the run broken (or none from the start)
                             continue
-                        ghost = ghosts_before[j0 + n] > ghosts_before[j0]  # a mirror ghost among the partners
                         if state == RUN_YIELDED:
-                            if ghost:
-                                epk, ebk, n_yield, n_intact = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w,
-                                                                        sp, xk, yk, zk, L, iL, sy, sb, irho, True, True)
-                            else:
-                                epk, ebk, n_yield, n_intact = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w,
-                                                                        sp, xk, yk, zk, L, iL, sy, sb, irho, False, True)
-                        else:  # most runs: elastic so far (a ghost's forces are never read: only the
-                            # energy shares of _settle depend on it)
-                            epk, ebk, n_event, n_intact = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, kind, w, sp,
-                                                                    xk, yk, zk, L, iL, sy, sb, irho, False, False)
-                            n_yield = 0
-                            if n_event > 0:
-                                if ghost:
-                                    epk, ebk, n_yield, n_intact = _settle(n, iu, ju, bu, ux, uy, uz, kind, w, sp, xk,
-                                                                          yk, zk, L, iL, sy, sb, True)
-                                else:
-                                    epk, ebk, n_yield, n_intact = _settle(n, iu, ju, bu, ux, uy, uz, kind, w, sp, xk,
-                                                                          yk, zk, L, iL, sy, sb, False)
+                            n_event = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, w, sp, xk, yk, zk, L, iL, sy,
+                                                sb, irho, True)
+                        else:
+                            n_event = _pair_run(n, iu, ju, bu, ux, uy, uz, ax, ay, az, w, sp, xk, yk, zk, L, iL, sy,
+                                                sb, irho, False)
+                        if n_event == 0:  # most runs in most steps: nothing to book
+                            continue
+                        ghost = ghosts_before[j0 + n] > ghosts_before[j0]  # a mirror ghost among the partners
+                        if ghost and state == RUN_YIELDED:
+                            epk, ebk, n_yield, n_intact = _settle(n, iu, ju, bu, ux, uy, uz, kind, w, sp, xk, yk, zk,
+                                                                  L, iL, sy, sb, True, True)
+                        elif ghost:
+                            epk, ebk, n_yield, n_intact = _settle(n, iu, ju, bu, ux, uy, uz, kind, w, sp, xk, yk, zk,
+                                                                  L, iL, sy, sb, True, False)
+                        elif state == RUN_YIELDED:
+                            epk, ebk, n_yield, n_intact = _settle(n, iu, ju, bu, ux, uy, uz, kind, w, sp, xk, yk, zk,
+                                                                  L, iL, sy, sb, False, True)
+                        else:
+                            epk, ebk, n_yield, n_intact = _settle(n, iu, ju, bu, ux, uy, uz, kind, w, sp, xk, yk, zk,
+                                                                  L, iL, sy, sb, False, False)
                         if n_intact == 0:
                             runs[r, q - q0] = RUN_DEAD
                         elif n_yield > 0:

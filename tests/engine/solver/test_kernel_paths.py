@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from engine import preset
-from engine.discretization.lattice import RUN_DEAD, RUN_ELASTIC, RUN_YIELDED, run_states
+from engine.discretization.lattice import GHOST, RUN_DEAD, RUN_ELASTIC, RUN_YIELDED, run_states
 from engine.model import build_model
 from engine.solver.forces import block_slot, forces, part_start
 from engine.solver.state import BondState
@@ -147,3 +147,55 @@ def test_a_first_yield_in_an_elastic_run_is_recorded(impacted):
     assert_same_sum(a1, a2)
     np.testing.assert_allclose(ep1, ep2, rtol=1e-12, atol=0)  # reductions: see above
     assert not np.array_equal(sp1, sp_before)  # the reset really changed the input
+
+
+def _pair_stretches(run, u):
+    """(slots,) stretch of every stored pair, |y|/|xi| - 1 (Silling & Askari 2005), computed here in
+    NumPy from the stencil, independent of the kernel; with the j index and its mirror-ghost share."""
+    st = run.stencil()
+    s = np.zeros(len(run.bonds.w))
+    share = np.zeros(len(run.bonds.w))
+    row_of = np.zeros(len(run.bonds.w), np.int64)
+    ghost_row = run.model.points.kind == GHOST
+    for r in range(len(st.row_node)):
+        i0, n, lay = st.row_node[r], st.row_len[r], st.row_layer[r]
+        i = i0 + np.arange(n)
+        for q in range(st.layer_start[lay + 1] - st.layer_start[lay]):
+            k = st.layer_k[st.layer_start[lay] + q]
+            j = i + st.lin_off[k]
+            slots = st.row_base[r] + q * n + np.arange(n)
+            y = st.xi[:, k:k + 1].astype(np.float64) + u[:, j] - u[:, i]
+            s[slots] = np.linalg.norm(y, axis=0) / float(st.length[k]) - 1.0
+            share[slots] = np.where(ghost_row[j], 0.5, 1.0) * float(st.length[k])
+            row_of[slots] = r
+    return s, share, row_of
+
+
+def test_one_pass_leaves_every_intact_pair_on_the_law_and_books_each_increment(impacted):
+    """Whatever path a run takes (lean scan, booking only where a pair yields or breaks), after a
+    force pass every intact pair lies within the yield band, every pair past the ultimate stretch is
+    broken, and the plastic work booked equals c s_y |d sp| |xi| V^2 summed over the increments the
+    pass stored (the paper's modified bond; docs/model.md)."""
+    m, run = impacted
+    before = run.bonds
+    # the state a few steps on (the fixture's own step has booked its yields already)
+    u = run.field.uc + (4 * m.dt * run.field.v).astype(run.field.uc.dtype)
+    copy = BondState(before.w.copy(), before.sp.copy(), before.runs.copy(), np.zeros_like(before.e_plastic),
+                     np.zeros_like(before.e_broken))
+    forces(run.stencil(), copy, run.law, u, np.zeros_like(run.field.a))
+    w, sp, e_plastic = copy.w, copy.sp, copy.e_plastic
+    s, share, row_of = _pair_stretches(run, u.astype(np.float64))
+    law, sy = run.law, run.law.yield_stretch
+    live = before.w != 0.0  # pairs with a bond before the pass
+    intact = live & (w != 0.0)
+    # sp is stored in the plastic precision (float32 under `mixed`): its rounding, not the kernel's
+    tol = 4 * np.finfo(sp.dtype).eps * max(float(np.max(np.abs(sp))), sy)
+    assert np.all(np.abs(s[intact] - sp[intact].astype(np.float64)) <= sy + tol)  # no yield missed
+    assert np.all(s[live & (w == 0.0)] >= law.break_stretch * (1 - 1e-12))  # broken: past s_u
+    assert np.all(s[intact] < law.break_stretch * (1 + 1e-12))  # no break missed
+    d_sp = np.abs(sp.astype(np.float64) - before.sp.astype(np.float64)) * (w != 0.0) * w.astype(np.float64)
+    assert np.count_nonzero(d_sp) > 0  # the state is mid-impact: some pairs yield in this pass
+    row_share = np.where(run.model.points.kind[run.stencil().row_node] == GHOST, 0.5, 1.0)
+    expected = row_share * sy * np.bincount(row_of, weights=d_sp * share, minlength=len(e_plastic)) * law.volume
+    # float32 storage of sp and w rounds each increment by ~1e-7 of |sp|: the booked sums agree to that
+    np.testing.assert_allclose(e_plastic, expected, rtol=1e-5, atol=1e-6 * float(np.max(expected)))
