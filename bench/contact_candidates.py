@@ -32,7 +32,7 @@ def main() -> None:
     run.body.state[P_Z] -= 0.5e-3  # tip half-way into the sheet: a realistic search
     everyone = np.flatnonzero(model.points.movable).astype(np.int64)
     chunk = model.n_steps // scene.numerics.history_points
-    near = candidates(run.positions(), model.points.kind, model.points.dx, run.body.state, run.body.radius,
+    near = candidates(model.points.x, run.field.u, model.points.kind, model.points.dx, run.body.state, run.body.radius,
                       chunk * model.dt, 0.0)
     a, b = per_call_ms(run, everyone), per_call_ms(run, near)
     print(f"all movable points: {len(everyone)} checked, {a:.3f} ms/step; near the projectile: {len(near)} checked, "

@@ -139,3 +139,28 @@ def test_a_step_without_contact_books_no_contact_time():
     proj = projectile(-150.0)
     assert touch(x, np.zeros((3, n)), v, a, proj, HEMISPHERICAL) == 0
     assert proj[S.P_T_FIRST] == proj[S.P_T_LAST] == -1.0 and proj[S.P_VZ] == -150.0
+
+
+def test_the_compiled_candidate_search_is_its_definition():
+    """candidates (compiled, once per chunk) picks exactly the free points within radius + reach of
+    the moving axis and above tip - reach, the definition written in NumPy here, on a state
+    mid-impact (displaced points, an off-centre axis, clamped and ghost points present)."""
+    from engine import preset
+    from engine.discretization.lattice import FREE
+    from engine.model import build_model
+    from engine.solver.contact import axis_r2, candidates
+    from engine.solver.stepper import Stepper
+
+    m = build_model(preset("tiny", nose="hemispherical", impact_velocity=150.0))
+    run = Stepper(m)
+    run.advance(120)
+    state = run.body.state.copy()
+    state[S.P_AXIS_X] += 0.3 * m.points.dx  # off the mirror planes: no symmetry hides an error
+    horizon_time, vmax = 6 * m.dt, run.max_speed()
+    got = candidates(m.points.x, run.field.u, m.points.kind, m.points.dx, state, run.body.radius, horizon_time, vmax)
+    y = m.points.x + run.field.u
+    reach = 2.0 * m.points.dx + (vmax + abs(state[S.P_VZ])) * horizon_time * 1.5
+    want = np.flatnonzero((axis_r2(y, state) < (run.body.radius + reach) ** 2) & (y[2] > state[S.P_Z] - reach)
+                          & (m.points.kind == FREE))
+    assert 0 < len(want) < np.count_nonzero(m.points.kind == FREE)  # a real subset, not all or none
+    np.testing.assert_array_equal(got, want)

@@ -18,10 +18,11 @@ def model():
     return build_model(preset("tiny", nose="conical", impact_velocity=100.0))
 
 
-def test_non_finite_state_is_caught(model):
+@pytest.mark.parametrize("where", ["u", "v"])
+def test_non_finite_state_is_caught(model, where):
     run = Stepper(model)
     run.steps = 7
-    run.field.u[2, model.points.material[10]] = np.nan
+    getattr(run.field, where)[2, model.points.material[10]] = np.nan
     t = f"{7 * model.dt * 1e6:.2f}"
     with pytest.raises(SimulationError, match=rf"non-finite state at step 7 \(t = {t} us\)"):
         run.check(run.ledger())
