@@ -3,7 +3,9 @@
 Items (each in a fresh process, so that its thread pool, its cache and its load are its own):
 - step: ms/step and G directed bond updates/s of `steps` steps of the real loop from the start of
   a hemispherical 100 m/s impact (bench.StepTimer, best of 3 blocks), at 1 and 2 threads;
-- run: the whole run of one case (`simulate`, the engine's own thread choice);
+- run: the whole run of one case (`simulate`, the engine's own thread choice), the first in its
+  process (wall_s: with loading the compiled kernels from Numba's cache) and the same run again
+  (warm_s: what each further run of a sweep, an ensemble pool or a warm service worker takes);
 - ensemble: an 8-member ensemble (the CLI's `--ensemble 8`);
 - v50: a V50-like study, 6 speeds x 4 members around the limit.
 Each item runs "as loaded" (whatever else the machine is doing) and with two CPU-bound processes
@@ -78,8 +80,13 @@ def _group(spec: dict) -> dict:
     else:
         results, how = [simulate(s) for s in scenes], "one after the other"
     wall = time.perf_counter() - t0
-    return {"wall_s": wall, "runs": len(scenes), "how": how, "steps": sum(r.n_steps for r in results),
-            "residual_velocity": [r.residual_velocity for r in results]}
+    out = {"wall_s": wall, "runs": len(scenes), "how": how, "steps": sum(r.n_steps for r in results),
+           "residual_velocity": [r.residual_velocity for r in results]}
+    if spec["item"] == "run":  # the same run again in this process: no kernel to load from the cache
+        t0 = time.perf_counter()
+        simulate(scenes[0])
+        out["warm_s"] = time.perf_counter() - t0
+    return out
 
 
 def item_main(arg: str) -> None:
@@ -192,6 +199,9 @@ def _line(row: dict, key: str) -> str:
             vals = ", ".join(f"{r[key]:.4g}" if key in r else "error" for r in rs)
             loads = ", ".join(f"{r.get('load_before', 0):.1f}" for r in rs)
             parts.append(f"{name} {key} [{vals}] (load {loads})")
+            if any("warm_s" in r for r in rs):
+                warm = ", ".join(f"{r['warm_s']:.4g}" if "warm_s" in r else "-" for r in rs)
+                parts.append(f"{name} warm_s [{warm}]")
     if "ratio_new_over_baseline" in row:
         parts.append(f"ratio {row['ratio_new_over_baseline']:.3f}")
     return " | ".join(parts)
