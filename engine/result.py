@@ -53,7 +53,7 @@ class Result:
     outcome: str                  # perforated, embedded, rebounded, undecided (engine.solver.stop_rule)
     decided: bool                 # False when the cap came before the outcome was settled
     decided_time: float | None  # s, when the stop rule settled the outcome (None: undecided)
-    residual_velocity: float      # m/s: perforated: final speed; undecided: speed at the cap (an upper
+    residual_velocity: float      # m/s: perforated: final speed |V| (oblique: with the lateral part); undecided: speed at the cap (an upper
                                   # bound, provisional); otherwise 0
     first_contact_time: float | None  # s, first step with an axial contact impulse (None: never)
     last_contact_time: float | None   # s, last such step
@@ -79,6 +79,11 @@ class Result:
     engine_version: str
     footprint_damage: float = 0.0  # mean damage of the sheet under the projectile's section at the end, -
     failure: dict | None = None   # how the sheet failed, from the final state (engine.failure; None: not read)
+    # the projectile's velocity (x, y, z) at the end, m/s (an oblique impact's lateral part along x);
+    # residual_velocity is its speed |V| for a perforation (None: not read)
+    final_velocity: tuple | None = None
+    # the momentum balance at the end, N s per component x, y, z (solver.ledger.momentum; None: not read)
+    momentum: dict | None = None
 
     @property
     def perforated(self) -> bool:

@@ -27,6 +27,12 @@ MAX_POINTS = 2_000_000
 MAX_BONDS = 250_000_000  # directed bonds of the model that runs (set-up holds ~60 bytes each)
 MAX_END_TIME = 5e-3  # s
 MAX_HORIZON_FACTOR = 8.0
+# Obliquity bound, deg. The projectile is a rigid body that translates without rotating (no yaw) and
+# the contact is friction-free: past ~60 deg a real projectile yaws strongly and ricochets
+# (Backman & Goldsmith 1978, the ricochet regime of thin plates), which this model cannot show,
+# and its lateral drift over the sheet (tan 60 = 1.7 mm per mm of depth) reaches the clamp of the
+# paper's 40 mm span before a perforation settles (footprint_reach).
+MAX_OBLIQUITY_DEG = 60.0
 
 
 # The smallest time step accepted, as a fraction of the stable bound (numerics.dt, or dt_safety x
@@ -86,7 +92,9 @@ class Material(_Frozen):
 
 
 class Projectile(_Frozen):
-    """Rigid projectile flying along -z, normal to the sheet, tip starting at the top face."""
+    """Rigid projectile, tip starting at the top face, flying in along -z tilted by obliquity_deg
+    towards +x (velocity (V sin theta, 0, -V cos theta), V = impact_velocity). Its axis stays
+    along z: it translates, it does not rotate (no yaw; docs/model.md, oblique impact)."""
 
     nose: Nose = "hemispherical"
     impact_velocity: float = Field(100.0, gt=0.0, le=1500.0, description="impact speed, m/s")
@@ -98,6 +106,10 @@ class Projectile(_Frozen):
                                                               "centre, m (non-zero: full model)")
     axis_y: float = Field(0.0, ge=-5e-3, le=5e-3, description="impact point: y offset of the axis from the plate "
                                                               "centre, m (non-zero: full model)")
+    obliquity_deg: float = Field(0.0, ge=0.0, le=MAX_OBLIQUITY_DEG,
+                                 description="angle between the impact velocity and the plate normal, deg; the "
+                                             "lateral component along +x, impact_velocity stays the speed "
+                                             "(non-zero: half model at most; the nose does not rotate)")
 
     @model_validator(mode="after")
     def _check(self) -> Projectile:
@@ -175,8 +187,16 @@ class Scene(_Frozen):
                 f"projectile.diameter ({self.projectile.diameter} m) must be smaller than "
                 f"plate.span_diameter ({self.plate.span_diameter} m)")
         reach, limit = footprint_reach(self)
+        p = self.projectile
+        if reach > limit and p.obliquity_deg > 0.0 and initial_reach(self) <= limit:
+            drift = lateral_drift(self)
+            raise ValueError(
+                f"projectile.obliquity_deg ({p.obliquity_deg:g} deg) with projectile.axis_x/axis_y ({p.axis_x:g}, "
+                f"{p.axis_y:g} m): the projectile drifts about {drift * 1e3:.3g} mm along +x before a perforation "
+                f"settles, so its section reaches {reach * 1e3:.3g} mm from the plate centre, past {limit * 1e3:.3g} "
+                f"mm = plate.span_diameter/2 less one horizon: contact with the clamped rim is not modelled; use a "
+                f"smaller obliquity, move the axis towards -x or use a larger plate.span_diameter")
         if reach > limit:
-            p = self.projectile
             raise ValueError(
                 f"projectile.axis_x/axis_y ({p.axis_x:g}, {p.axis_y:g} m) with projectile.diameter ({p.diameter:g} m): "
                 f"the projectile's section reaches {reach * 1e3:.3g} mm from the plate centre, past "
@@ -194,6 +214,10 @@ class Scene(_Frozen):
                 f"needs s_u = {self.ultimate_stretch:.4g}, not above material.yield_stretch "
                 f"({self.material.yield_stretch}): use a smaller numerics.horizon")
         sym = self.numerics.symmetry
+        if sym == "quarter" and p.obliquity_deg > 0.0:
+            raise ValueError(f"numerics.symmetry 'quarter' with projectile.obliquity_deg = {p.obliquity_deg:g}: an "
+                             f"oblique impact (lateral velocity along +x) is not mirror-symmetric about x = 0; use "
+                             f"'half', 'full' or 'auto'")
         if sym in ("half", "quarter") and not mirror_allowed(self, sym):
             raise ValueError(f"numerics.symmetry: the impact axis (projectile.axis_x/axis_y plus the lattice's "
                              f"numerics.registration) is off the mirror plane(s) of a {sym} model; use 'full' or "
@@ -213,9 +237,13 @@ class Scene(_Frozen):
         return self
 
     def canonical_json(self) -> str:
-        """Fully resolved scene as sorted JSON, without the preset label."""
-        return json.dumps(self.model_dump(mode="json", exclude={"preset"}), sort_keys=True,
-                          separators=(",", ":"))
+        """Fully resolved scene as sorted JSON, without the preset label. projectile.obliquity_deg is
+        left out at its default 0, so a normal-impact scene keeps the hash it had before the field
+        existed (stored results and runs are found by it)."""
+        data = self.model_dump(mode="json", exclude={"preset"})
+        if self.projectile.obliquity_deg == 0.0:
+            del data["projectile"]["obliquity_deg"]
+        return json.dumps(data, sort_keys=True, separators=(",", ":"))
 
     def scene_hash(self) -> str:
         return hashlib.sha256(self.canonical_json().encode()).hexdigest()[:16]
@@ -276,13 +304,57 @@ class Scene(_Frozen):
         return self.model_axis == (0.0, 0.0)
 
 
+# Travel of the tip past the back face, m, beyond the nose and the sheet, before a perforation is
+# settled (stop_rule._TRAVEL_MARGIN, the petals it pushes; kept equal by a test): the lateral drift
+# of an oblique impact is bounded over nose + thickness + this.
+DRIFT_TRAVEL_MARGIN = 2e-3
+
+
+def lateral_drift(scene: Scene) -> float:
+    """How far along +x an oblique projectile moves while it can still touch the sheet, m: tan(theta)
+    x the depth it travels until a perforation is normally settled (the nose, the sheet and
+    DRIFT_TRAVEL_MARGIN), the lateral speed held (the sheet only slows it, test_oblique). A run that
+    goes on longer is stopped by the time loop's drift guard rather than letting the section pass
+    silently through the clamp (Stepper.check)."""
+    p = scene.projectile
+    if p.obliquity_deg == 0.0:
+        return 0.0
+    r = 0.5 * p.diameter
+    # axial nose length, tip to full diameter (physics.nose.nose_length, which imports Numba: the web
+    # process validates scenes without it; a test keeps the two equal)
+    nose = r if p.nose == "hemispherical" else r / math.tan(math.radians(p.cone_angle_deg) / 2) \
+        if p.nose == "conical" else 0.0
+    depth = nose + scene.plate.thickness + DRIFT_TRAVEL_MARGIN
+    return math.tan(math.radians(p.obliquity_deg)) * depth
+
+
+def section_reach(scene: Scene, ax: float, ay: float) -> float:
+    """How far the projectile's section with its axis at (ax, ay) m reaches from the plate centre, m
+    (a disc: the distance of the axis plus the radius; a square: the larger offset plus the radius)."""
+    off = math.hypot(ax, ay) if scene.plate.span_shape == "disc" else max(abs(ax), abs(ay))
+    return off + 0.5 * scene.projectile.diameter
+
+
+def reach_limit(scene: Scene) -> float:
+    """How far from the plate centre the section may reach, m: one horizon inside the free span's rim,
+    where the clamp begins (half the diameter or side, less the horizon)."""
+    return 0.5 * scene.plate.span_diameter - scene.horizon
+
+
+def initial_reach(scene: Scene) -> float:
+    """section_reach at the impact point, m."""
+    return section_reach(scene, scene.projectile.axis_x, scene.projectile.axis_y)
+
+
 def footprint_reach(scene: Scene) -> tuple[float, float]:
     """(how far the projectile's section reaches from the plate centre, how far it may), m: it must
-    stay one horizon inside the free span's rim, where the clamp begins (a disc: the distance of the
-    axis plus the radius; a square: the larger axis offset plus the radius, against half the side)."""
-    p, plate = scene.projectile, scene.plate
-    off = math.hypot(p.axis_x, p.axis_y) if plate.span_shape == "disc" else max(abs(p.axis_x), abs(p.axis_y))
-    return off + 0.5 * p.diameter, 0.5 * plate.span_diameter - scene.horizon
+    stay one horizon inside the free span's rim, where the clamp begins (reach_limit); an oblique
+    impact is judged over its whole path, from the impact point to it moved by its lateral drift
+    along +x (lateral_drift): the reach is convex in the axis position, so the larger of the two
+    ends bounds the path."""
+    p = scene.projectile
+    drifted = section_reach(scene, p.axis_x + lateral_drift(scene), p.axis_y)
+    return max(initial_reach(scene), drifted), reach_limit(scene)
 
 
 def estimated_points(scene: Scene) -> int:
@@ -311,10 +383,14 @@ def estimated_bonds(scene: Scene) -> int:
 def mirror_allowed(scene: Scene, symmetry: str) -> bool:
     """A normal impact of an axisymmetric nose on a disc or square span centred at the lattice
     origin is mirror-symmetric about y = 0 when the axis lies on that plane (half model), and also
-    about x = 0 when it lies on both (quarter)."""
+    about x = 0 when it lies on both (quarter). An oblique impact's velocity (V sin theta, 0,
+    -V cos theta) lies in the plane y = 0, so the scene is still exactly mirror-symmetric about it
+    and a half model holds (the projectile's y-impulse from the model's points is cancelled by their
+    mirror images, its x- and z-impulses are twice the model's); the x -> -x mirror of a quarter
+    model would reverse the lateral velocity, so it is refused."""
     ax, ay = scene.model_axis
     if symmetry == "quarter":
-        return ax == 0.0 and ay == 0.0
+        return ax == 0.0 and ay == 0.0 and scene.projectile.obliquity_deg == 0.0
     if symmetry == "half":
         return ay == 0.0
     return True

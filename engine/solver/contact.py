@@ -8,7 +8,8 @@ from numba import njit
 
 from ..discretization.lattice import FREE
 from ..physics.nose import nearest_surface
-from .state import P_AXIS_X, P_AXIS_Y, P_IMPULSE, P_LOSS, P_T_FIRST, P_T_LAST, P_TIME, P_VZ, P_Z
+from .state import (P_AXIS_X, P_AXIS_Y, P_IMPULSE, P_IMPULSE_X, P_IMPULSE_Y, P_LOSS, P_T_FIRST, P_T_LAST, P_TIME,
+                    P_VX, P_VY, P_VZ, P_Z)
 
 # an axial impulse below this fraction of (model mass x 1 m/s) in one step is rounding (a point
 # relocated onto the side of the shank moves radially only), not contact
@@ -25,7 +26,11 @@ def candidates(y: np.ndarray, kind: np.ndarray, dx: float, state: np.ndarray, ra
     """Free points at positions y (3, n) the projectile (Body.state, radius m) can reach within
     horizon_time (s), given the fastest point's speed vmax (m/s): contact work only near it."""
     reach = 2.0 * dx + (vmax + abs(state[P_VZ])) * horizon_time * 1.5
-    near = (axis_r2(y, state) < (radius + reach) ** 2) & (y[2] > state[P_Z] - reach)
+    lateral = float(np.hypot(state[P_VX], state[P_VY]))
+    r = radius + reach
+    if lateral != 0.0:  # an oblique impact: the axis moves too (the normal impact's test is unchanged)
+        r += lateral * horizon_time * 1.5
+    near = (axis_r2(y, state) < r ** 2) & (y[2] > state[P_Z] - reach)
     return np.flatnonzero(near & (kind == FREE)).astype(np.int64)
 
 
@@ -33,15 +38,18 @@ def candidates(y: np.ndarray, kind: np.ndarray, dx: float, state: np.ndarray, ra
 def contact(field, scratch, body, mass_point, dt):
     """Relocation contact (the paper's eqs. 3-4, after Silling & Askari 2005): a point found inside
     the projectile moves to the nearest surface point, its velocity becomes (y_new - y_old)/dt, and
-    the projectile takes the opposite axial momentum, so momentum is conserved exactly.
+    the projectile takes the opposite momentum, so momentum is conserved exactly: the axial part
+    always, the lateral parts in the components the projectile is free in (body.lateral: an oblique
+    impact; a normal impact flies along z as if guided, the lateral impulses go to the guide).
     field: Field, scratch: Scratch (its a_cand holds the candidates' accelerations a^n; field.a
     is zeroed by then), body: Body; mass_point: mass of one point, kg.
 
     Energy (from the velocity Verlet identity, trapezoidal bond work; docs/model.md): the impulse
     J_i acts between the half kicks and also moves point i by J_i dt/m, so the plate gains
     J_i . (v_i^n + J_i/(2m)) over the step (v^n the full-step velocity before it) while the
-    projectile gives J_z (V^n + V^(n+1))/2. The contact dissipates the difference,
-    D = sum_i J_i . (V_bar e_z - v_i^n - J_i/(2m)): ~0 for a point riding on the nose, 1/2 m V^2
+    projectile gives J . V_bar, V_bar = (V^n + V^(n+1))/2 over its free components (J_z V_bar_z
+    for a normal impact). The contact dissipates the difference,
+    D = sum_i J_i . (V_bar - v_i^n - J_i/(2m)): ~0 for a point riding on the nose, 1/2 m V^2
     for a point at rest picked up in one step (a plastic collision). A plain kinetic-energy
     difference of the moved points instead books the bond work as a loss. Positions are taken
     relative to the axis. A step with an axial impulse above CONTACT_IMPULSE_EPS sets the first
@@ -55,6 +63,8 @@ def contact(field, scratch, body, mass_point, dt):
     ax = proj[P_AXIS_X]
     ay = proj[P_AXIS_Y]
     p = 0.0
+    px = 0.0  # the lateral momentum given to the points, summed apart so that p's arithmetic is unchanged
+    py = 0.0
     n_in = 0
     r2max = radius * radius
     for c in range(cand.shape[0]):
@@ -79,6 +89,8 @@ def contact(field, scratch, body, mass_point, dt):
         c_impulse[2, n_in] = mass_point * dv2
         n_in += 1
         p += mass_point * dv2
+        px += mass_point * dv0
+        py += mass_point * dv1
         u[0, i] = xs + ax - x[0, i]
         u[1, i] = ys + ay - x[1, i]
         u[2, i] = zt + hs - x[2, i]
@@ -96,6 +108,19 @@ def contact(field, scratch, body, mass_point, dt):
     proj[P_VZ] = vp_new
     proj[P_IMPULSE] -= p
     d = p * 0.5 * (vp + vp_new)  # sum J_z V_bar
+    lateral = body.lateral
+    if lateral > 0:  # the same momentum exchange and J . V_bar term in x (and y: full model)
+        vx = proj[P_VX]
+        vx_new = vx - px / model_mass
+        proj[P_VX] = vx_new
+        proj[P_IMPULSE_X] -= px
+        d += px * 0.5 * (vx + vx_new)  # sum J_x V_bar_x
+        if lateral > 1:
+            vy = proj[P_VY]
+            vy_new = vy - py / model_mass
+            proj[P_VY] = vy_new
+            proj[P_IMPULSE_Y] -= py
+            d += py * 0.5 * (vy + vy_new)  # sum J_y V_bar_y
     for m in range(n_in):
         c = c_index[m]
         i = cand[c]

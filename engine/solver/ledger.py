@@ -11,7 +11,8 @@ import numpy as np
 
 from ..columns import LEDGER_TERMS as LEDGER_TERMS  # the terms, in the order they are summed
 from .forces import elastic_energy, intact_bonds
-from .state import P_LOSS, P_VZ, Body, BondLaw, BondState, Field, Stencil
+from .state import (P_CLAMP_X, P_CLAMP_Y, P_CLAMP_Z, P_LOSS, P_VX, P_VY, P_VZ, Body, BondLaw, BondState, Field,
+                    Stencil)
 
 
 class Whole(NamedTuple):
@@ -31,8 +32,10 @@ def ledger(whole: Whole, stencil: Stencil, field: Field, bonds: BondState, body:
     volume, density = law.volume, law.density
     scale = 1.0 / whole.share
     m_pt = density * volume
+    s = body.state
     e = {
-        "ke_projectile": 0.5 * whole.projectile_mass * body.state[P_VZ] ** 2,
+        # 1/2 M |V|^2; the lateral terms are exactly 0 in a normal impact, which leaves its sum unchanged
+        "ke_projectile": 0.5 * whole.projectile_mass * (s[P_VZ] ** 2 + (s[P_VX] ** 2 + s[P_VY] ** 2)),
         "ke_plate": scale * 0.5 * m_pt * float(np.sum(field.v * field.v)),
         "plastic": scale * float(np.sum(bonds.e_plastic)),
         "broken": scale * float(np.sum(bonds.e_broken)),
@@ -44,6 +47,45 @@ def ledger(whole: Whole, stencil: Stencil, field: Field, bonds: BondState, body:
     elastic_energy(stencil, bonds, field.uc, volume, scratch)
     e["elastic"] = scale * float(np.sum(scratch))
     return close(e, whole.e0)
+
+
+def momentum(whole: Whole, field: Field, body: Body, law: BondLaw, clamp: np.ndarray, dt: float,
+             v0: tuple[float, float, float]) -> dict:
+    """The momentum balance of the whole plate and projectile, N s, per component (x, y, z): the
+    projectile's M V, the sheet's P = sum m v, and the impulse R the clamp gave the sheet, which close
+    M V + P = M V0 + R (Newton's third law: bond forces come in equal and opposite pairs, the contact
+    gives the projectile minus what it gives the points). R is the trapezoid of the velocity Verlet
+    kicks, R = -m dt (sum_{k=1..N} A^k - A^N / 2), A^k the clamped nodes' summed acceleration after
+    step k (A^0 = 0: the sheet starts at rest): the kernel books the sum (P_CLAMP_*), the half step
+    is taken here from the last step's acceleration (between chunks field.a still holds it). A
+    model's figures are the plate's times 1/share in the components it resolves; a mirror plane's
+    component is 0 for the whole plate by symmetry (y in a half model, x and y in a quarter).
+    `error` is |M V0 + R - M V - P| / (M |V0|) per component, -. A normal impact's projectile is
+    guided in x and y (Body.lateral = 0): the guide's impulse is not booked, so there only z closes
+    in general. clamp: (k,) the clamped nodes (Scratch.clamp); dt: s; v0: initial velocity, m/s."""
+    m_pt = law.density * law.volume
+    scale = 1.0 / whole.share
+    st = body.state
+    M = whole.projectile_mass
+    resolved = (whole.share >= 0.5, whole.share >= 1.0, True)  # x: full, half; y: full; z: all
+    a_last = field.a[:, clamp].sum(axis=1) if len(clamp) else np.zeros(3)
+    moving = field.movable
+    out: dict = {"projectile": [], "plate": [], "clamp": [], "initial": [], "error": []}
+    speed0 = float(np.sqrt(sum(c * c for c in v0)))
+    for k, (pv, pc) in enumerate(((P_VX, P_CLAMP_X), (P_VY, P_CLAMP_Y), (P_VZ, P_CLAMP_Z))):
+        if resolved[k]:
+            proj = M * float(st[pv])
+            plate = scale * m_pt * float(np.sum(field.v[k, moving]))
+            react = scale * (float(st[pc]) + 0.5 * m_pt * dt * float(a_last[k]))
+        else:
+            proj = plate = react = 0.0
+        init = M * v0[k]
+        out["projectile"].append(proj)
+        out["plate"].append(plate)
+        out["clamp"].append(react)
+        out["initial"].append(init)
+        out["error"].append(abs(init + react - proj - plate) / (M * speed0))
+    return out
 
 
 def impact_energy(mass: float, impact_velocity: float) -> float:

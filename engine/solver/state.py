@@ -31,7 +31,19 @@ P_T_LAST = 5     # time of the last such step, s (-1: none yet)
 P_AXIS_X = 6     # impact point: axis offset from the plate centre, m
 P_AXIS_Y = 7
 P_TIME = 8       # simulated time, s
-PROJ_SIZE = 9
+# Lateral motion (an oblique impact, Body.lateral > 0; 0 otherwise: the normal-impact path never
+# touches these slots, so its arithmetic is unchanged).
+P_VX = 9         # lateral velocity, m/s
+P_VY = 10
+P_IMPULSE_X = 11  # accumulated lateral contact impulse on the projectile (model share), N s
+P_IMPULSE_Y = 12
+# Impulse the clamp has given the sheet (model share), N s, as -m dt sum over the steps k >= 1 of the
+# clamped points' summed acceleration a^k (the bond forces on them; the trapezoid's half weight on the
+# latest step is added when read: ledger.momentum).
+P_CLAMP_X = 13
+P_CLAMP_Y = 14
+P_CLAMP_Z = 15
+PROJ_SIZE = 16
 
 
 class Field(NamedTuple):
@@ -89,6 +101,17 @@ class Body(NamedTuple):
     radius: float          # m
     tan_half: float        # tan of the cone half angle
     edge: float            # blunt nose edge radius, m
+    # lateral components the projectile is free in (lateral_freedom): 0 none (normal impact: it flies
+    # along z, as if guided), 1 x (an oblique half model: its y-impulse is cancelled by the mirror
+    # images), 2 x and y (oblique, full model)
+    lateral: int = 0
+
+
+def lateral_freedom(obliquity_deg: float, symmetry: str) -> int:
+    """Body.lateral for a scene's obliquity and the model that runs (quarter: refused by the scene)."""
+    if obliquity_deg == 0.0:
+        return 0
+    return 2 if symmetry == "full" else 1
 
 
 class Scratch(NamedTuple):
@@ -97,13 +120,22 @@ class Scratch(NamedTuple):
     #                    read it by this name; it hides tuple.index, which nothing calls)
     impulse: np.ndarray     # (3, >= c) their impulse, N s
     a_cand: np.ndarray      # (3, >= c) the candidates' accelerations before the step
+    # (k,) int64 the clamped nodes whose bond forces make the clamp's reaction (P_CLAMP_*); empty: not
+    # booked (the kernel tests and benches that drive the loop alone)
+    clamp: np.ndarray = np.zeros(0, np.int64)
 
 
-def body_state(thickness: float, impact_velocity: float, axis: tuple[float, float]) -> np.ndarray:
-    """The projectile at the start of a run: tip on the top face, flying in along -z."""
+def body_state(thickness: float, impact_velocity: float, axis: tuple[float, float],
+               obliquity_deg: float = 0.0) -> np.ndarray:
+    """The projectile at the start of a run: tip on the top face, flying in along -z, tilted by
+    obliquity_deg towards +x: velocity (V sin theta, 0, -V cos theta), V = impact_velocity."""
     s = np.zeros(PROJ_SIZE)
     s[P_Z] = thickness
     s[P_VZ] = -impact_velocity
+    if obliquity_deg != 0.0:  # the normal impact keeps -V exactly (no cos(0) product)
+        theta = np.radians(obliquity_deg)
+        s[P_VZ] = -impact_velocity * np.cos(theta)
+        s[P_VX] = impact_velocity * np.sin(theta)
     s[P_T_FIRST] = s[P_T_LAST] = -1.0
     s[P_AXIS_X], s[P_AXIS_Y] = axis
     return s

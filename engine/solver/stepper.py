@@ -13,7 +13,9 @@ from . import ledger as _ledger
 from . import pieces as _pieces
 from .contact import axis_r2, candidates
 from .integrate import run_steps
-from .state import P_T_FIRST, P_T_LAST, P_VZ, P_Z, Body, BondLaw, BondState, Field, Mirror, Scratch, Stencil, body_state
+from ..scene import reach_limit, section_reach
+from .state import (P_AXIS_X, P_AXIS_Y, P_T_FIRST, P_T_LAST, P_VX, P_VY, P_VZ, P_Z, Body, BondLaw, BondState, Field,
+                    Mirror, Scratch, Stencil, body_state, lateral_freedom)
 
 
 class Stepper:
@@ -35,9 +37,13 @@ class Stepper:
         self.law = BondLaw(model.kernel_yield_stretch, model.constants.break_stretch, scene.material.density,
                            p.volume)
         proj = scene.projectile
-        self.body = Body(body_state(scene.plate.thickness, proj.impact_velocity, scene.model_axis),
+        self.body = Body(body_state(scene.plate.thickness, proj.impact_velocity, scene.model_axis,
+                                    proj.obliquity_deg),
                          model.model_mass, model.nose_code, 0.5 * proj.diameter, model.tan_half_angle,
-                         proj.edge_radius)
+                         proj.edge_radius, lateral_freedom(proj.obliquity_deg, model.symmetry))
+        s0 = self.body.state
+        self.v0 = (float(s0[P_VX]), float(s0[P_VY]), float(s0[P_VZ]))  # initial velocity, m/s
+        self._clamp = np.flatnonzero(p.kind == CLAMP).astype(np.int64)  # the clamp's reaction (momentum)
         self.whole = _ledger.Whole(model.share, proj.mass, _ledger.impact_energy(proj.mass, proj.impact_velocity))
         self._stencil = Stencil(b.row_node, b.row_base, b.row_len, b.row_layer, b.layer_k, b.layer_start,
                                 b.lin_off, b.offsets.xi.astype(T), b.offsets.length.astype(T),
@@ -62,6 +68,24 @@ class Stepper:
     def speed(self) -> float:
         """Projectile speed along the flight direction, m/s (negative: moving back)."""
         return -float(self.body.state[P_VZ])
+
+    @property
+    def velocity(self) -> tuple[float, float, float]:
+        """The projectile's velocity (x, y, z), m/s (a normal impact: (0, 0, -speed))."""
+        s = self.body.state
+        return float(s[P_VX]), float(s[P_VY]), float(s[P_VZ])
+
+    @property
+    def lateral_speed(self) -> float:
+        """|(V_x, V_y)|, m/s: 0 in a normal impact."""
+        s = self.body.state
+        return float(np.hypot(s[P_VX], s[P_VY]))
+
+    @property
+    def axis(self) -> tuple[float, float]:
+        """The projectile's axis now, in the lattice's frame, m (an oblique impact's drifts along +x)."""
+        s = self.body.state
+        return float(s[P_AXIS_X]), float(s[P_AXIS_Y])
 
     @property
     def tip_z(self) -> float:
@@ -95,7 +119,7 @@ class Stepper:
         m = self.model
         cand = candidates(self.positions(), m.points.kind, m.points.dx, self.body.state, self.body.radius,
                           n_steps * m.dt, self.vmax)
-        scratch = Scratch(cand, self._index, self._impulse, self._a_cand)
+        scratch = Scratch(cand, self._index, self._impulse, self._a_cand, self._clamp)
         n_in = run_steps(n_steps, m.dt, self.field, self.mirror, self.stencil(), self.bonds, self.law, self.body,
                          scratch, opening, closing)
         self.steps += n_steps
@@ -109,6 +133,11 @@ class Stepper:
         the terms but the elastic energy, which takes a full bond pass, and no errors)."""
         return _ledger.ledger(self.whole, self.stencil(), self.field, self.bonds, self.body, self.law, self._energy,
                               elastic)
+
+    def momentum(self) -> dict:
+        """The momentum balance in x, y, z of the whole plate and projectile, N s (solver.ledger.momentum;
+        between chunks: full-step velocities)."""
+        return _ledger.momentum(self.whole, self.field, self.body, self.law, self._clamp, self.model.dt, self.v0)
 
     def damage(self) -> np.ndarray:
         """(n,) 1 - intact / initial bonds per node (0 off material)."""
@@ -126,10 +155,18 @@ class Stepper:
     def cleared(self, z_top: float) -> bool:
         """Nothing attached to the clamp lies within the projectile's radius below height z_top, m."""
         y = self.positions()
+        r2 = axis_r2(y, self.body.state)
+        s = self.body.state
+        if self.lateral_speed != 0.0 and s[P_VZ] < 0.0:
+            # an oblique projectile sweeps a slanted cylinder: below its tip the axis lies where it will
+            # be when the tip gets there, moved by V_lat / |V_z| per metre of depth (straight flight)
+            depth = np.maximum(s[P_Z] - y[2], 0.0)
+            r2 = ((y[0] - s[P_AXIS_X] - s[P_VX] / -s[P_VZ] * depth) ** 2
+                  + (y[1] - s[P_AXIS_Y] - s[P_VY] / -s[P_VZ] * depth) ** 2)
         # the slots are the model's, built when the stop rule first asks (every half quiet window
         # until the way is clear)
         return _pieces.cleared(self.model.points, self.model.bonds, self.bonds.w, self.model.bonds.slots, y,
-                               axis_r2(y, self.body.state), self.body.radius, z_top)
+                               r2, self.body.radius, z_top)
 
     def detached(self) -> tuple[float, float]:
         """(mass of all free material no longer joined to the clamp, mass of its largest piece), kg,
@@ -153,7 +190,7 @@ class Stepper:
     def _footprint_profile(self) -> tuple[float, float]:
         """(mean damage under the section, mean damage of the worst outer ring), -."""
         p, scene = self.model.points, self.model.scene
-        ax, ay = scene.model_axis
+        ax, ay = scene.model_axis if self.body.lateral == 0 else self.axis  # oblique: where the axis is now
         r = np.hypot(p.x[0] - ax, p.x[1] - ay)
         radius = 0.5 * scene.projectile.diameter
         free, d = p.kind == FREE, self.damage()
@@ -200,6 +237,19 @@ class Stepper:
             raise SimulationError(
                 f"a point moves at {vmax:.4g} m/s {where}, over the stability limit dx/(4 dt) = {vlim:.4g} m/s: "
                 f"lower numerics.dt_safety")
+        if self.body.lateral > 0:
+            # the shank is long (modelled without end): once the nose is through, its section lies in the
+            # sheet's plane wherever the axis drifts, so a section within one horizon of the clamp, whose
+            # contact is not modelled, is refused whatever the tip's height (the plate centre is the
+            # lattice's origin, the frame of the axis)
+            ax, ay = self.axis
+            reach = section_reach(m.scene, ax, ay)
+            if reach > reach_limit(m.scene):
+                raise SimulationError(
+                    f"the oblique projectile drifted to x = {ax * 1e3:.3g} mm {where}: its section reaches "
+                    f"{reach * 1e3:.3g} mm from the plate centre, within one horizon of the clamp, whose contact "
+                    f"is not modelled: lower projectile.obliquity_deg, move projectile.axis_x towards -x or use a "
+                    f"larger plate.span_diameter")
         lim = m.scene.numerics.max_energy_error
         if energy is not None and energy["balance_error"] > lim:
             raise SimulationError(

@@ -262,11 +262,15 @@ def _run(model: Model, progress: ProgressFn | None, should_stop: Callable[[], bo
         if finished is not None:
             finished(verdict.outcome, verdict.time, t_end)
     snapshots: list[Snapshot] = schedule.finish(run.snapshot())
-    speed = run.speed
+    speed = run.speed  # the normal component, which the outcome is judged on
+    lateral = run.lateral_speed
+    if lateral != 0.0:  # an oblique impact: the residual velocity is the speed |V| (a normal one: -V_z as before)
+        full_speed = float(np.sqrt(speed * speed + lateral * lateral))
     if verdict.outcome == "perforated":
-        v_r = speed
+        v_r = speed if lateral == 0.0 else full_speed
     elif verdict.outcome == "undecided":
-        v_r = max(speed, 0.0)  # provisional: the sheet only slows the projectile, so an upper bound
+        # provisional: the sheet only slows the projectile, so an upper bound
+        v_r = max(speed, 0.0) if lateral == 0.0 or speed <= 0.0 else full_speed
     else:
         v_r = 0.0
     t_first, t_last = run.contact_times
@@ -292,4 +296,5 @@ def _run(model: Model, progress: ProgressFn | None, should_stop: Callable[[], bo
         ultimate_stretch=model.constants.break_stretch if model.constants.law == DUCTILE else None,
         detached_mass=detached_mass, largest_piece_mass=largest_piece_mass,
         engine_version=__version__, footprint_damage=run.footprint_damage(), failure=failure,
+        final_velocity=run.velocity, momentum=run.momentum(),
     )
