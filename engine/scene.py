@@ -12,6 +12,9 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from .solver.stop_rule import _TRAVEL_MARGIN as TRAVEL_MARGIN  # no Numba there: the web process reads this
+from .solver.stop_rule import QUIET_WINDOW
+
 Nose = Literal["hemispherical", "conical", "blunt"]
 BondLaw = Literal["ductile", "brittle"]
 SpanShape = Literal["disc", "square"]
@@ -304,18 +307,14 @@ class Scene(_Frozen):
         return self.model_axis == (0.0, 0.0)
 
 
-# Travel of the tip past the back face, m, beyond the nose and the sheet, before a perforation is
-# settled (stop_rule._TRAVEL_MARGIN, the petals it pushes; kept equal by a test): the lateral drift
-# of an oblique impact is bounded over nose + thickness + this.
-DRIFT_TRAVEL_MARGIN = 2e-3
-
-
 def lateral_drift(scene: Scene) -> float:
-    """How far along +x an oblique projectile moves while it can still touch the sheet, m: tan(theta)
-    x the depth it travels until a perforation is normally settled (the nose, the sheet and
-    DRIFT_TRAVEL_MARGIN), the lateral speed held (the sheet only slows it, test_oblique). A run that
-    goes on longer is stopped by the time loop's drift guard rather than letting the section pass
-    silently through the clamp (Stepper.check)."""
+    """About how far along +x an oblique projectile moves before a perforation is settled, m: tan(theta)
+    x the depth it travels meanwhile (the nose, the sheet and the stop rule's travel margin), plus
+    the lateral speed V sin(theta) held over two quiet windows (the window without axial contact
+    the stop rule waits for, and its clear-ahead test asked every half window). An estimate that
+    fails fast on a scene that cannot fit (the lateral speed is held, the sheet only slows it): a
+    run that drifts farther is stopped by Stepper.check's drift guard rather than letting the
+    section pass silently through the clamp."""
     p = scene.projectile
     if p.obliquity_deg == 0.0:
         return 0.0
@@ -324,8 +323,9 @@ def lateral_drift(scene: Scene) -> float:
     # process validates scenes without it; a test keeps the two equal)
     nose = r if p.nose == "hemispherical" else r / math.tan(math.radians(p.cone_angle_deg) / 2) \
         if p.nose == "conical" else 0.0
-    depth = nose + scene.plate.thickness + DRIFT_TRAVEL_MARGIN
-    return math.tan(math.radians(p.obliquity_deg)) * depth
+    theta = math.radians(p.obliquity_deg)
+    depth = nose + scene.plate.thickness + TRAVEL_MARGIN
+    return math.tan(theta) * depth + 2.0 * QUIET_WINDOW * p.impact_velocity * math.sin(theta)
 
 
 def section_reach(scene: Scene, ax: float, ay: float) -> float:

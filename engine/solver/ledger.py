@@ -69,7 +69,7 @@ def momentum(whole: Whole, field: Field, body: Body, law: BondLaw, clamp: np.nda
     M = whole.projectile_mass
     resolved = (whole.share >= 0.5, whole.share >= 1.0, True)  # x: full, half; y: full; z: all
     a_last = field.a[:, clamp].sum(axis=1) if len(clamp) else np.zeros(3)
-    moving = field.movable
+    moving = field.movable.astype(bool)  # (n,) uint8 mask: as an index it would pick nodes 0 and 1
     out: dict = {"projectile": [], "plate": [], "clamp": [], "initial": [], "error": []}
     speed0 = float(np.sqrt(sum(c * c for c in v0)))
     for k, (pv, pc) in enumerate(((P_VX, P_CLAMP_X), (P_VY, P_CLAMP_Y), (P_VZ, P_CLAMP_Z))):
