@@ -144,6 +144,9 @@ def domain_differences(scene: Scene, drop: float | None = None, cal: Calibration
         out.append("another " + ", ".join(fields) + " than the calibration runs'")
     if (p.axis_x, p.axis_y) != (0.0, 0.0):
         out.append("an off-centre impact (projectile.axis_x/axis_y)")
+    if p.obliquity_deg != 0.0:
+        out.append(f"an oblique impact (projectile.obliquity_deg = {p.obliquity_deg:g} deg; the calibration runs are "
+                   f"normal impacts)")
     if cal is not None:
         lo, hi = cal.speeds
         if not lo <= p.impact_velocity <= hi:

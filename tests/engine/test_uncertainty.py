@@ -98,6 +98,7 @@ def test_a_bond_law_or_precision_without_a_measured_calibration_has_none():
 @pytest.mark.parametrize("overrides, words", [
     ({"impact_velocity": 70.0}, "impact speed of 70 m/s, outside the calibration runs' 100-180 m/s"),
     ({"projectile": {"axis_x": 0.002}}, "off-centre impact (projectile.axis_x/axis_y)"),
+    ({"projectile": {"obliquity_deg": 20.0}}, "an oblique impact (projectile.obliquity_deg = 20 deg"),
     ({"plate": {"span_diameter": 0.03}}, "plate.span_diameter"),
     ({"projectile": {"mass": 0.01}}, "projectile.mass"),
     ({"projectile": {"cone_angle_deg": 45.0}}, "projectile.cone_angle_deg"),
