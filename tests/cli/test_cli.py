@@ -55,6 +55,12 @@ def test_simulate_json_has_exactly_the_contract_keys(tmp_path):
     # the footprint over the clamped rim: contact with the clamp is not modelled, so it is refused
     (["simulate", "--preset", "tiny", "--velocity", "100", "--set", "plate.span_diameter=0.014", "--set",
       "projectile.axis_x=0.005"], "projectile.axis_x/axis_y (0.005, 0 m) with projectile.diameter"),
+    # an oblique impact whose lateral drift reaches the clamp of the tiny preset's 20 mm span
+    (["simulate", "--preset", "tiny", "--set", "projectile.obliquity_deg=30"],
+     "projectile.obliquity_deg (30 deg) with projectile.axis_x/axis_y (0, 0 m): the projectile drifts"),
+    (["simulate", "--preset", "coarse", "--set", "projectile.obliquity_deg=30", "--set", "numerics.symmetry=quarter"],
+     "numerics.symmetry 'quarter' with projectile.obliquity_deg = 30"),
+    (["simulate", "--preset", "coarse", "--set", "projectile.obliquity_deg=75"], "projectile.obliquity_deg"),
     # the .xdmf sidecar would be written over the fields it points at
     (["simulate", "--nose", "conical", "--velocity", "150", "--preset", "tiny", "--out", "/tmp/run.XDMF"],
      "name the HDF5 file"),
@@ -65,6 +71,12 @@ def test_bad_arguments_exit_2_with_one_line(args, needle):
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], p.stderr
     assert "Traceback" not in p.stderr
+
+
+def test_an_obliquity_set_on_the_command_line_reaches_the_scene():
+    p = run("scene", "--preset", "coarse", "--set", "projectile.obliquity_deg=30")
+    assert p.returncode == 0, p.stderr
+    assert Scene.model_validate(json.loads(p.stdout)).projectile.obliquity_deg == 30.0
 
 
 def test_scene_prints_a_scene_that_reads_back(tmp_path):

@@ -33,6 +33,11 @@ def post(client, body, headers=JSON, **kw):
     ({"preset": "huge"}, "preset", "tiny"),
     # a footprint over the clamped rim: both fields named (contact with the clamp is not modelled)
     (tiny(plate={"span_diameter": 0.014}, projectile={"axis_x": 0.005}), "projectile.axis_x", "plate.span_diameter"),
+    # an oblique impact: out of range, drifting into the clamp, on a quarter model
+    (tiny(projectile={"obliquity_deg": 61}), "projectile.obliquity_deg", "le 60"),
+    (tiny(projectile={"obliquity_deg": 30}), "projectile.obliquity_deg", "drifts about"),
+    (tiny(plate={"span_diameter": 0.04}, projectile={"obliquity_deg": 30}, numerics={"symmetry": "quarter"}),
+     "numerics.symmetry", "projectile.obliquity_deg"),
 ])
 def test_invalid_scenes_name_the_field_and_range(bare, body, field, words):
     p = assert_problem(post(bare, body), 422)
