@@ -53,8 +53,8 @@ class Result:
     outcome: str                  # perforated, embedded, rebounded, undecided (engine.solver.stop_rule)
     decided: bool                 # False when the cap came before the outcome was settled
     decided_time: float | None  # s, when the stop rule settled the outcome (None: undecided)
-    residual_velocity: float      # m/s: perforated: final speed |V| (oblique: with the lateral part); undecided: speed at the cap (an upper
-                                  # bound, provisional); otherwise 0
+    residual_velocity: float      # m/s: perforated: final speed |V| (oblique: with the lateral part); undecided:
+                                  # speed at the cap (an upper bound, provisional); otherwise 0
     first_contact_time: float | None  # s, first step with an axial contact impulse (None: never)
     last_contact_time: float | None   # s, last such step
     history: History

@@ -8,8 +8,21 @@ from numba import njit
 
 from ..discretization.lattice import FREE
 from ..physics.nose import nearest_surface
-from .state import (P_AXIS_X, P_AXIS_Y, P_IMPULSE, P_IMPULSE_X, P_IMPULSE_Y, P_LOSS, P_T_FIRST, P_T_LAST, P_TIME,
-                    P_VX, P_VY, P_VZ, P_Z)
+from .state import (
+    P_AXIS_X,
+    P_AXIS_Y,
+    P_IMPULSE,
+    P_IMPULSE_X,
+    P_IMPULSE_Y,
+    P_LOSS,
+    P_T_FIRST,
+    P_T_LAST,
+    P_TIME,
+    P_VX,
+    P_VY,
+    P_VZ,
+    P_Z,
+)
 
 # an axial impulse below this fraction of (model mass x 1 m/s) in one step is rounding (a point
 # relocated onto the side of the shank moves radially only), not contact

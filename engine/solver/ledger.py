@@ -11,8 +11,7 @@ import numpy as np
 
 from ..columns import LEDGER_TERMS as LEDGER_TERMS  # the terms, in the order they are summed
 from .forces import elastic_energy, intact_bonds
-from .state import (P_CLAMP_X, P_CLAMP_Y, P_CLAMP_Z, P_LOSS, P_VX, P_VY, P_VZ, Body, BondLaw, BondState, Field,
-                    Stencil)
+from .state import P_CLAMP_X, P_CLAMP_Y, P_CLAMP_Z, P_LOSS, P_VX, P_VY, P_VZ, Body, BondLaw, BondState, Field, Stencil
 
 
 class Whole(NamedTuple):

@@ -9,13 +9,30 @@ from ..discretization.lattice import CLAMP, FREE
 from ..errors import SimulationError
 from ..model import Model
 from ..result import Snapshot
+from ..scene import reach_limit, section_reach
 from . import ledger as _ledger
 from . import pieces as _pieces
 from .contact import axis_r2, candidates
 from .integrate import run_steps
-from ..scene import reach_limit, section_reach
-from .state import (P_AXIS_X, P_AXIS_Y, P_T_FIRST, P_T_LAST, P_VX, P_VY, P_VZ, P_Z, Body, BondLaw, BondState, Field,
-                    Mirror, Scratch, Stencil, body_state, lateral_freedom)
+from .state import (
+    P_AXIS_X,
+    P_AXIS_Y,
+    P_T_FIRST,
+    P_T_LAST,
+    P_VX,
+    P_VY,
+    P_VZ,
+    P_Z,
+    Body,
+    BondLaw,
+    BondState,
+    Field,
+    Mirror,
+    Scratch,
+    Stencil,
+    body_state,
+    lateral_freedom,
+)
 
 
 class Stepper:

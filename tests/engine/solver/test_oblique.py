@@ -10,7 +10,7 @@ import pytest
 from engine import preset, simulate
 from engine.errors import SimulationError
 from engine.model import build_model
-from engine.physics.nose import BLUNT, HEMISPHERICAL, nose_length
+from engine.physics.nose import HEMISPHERICAL, nose_length
 from engine.scene import Scene, lateral_drift, resolve_symmetry, with_overrides
 from engine.solver import state as S
 from engine.solver import stop_rule
