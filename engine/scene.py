@@ -12,9 +12,6 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from .solver.stop_rule import _TRAVEL_MARGIN as TRAVEL_MARGIN  # no Numba there: the web process reads this
-from .solver.stop_rule import QUIET_WINDOW
-
 Nose = Literal["hemispherical", "conical", "blunt"]
 BondLaw = Literal["ductile", "brittle"]
 SpanShape = Literal["disc", "square"]
@@ -305,6 +302,13 @@ class Scene(_Frozen):
     def centred(self) -> bool:
         """The axis sits on both of the lattice's mirror planes (quarter model allowed)."""
         return self.model_axis == (0.0, 0.0)
+
+
+# The stop rule's travel margin beyond the nose and the sheet, m, and its quiet window, s
+# (solver.stop_rule._TRAVEL_MARGIN and QUIET_WINDOW: the description layer does not import the
+# solver; test_oblique keeps them equal).
+TRAVEL_MARGIN = 2e-3
+QUIET_WINDOW = 10e-6
 
 
 def lateral_drift(scene: Scene) -> float:

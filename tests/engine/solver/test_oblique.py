@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from engine import preset, simulate
+from engine import scene as scene_mod
 from engine.errors import SimulationError
 from engine.model import build_model
 from engine.physics.nose import HEMISPHERICAL, nose_length
@@ -240,3 +241,4 @@ def test_the_scenes_drift_estimate_uses_the_engines_nose_length_and_margins():
         depth = nose_length(nose, 0.5 * p.diameter, angle) + s.plate.thickness + stop_rule._TRAVEL_MARGIN
         expected = math.tan(th) * depth + 2 * stop_rule.QUIET_WINDOW * p.impact_velocity * math.sin(th)
         assert lateral_drift(s) == pytest.approx(expected, rel=1e-14)
+    assert (scene_mod.TRAVEL_MARGIN, scene_mod.QUIET_WINDOW) == (stop_rule._TRAVEL_MARGIN, stop_rule.QUIET_WINDOW)
