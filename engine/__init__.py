@@ -6,11 +6,15 @@ so that a process that only validates scenes (the web front of the service) stay
 """
 from typing import TYPE_CHECKING
 
-from .errors import Cancelled, SceneError, SimulationError
-from .presets import PRESET_NAMES, preset
-from .result import History, Result, Snapshot
-from .scene import Material, Numerics, Plate, Projectile, Scene
-from .version import __version__
+from .kernel_cache import configure as _configure_kernel_cache
+
+_configure_kernel_cache()  # before any kernel is defined: the compiled cache is keyed by this source
+
+from .errors import Cancelled, SceneError, SimulationError  # noqa: E402 (after the cache is configured)
+from .presets import PRESET_NAMES, preset  # noqa: E402 (after the cache is configured)
+from .result import History, Result, Snapshot  # noqa: E402 (after the cache is configured)
+from .scene import Material, Numerics, Plate, Projectile, Scene  # noqa: E402 (after the cache is configured)
+from .version import __version__  # noqa: E402 (after the cache is configured)
 
 if TYPE_CHECKING:  # what __getattr__ returns, for the type checker
     from .ensemble import simulate_ensemble
