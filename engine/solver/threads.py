@@ -6,9 +6,11 @@ slowest, and on the project's 2-core machine under load 2 threads took 1.5-4x th
 (docs/performance.md). The choice:
 
 - numerics.threads given: that count, always (capped at Numba's pool).
-- a model below AUTO_MIN_BONDS directed bonds: 1 thread. At that size a step is short and its
-  per-region overhead and the barrier waits outweigh the split (coarse full plate idle: 1.2x
-  for 2 threads on a whole run; loaded: 2 threads 3-20x slower).
+- a model below AUTO_MIN_BONDS directed bonds: every thread of the pool only while no other task
+  is runnable on the machine (the kernel's run queue, /proc/loadavg, read at the start and every
+  RECHECK_S of wall time), else 1. At that size a step is short: on free cores 2 threads still
+  gain (tiny 1.5x, coarse 1.6x a step), but beside one busy process they lose 3-30x, and a
+  probe window would be most of such a run.
 - larger: measured. The first chunks alternate the largest count and 1 (N, 1, N, 1, each a
   window of at least PROBE_S of wall time), the faster per step wins (N only when it is at least
   MARGIN faster), and every RECHECK_S of wall time one window runs at the other count and the
@@ -21,6 +23,8 @@ elastic_energy, add to each node in an order the split does not change.
 from __future__ import annotations
 
 import os
+import time
+from collections.abc import Callable
 
 import numba
 
@@ -47,6 +51,27 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
+def others_running(loadavg: str = "/proc/loadavg") -> int | None:
+    """Tasks runnable on the machine now besides this thread (the 4th field of /proc/loadavg,
+    running/total, counts this thread too); None where the kernel does not say."""
+    try:
+        with open(loadavg) as f:
+            running = int(f.read().split()[3].split("/")[0])
+    except (OSError, ValueError, IndexError):
+        return None
+    return max(0, running - 1)
+
+
+def free_machine(samples: int = 2, gap_s: float = 5e-4) -> bool:
+    """No other task was runnable in any of `samples` looks at the run queue gap_s apart."""
+    for k in range(samples):
+        if k:
+            time.sleep(gap_s)
+        if others_running() != 0:
+            return False
+    return True
+
+
 def available_threads() -> int:
     """Threads a run may use: Numba's pool, capped at the cores this process may run on (and at
     limit())."""
@@ -58,13 +83,18 @@ class ThreadChoice:
     """The thread count of each chunk of a run: `count()` before a chunk, `observe(steps, wall_s)`
     after it. requested: numerics.threads (None: choose); n_bonds: the model's directed bonds."""
 
-    def __init__(self, requested: int | None, n_bonds: int, most: int | None = None):
+    def __init__(self, requested: int | None, n_bonds: int, most: int | None = None,
+                 free: Callable[[], bool] = free_machine):
         most = available_threads() if most is None else most
         self.most = most
+        self.free = free  # small models: whether the machine has nothing else to run now
+        self.small = not requested and most > 1 and n_bonds < AUTO_MIN_BONDS
         if requested:
             self.fixed: int | None = min(requested, numba.config.NUMBA_NUM_THREADS)
-        elif most <= 1 or n_bonds < AUTO_MIN_BONDS:
+        elif most <= 1:
             self.fixed = 1
+        elif self.small:
+            self.fixed = most if free() else 1
         else:
             self.fixed = None
         self.current = self.fixed or most
@@ -87,6 +117,14 @@ class ThreadChoice:
 
     def observe(self, steps: int, wall_s: float) -> None:
         """A chunk of `steps` steps took wall_s at the count count() gave."""
+        if self.small:  # the run queue again every RECHECK_S of wall time
+            self._since += wall_s
+            if self._since >= RECHECK_S:
+                best = self.most if self.free() else 1
+                self.switches += best != self.fixed
+                self.fixed = self.current = best
+                self._since = 0.0
+            return
         if self.fixed:
             return
         if not self._plan:

@@ -30,9 +30,31 @@ def test_an_explicit_count_is_kept():
     assert feed(c, {1: 1.0, 2: 9.0}) == [min(2, numba.config.NUMBA_NUM_THREADS)] * 12
 
 
-def test_a_small_model_runs_one_thread():
-    c = T.ThreadChoice(None, T.AUTO_MIN_BONDS - 1, most=2)
+def test_a_small_model_runs_one_thread_beside_other_work():
+    c = T.ThreadChoice(None, T.AUTO_MIN_BONDS - 1, most=2, free=lambda: False)
     assert feed(c, {1: 9.0, 2: 1.0}) == [1] * 12
+
+
+def test_a_small_model_takes_free_cores_and_gives_them_up_when_work_arrives():
+    busy = [False]
+    c = T.ThreadChoice(None, T.AUTO_MIN_BONDS - 1, most=2, free=lambda: not busy[0])
+    assert c.count() == 2  # nothing else runnable at the start: the whole pool
+    c.observe(10, 0.5 * T.RECHECK_S)
+    busy[0] = True  # other work starts: the next look at the run queue sees it
+    assert c.count() == 2  # not looked at yet (RECHECK_S of wall time has not passed)
+    c.observe(10, 0.6 * T.RECHECK_S)
+    assert c.count() == 1 and c.switches == 1
+
+
+def test_the_run_queue_is_read_from_loadavg(tmp_path):
+    f = tmp_path / "loadavg"
+    f.write_text("0.52 0.58 0.59 1/467 12345\n")
+    assert T.others_running(str(f)) == 0  # only this thread runs
+    f.write_text("2.10 1.90 1.70 3/470 12346\n")
+    assert T.others_running(str(f)) == 2  # two busy loops beside it
+    f.write_text("garbage\n")
+    assert T.others_running(str(f)) is None  # unknown: free_machine says no (one thread)
+    assert T.others_running(str(tmp_path / "missing")) is None
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs a pool of 2 threads")
