@@ -168,6 +168,46 @@ def calibrate(records) -> dict:
     return out
 
 
+def held_out_reference(levels: dict) -> tuple | None:
+    """(drop, u of the drop, what it is) a held-out run is compared with: the converged drop where
+    two ladder levels are stored, else the 4-layer registration-ensemble mean (u 0: interim, a lower
+    bound on a coarser lattice's error, the 4 -> converged step not in it)."""
+    conv = converged(levels)
+    if conv is not None:
+        return conv[0], conv[1], f"converged drop ({conv[2]} layers)"
+    v = levels.get(4, [])
+    return (sum(v) / len(v), 0.0, "4-layer ensemble mean (interim)") if len(v) >= 2 else None
+
+
+def widen_out_of_sample(records, cal: dict) -> dict:
+    """A calibration whose lattice's held-out preset runs do not all lie within 2u of their reference
+    (held_out_reference) gets u = the smallest that covers them (with 12 held-out cases, 2u is meant
+    to hold on all of them), and says so: `widened` holds the old u, the reference and the worst case."""
+    from .accuracy import VALIDATION_CASES
+
+    held = {(n, v, tuple(sorted(p.items()))) for n, v, p in VALIDATION_CASES}
+    levels = ladder_levels(records)
+    worst: dict = {}
+    for r in records:
+        if not (r["study"].startswith("preset ") and _ok(r) and _case3(r) in held):
+            continue
+        ref = held_out_reference(levels.get(_case3(r), {}))
+        lk = _disc(r)[:7]
+        if ref is None or lk not in cal:
+            continue
+        need = math.sqrt(max(abs(r["velocity_drop"] - ref[0]) / 2, 0.0) ** 2 + ref[1] ** 2)
+        if need > worst.get(lk, (0.0,))[0]:
+            worst[lk] = (need, _case_label(_case3(r)), ref[2])
+    for lk, (need, case, what) in worst.items():
+        c = cal[lk]
+        if need > c["u_abs"]:
+            c["widened"] = {"from": c["u_abs"], "reference": what, "worst_case": case}
+            c["u_abs"] = round(need + 5e-4, 3)  # rounded up: the worst case stays inside 2u
+            c["source"] += (f"; widened from {c['widened']['from']:.2f} to {c['u_abs']:.2f} m/s so that 2u covers "
+                            f"every held-out case against the {what} (worst: {case})")
+    return cal
+
+
 def _reference_uncertainty(records, ref) -> float:
     """Half the largest step of the reference's drop from the next coarser grid at DELTA_REF, that
     grid's drop taken as the mean over its shifted lattices (one shift alone carries the grid's
@@ -197,7 +237,7 @@ def write_report(folder: str = "docs", store: Path = STORE, calibration_path: Pa
     """Write docs/accuracy.md, docs/accuracy/*.png and (given a path) the engine's calibration file."""
     records = list(load(store).values())
     ref = reference(records)
-    cal = calibrate(records)
+    cal = widen_out_of_sample(records, calibrate(records))
     out = Path(folder)
     figs = out / "accuracy"
     figs.mkdir(parents=True, exist_ok=True)
@@ -492,7 +532,37 @@ def _validation_section(records, cal) -> list:
             total += 1
             inside += abs(r["velocity_drop"] - conv[0]) <= 2 * math.sqrt(c["u_abs"] ** 2 + conv[1] ** 2)
         cover.append([name, _fmt(c["u_abs"]) if c else "-", f"{inside} of {total}" if total else "not measured yet"])
-    return lines + _table(["preset", "u (m/s)", "held-out cases within 2u of the converged drop"], cover) + [""]
+    lines += _table(["preset", "u (m/s)", "held-out cases within 2u of the converged drop"], cover) + [""]
+    return lines + _interim_section(records, levels, held, cal)
+
+
+def _interim_section(records, levels, held, cal) -> list:
+    """Before the finer levels exist: each preset's single run on a held-out case against the 4-layer
+    registration-ensemble mean of that case (standard's own lattice: for standard the registration
+    and mirror part of its error, for coarse also its step from 2 to 4 layers), not the converged
+    reference: the 4 -> 5 -> 6 layer steps still to come are not in it."""
+    rows, worst = [], {}
+    for name in ("coarse", "standard"):
+        c = next((x for k, x in cal.items() if _preset_of(k) == name), None)
+        for r in sorted((r for r in records if r["study"] == f"preset {name}" and _ok(r) and _case3(r) in held),
+                        key=lambda r: _case3(r)):
+            v = levels.get(_case3(r), {}).get(4, [])
+            if len(v) < 2 or c is None:
+                continue
+            mean = sum(v) / len(v)
+            d = r["velocity_drop"] - mean
+            worst[name] = max(worst.get(name, 0.0), abs(d))
+            rows.append([name, _case_label(_case3(r)), f"{r['velocity_drop']:.2f}", f"{mean:.2f} ± {_std(v):.2f}",
+                         f"{d:+.2f}", "yes" if abs(d) <= 2 * c["u_abs"] else "**no**"])
+    if not rows:
+        return []
+    summary = "; ".join(f"{n}: at most {w:.2f} m/s" for n, w in worst.items())
+    return ["Interim, until the 5- and 6-layer levels are stored: each preset's single run on a held-out case "
+            "against the 4-layer ensemble mean of that case (the standard preset's own lattice: for standard "
+            "this is the registration and mirror part of its error only, for coarse also its step from 2 to 4 "
+            f"layers), not against a converged drop. Largest distance: {summary}.", ""] + \
+        _table(["preset", "held-out case", "preset drop (m/s)", "4-layer ensemble mean ± std", "difference",
+                "within 2u"], rows) + [""]
 
 
 def _scan_section(records) -> list:

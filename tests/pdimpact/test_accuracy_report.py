@@ -33,3 +33,34 @@ def test_held_out_projectiles_do_not_enter_the_registration_spread_or_the_calibr
         assert registration(records, case) == registration(only_paper, case), case
     assert registration_spread(records) == registration_spread(only_paper)
     assert calibrate(records) == calibrate(only_paper)
+
+
+def test_a_preset_whose_held_out_runs_miss_2u_is_widened_until_they_all_lie_inside():
+    """On the real store: every preset lattice's held-out runs lie within 2u of their reference
+    after widen_out_of_sample, and a widened entry says from what and against which reference."""
+    import math
+
+    from pdimpact.accuracy import VALIDATION_CASES
+    from pdimpact.accuracy_report import (_case3, _disc, _ok, held_out_reference, ladder_levels,
+                                          widen_out_of_sample)
+
+    records = _records()
+    plain = calibrate(records)
+    cal = widen_out_of_sample(records, calibrate(records))
+    held = {(n, v, tuple(sorted(p.items()))) for n, v, p in VALIDATION_CASES}
+    levels = ladder_levels(records)
+    checked = 0
+    for r in records:
+        if r["study"].startswith("preset ") and _ok(r) and _case3(r) in held and _disc(r)[:7] in cal:
+            ref = held_out_reference(levels.get(_case3(r), {}))
+            if ref is None:
+                continue
+            u = cal[_disc(r)[:7]]["u_abs"]
+            assert abs(r["velocity_drop"] - ref[0]) <= 2 * math.sqrt(u ** 2 + ref[1] ** 2) + 1e-9
+            checked += 1
+    assert checked >= 12  # the held-out runs of at least one preset were compared
+    for k, c in cal.items():
+        if "widened" in c:
+            assert c["u_abs"] > plain[k]["u_abs"] == c["widened"]["from"] and "widened" in c["source"]
+        else:
+            assert c == plain[k]  # a lattice that covers its held-out cases keeps its fitted u
