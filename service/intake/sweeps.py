@@ -83,10 +83,12 @@ class SweepRequest(StrictBody):
     tolerance: float = Field(DEFAULT_TOLERANCE, gt=0, le=MAX_SPEED,
                              description=f"with refine_limit: the width of V50's 95 % interval to reach, m/s "
                                          f"(0 < tolerance <= {MAX_SPEED:g})")
-    budget: int = Field(DEFAULT_BUDGET, ge=1, le=MAX_SWEEP_MEMBERS,
+    budget: int = Field(None, ge=1, le=MAX_SWEEP_MEMBERS,  # type: ignore[assignment]
                         description=f"with refine_limit: member runs the refinement may add, every nose together "
                                     f"(at least `ensemble`, at most {MAX_SWEEP_MEMBERS} with the given points); "
-                                    f"counted with the sweep's first members against the queue caps")
+                                    f"counted with the sweep's first members against the queue caps. Left out: "
+                                    f"{DEFAULT_BUDGET} or what the per-client queue cap leaves after the first "
+                                    f"members, whichever is smaller (whole points)")
     label: str = Field(None, min_length=1, max_length=MAX_LABEL, pattern=LABEL_PATTERN,  # type: ignore[assignment]
                        description="free text naming the sweep for people")
 
@@ -113,6 +115,7 @@ RANGES = {"tolerance": {"gt": 0, "le": MAX_SPEED}, "budget": {"ge": 1, "le": MAX
 def request_schema() -> dict:
     schema = SweepRequest.model_json_schema()
     schema["properties"]["label"].pop("default", None)
+    schema["properties"]["budget"].pop("default", None)
     schema["example"] = {"noses": ["hemispherical", "blunt"], "velocities": "30:90:20", "preset": "tiny"}
     return schema
 
@@ -126,6 +129,14 @@ def _rejected(message: str, field: str | None, allowed: Any = None, title: str =
     if allowed is not None:
         item["allowed"] = allowed
     return ProblemError(422, "invalid-sweep", title, f"{field}: {message}" if field else message, errors=[item])
+
+
+def default_budget(settings: Settings, points: int, members: int) -> int:
+    """A refinement's budget when the request leaves it out: DEFAULT_BUDGET, or the whole points'
+    runs the per-client queue cap leaves after the sweep's first `points` x `members` runs, the
+    smaller (at least one point: a sweep the cap cannot refine is then refused naming the cap)."""
+    room = settings.max_queued_per_client - points * members
+    return max(members, min(DEFAULT_BUDGET, room) // members * members)
 
 
 def checked_plan(settings: Settings, body: Any) -> Plan:
@@ -169,8 +180,10 @@ def checked_plan(settings: Settings, body: Any) -> Plan:
         raise ProblemError(422, "invalid-scene", "Invalid scene", describe_error(e), errors=_field_errors(e)) from None
     except ValueError as e:
         raise _rejected(str(e), None, title="Invalid scene") from None
+    budget = req.budget if req.budget is not None else default_budget(settings, len(req.noses) * len(speeds),
+                                                                      req.ensemble)
     plan = Plan(base=base, noses=list(req.noses), speeds=speeds, members=req.ensemble, link=req.link,
-                refine=req.refine_limit, tolerance=req.tolerance, budget=req.budget)
+                refine=req.refine_limit, tolerance=req.tolerance, budget=budget)
     try:
         plan.check()
     except SweepError as e:

@@ -272,7 +272,13 @@ def test_a_refinement_budget_over_a_queue_cap_is_422_naming_the_cap(bare):
     p = assert_problem(bare.post("/sweeps", json={**body, "budget": 19}), 422)
     assert p["type"].endswith("over-queue-cap") and "cap of 20 queued jobs" in p["detail"] and "21 jobs" in p["detail"]
     assert p["errors"][0]["field"] == "budget" and p["errors"][0]["allowed"] == {"le": 20}
-    p = assert_problem(bare.post("/sweeps", json=body), 422)  # the default budget, 48 runs, as the CLI's
+    # left out, the budget is what the cap leaves after the first runs (18 here), not the CLI's 48
+    r = bare.post("/sweeps", json=body, headers={"Idempotency-Key": "refine-default"})
+    assert r.status_code == 202, r.text
+    assert r.json()["plan"]["budget"] == 18
+    assert bare.post(f"/sweeps/{r.json()['id']}/cancel").json()["status"] == "cancelled"
+    # a sweep whose first runs fill the cap leaves no room even for one point: 422 naming the budget
+    p = assert_problem(bare.post("/sweeps", json={**body, "ensemble": 10}), 422)
     assert p["errors"][0]["field"] == "budget"
     r = bare.post("/sweeps", json={**body, "budget": 18}, headers={"Idempotency-Key": "refine-18"})  # 20 in all: fits
     assert r.status_code == 202, r.text
