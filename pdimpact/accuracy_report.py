@@ -541,7 +541,8 @@ def _interim_section(records, levels, held, cal) -> list:
     registration-ensemble mean of that case (standard's own lattice: for standard the registration
     and mirror part of its error, for coarse also its step from 2 to 4 layers), not the converged
     reference: the 4 -> 5 -> 6 layer steps still to come are not in it."""
-    rows, worst = [], {}
+    rows: list = []
+    worst: dict[str, float] = {}
     for name in ("coarse", "standard"):
         c = next((x for k, x in cal.items() if _preset_of(k) == name), None)
         for r in sorted((r for r in records if r["study"] == f"preset {name}" and _ok(r) and _case3(r) in held),
