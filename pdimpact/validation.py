@@ -173,7 +173,29 @@ class Runner:
                 names = ", ".join(f"{LABEL[sc.projectile.nose]} {sc.projectile.impact_velocity:g}" for _, sc, _ in part)
                 self.log.write(f"validate: {self.new} run(s) done ({names} m/s: {time.perf_counter() - t0:.0f} s)\n")
                 self.log.flush()
-        return [self.have[h] for h in hashes]
+        return [current_u(self.have[h], sc) for h, (sc, _) in zip(hashes, items)]
+
+
+@dataclass(frozen=True)
+class _Stored:
+    """What engine.uncertainty reads of an answer, from a stored summary and its scene."""
+    scene: Any
+    decided: bool
+    perforated: bool
+    velocity_drop: float
+
+
+def current_u(rec: dict, scene) -> dict:
+    """The record with its single run's u (and how it was found) from today's calibration
+    (engine/calibration.json), not the one it ran with: a calibration widened since (docs/accuracy.md)
+    moves every stored run's u with it. The stored file keeps what the run said."""
+    from engine.uncertainty import uncertainty
+
+    s = rec["summary"]
+    u, how = uncertainty(_Stored(scene, s["decided"], s["perforated"], s["velocity_drop"]))
+    if u == s.get("residual_velocity_uncertainty") and how == s.get("uncertainty_method"):
+        return rec
+    return {**rec, "summary": {**s, "residual_velocity_uncertainty": u, "uncertainty_method": how}}
 
 
 # --- the verdicts (pure functions of numbers and their standard uncertainties) -----------------

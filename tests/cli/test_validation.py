@@ -201,3 +201,25 @@ def test_bad_input_is_one_line_and_exit_2(argv, flag, capsys, tmp_path):
     assert err.count("\n") == 1 and err.startswith("pdimpact: error:") and flag in err, err
     assert not (tmp_path / "validation.md").exists()
     assert not Path(V.store_path(tmp_path)).exists()
+
+
+def test_a_reused_run_states_today_s_calibrated_u_not_the_one_it_ran_with():
+    """The report reads each stored run's u from engine/calibration.json as it is now (a calibration
+    widened since moves every reused run's u); the store keeps what the run said."""
+    import json
+    from pathlib import Path
+
+    from engine import preset
+    from engine.uncertainty import calibration
+    from pdimpact.accuracy import physics_hash
+    from pdimpact.validation import current_u
+
+    store = Path(__file__).resolve().parents[2] / "docs" / "validation" / "runs.jsonl"
+    scene = preset("coarse", nose="hemispherical", impact_velocity=100.0)
+    rec = next(r for r in map(json.loads, store.read_text().splitlines()) if r["physics_hash"] == physics_hash(scene))
+    old = {**rec, "summary": {**rec["summary"], "residual_velocity_uncertainty": 1.0, "uncertainty_method": "then"}}
+    now = current_u(old, scene)
+    assert now["summary"]["residual_velocity_uncertainty"] == calibration(scene).u_abs != 1.0
+    assert now["summary"]["uncertainty_method"].startswith("calibrated")
+    assert old["summary"]["residual_velocity_uncertainty"] == 1.0  # the stored record is not changed
+    assert current_u(now, scene) is now  # already current: returned as it is
