@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 
 from engine.uncertainty import m_key
@@ -61,17 +62,48 @@ def centred(records) -> list:
     return [r for r in records if _ok(r) and not _member(r) and _paper_projectile(r)]
 
 
-def reference(records) -> dict:
-    """case -> the m-converged reference: the centre-family run at DELTA_REF and s_u = 0.03 with the
+@dataclass(frozen=True)
+class Reference:
+    """What a paper case's drops are compared with: the converged drop (m/s), its standard
+    uncertainty u_ref (m/s), what it is, and the single run it is where it is one."""
+    drop: float
+    u: float
+    what: str
+    record: dict | None = None
+
+
+def single_reference(records) -> dict:
+    """case -> the finest single run: the centre-family run at DELTA_REF and s_u = 0.03 with the
     most layers, on a shifted lattice (a mirror-symmetric one is biased at every m measured:
     docs/convergence.md)."""
     out: dict = {}
     for r in centred(records):
         k = _disc(r)
-        if abs(k[1] - DELTA_REF * 1e3) < 1e-4 and k[3] == "centre" and k[4] == "mixed" and not k[5] and any(k[7]):
+        if abs(k[1] - DELTA_REF * 1e3) < 1e-4 and k[3] == "centre" and k[4] == "mixed" and not k[5] and any(k[7]) \
+                and r["study"] != "reference-ladder":
             c = _case(r)
             if c not in out or k[0] > out[c]["discretisation"]["layers"]:
                 out[c] = r
+    return out
+
+
+def reference(records) -> dict:
+    """case -> Reference: the reference ladder's converged drop (finest registration-ensemble mean,
+    u_ref from the last step between levels: `converged`) where two levels are stored, else the
+    finest single shifted run with u_ref half its step from the next coarser grid."""
+    levels = ladder_levels(records)
+    single = single_reference(records)
+    u_single = _reference_uncertainty(records, single)
+    out: dict = {}
+    for c in PAPER_CASES:
+        conv = converged(levels.get((c[0], c[1], ()), {}))
+        if conv is not None:
+            n = len(levels[(c[0], c[1], ())][conv[2]])
+            out[c] = Reference(conv[0], conv[1], f"converged: {conv[2]}-layer ensemble mean (N {n})")
+        elif c in single:
+            r = single[c]
+            out[c] = Reference(r["velocity_drop"], u_single,
+                               f"single shifted {r['discretisation']['layers']}-layer run", r)
     return out
 
 
@@ -124,13 +156,13 @@ def calibrate(records) -> dict:
     engine.uncertainty.lattice_key. A single run's u is sqrt(e^2 + u_ref^2 + s_reg^2): e = max(rms
     error, max |error| / 2) against the reference over every registration with all six cases (so
     the reference lies within two uncertainties of every case on every registration measured),
-    u_ref the reference's own step to the next coarser grid halved, s_reg the registration spread
+    u_ref the largest of the cases' reference uncertainties (`reference`), s_reg the registration spread
     where it was measured. `bias` (ensembles): the largest |error| of the mean over the shifted
     registrations, with u_ref; the speeds and drop fractions of the runs bound the domain."""
     ref = reference(records)
     if len(ref) < len(PAPER_CASES):
         return {}
-    u_ref = _reference_uncertainty(records, ref)
+    u_ref = max(x.u for x in ref.values())  # the least certain case's: one u covers all six
     reg = registration_spread(records)
     lattices: defaultdict = defaultdict(dict)  # lattice (registration dropped) -> {registration: {case: record}}
     for k, runs in by_disc(records).items():
@@ -139,14 +171,15 @@ def calibrate(records) -> dict:
     out = {}
     for lk, by_reg in lattices.items():
         every = [runs[c] for runs in by_reg.values() for c in PAPER_CASES]
-        errs = [r["velocity_drop"] - ref[_case(r)]["velocity_drop"] for r in every]
-        is_ref = len(by_reg) == 1 and all(r["scene_hash"] == ref[_case(r)]["scene_hash"] for r in every)
+        errs = [r["velocity_drop"] - ref[_case(r)].drop for r in every]
+        is_ref = len(by_reg) == 1 and all(ref[_case(r)].record is not None
+                                          and r["scene_hash"] == ref[_case(r)].record["scene_hash"] for r in every)
         e = 0.0 if is_ref else max(math.sqrt(sum(x * x for x in errs) / len(errs)), max(abs(x) for x in errs) / 2)
         u = math.sqrt(e**2 + u_ref**2 + reg.get(lk, 0.0) ** 2)
         shifted = [runs for r, runs in by_reg.items() if any(r)]
         bias = None
         if shifted:
-            mean_err = [sum(runs[c]["velocity_drop"] for runs in shifted) / len(shifted) - ref[c]["velocity_drop"]
+            mean_err = [sum(runs[c]["velocity_drop"] for runs in shifted) / len(shifted) - ref[c].drop
                         for c in PAPER_CASES]
             bias = round(math.sqrt(max(abs(x) for x in mean_err) ** 2 + u_ref**2), 3)
         d = every[0]["discretisation"]
@@ -162,6 +195,7 @@ def calibrate(records) -> dict:
                    "speeds": [min(r["impact_velocity"] for r in every), max(r["impact_velocity"] for r in every)],
                    "drop_fraction": [round(min(fractions), 4), round(max(fractions), 4)],
                    "engine_version": versions[0], "engine_versions": versions,
+                   "reference": sorted({x.what for x in ref.values()}),
                    "source": ("m-converged reference itself" if is_ref else
                               f"max |drop error| {max(abs(x) for x in errs):.2f} m/s over the six paper cases on "
                               f"{len(by_reg)} registration(s)") + " (docs/accuracy.md)"}
@@ -209,7 +243,7 @@ def widen_out_of_sample(records, cal: dict) -> dict:
 
 
 def _reference_uncertainty(records, ref) -> float:
-    """Half the largest step of the reference's drop from the next coarser grid at DELTA_REF, that
+    """(ref: case -> single run) Half the largest step of the single run's drop from the next coarser grid at DELTA_REF, that
     grid's drop taken as the mean over its shifted lattices (one shift alone carries the grid's
     registration scatter, which is not the reference's error)."""
     steps = []
@@ -244,9 +278,11 @@ def write_report(folder: str = "docs", store: Path = STORE, calibration_path: Pa
     lines = ["# Accuracy: the velocity drop against the discretisation", "",
              "Made by `pdimpact bench --accuracy` from the stored study runs (`docs/accuracy/runs.jsonl`, one JSON line "
              "per run: scene hash, engine version, date, figures). Errors are stated against the **velocity drop** "
-             "v0 - v_r (m/s), the quantity the paper and a lab compare. The reference of each case is the m-converged "
-             f"run: the centre-family lattice with the most layers at the presets' horizon delta = {DELTA_REF * 1e3:.3f} mm "
-             "with s_y and s_u fixed, shifted under the impact axis (a mirror-symmetric lattice is biased at every "
+             "v0 - v_r (m/s), the quantity the paper and a lab compare. The reference of each paper case is its "
+             "converged drop from the reference ladder (validation section: the finest registration-ensemble mean at "
+             f"the presets' horizon delta = {DELTA_REF * 1e3:.3f} mm with s_y and s_u fixed, u_ref from the last step "
+             "between levels) where two levels are stored, else the single run of the centre-family lattice with the "
+             "most layers at that horizon, shifted under the impact axis (a mirror-symmetric lattice is biased at every "
              "grid measured, docs/convergence.md). Wall times are of the time loop on the machine and date the run "
              "names, which was shared with other runs: they compare only roughly.", ""]
     lines += _digits_section(records, cal)
@@ -292,8 +328,8 @@ def _digits_section(records, cal) -> list:
              "(`residual_velocity_uncertainty`). It covers every registration of the lattice under the axis that was "
              "measured (the mirror-symmetric one included: a user can run it), so the reference lies within 2u of "
              "every case on every one of them, by construction: that is a fit, not a validation (see the "
-             "validation section for what lies outside it). An ensemble mean states sqrt(bias^2 + std^2/N) with "
-             "the bias of the shifted registrations' mean. A v_r is worth quoting to the decimal place of u.", ""]
+             "validation section for what lies outside it). The references are listed below the table. An "
+             "ensemble mean states sqrt(bias^2 + std^2/N) with the bias of the shifted registrations' mean. A v_r is worth quoting to the decimal place of u.", ""]
     rows = []
     for k, c in sorted(cal.items()):
         u = c["u_abs"]
@@ -304,8 +340,11 @@ def _digits_section(records, cal) -> list:
                      ", ".join(c["engine_versions"])])
     if not rows:
         return lines + ["(no discretisation has all six cases and a reference yet)", ""]
+    refs = [[f"{CASE_LABEL[c[0]]} {c[1]:g}", f"{x.drop:.2f}", f"{x.u:.2f}", x.what]
+            for c, x in reference(records).items()]
     return lines + _table(["preset", "lattice", "registrations", "max drop error (m/s)", "registration std (m/s)",
-                           "u (m/s)", "ensemble bias (m/s)", "quote v_r to", "engine of the runs"], rows) + [""]
+                           "u (m/s)", "ensemble bias (m/s)", "quote v_r to", "engine of the runs"], rows) + [""] \
+        + _table(["paper case", "reference drop (m/s)", "u_ref (m/s)", "what it is"], refs) + [""]
 
 
 FOOTPRINT_MASS = math.pi * 0.0065**2 * 1e-3 * 7850.0  # kg: the sheet under the projectile's section
@@ -318,8 +357,10 @@ def _findings_section(records, cal, ref) -> list:
         name = _preset_of(k)
         if name and len(runs) == len(PAPER_CASES):
             sets.append((f"`{name}`", runs, (cal.get(k[:7]) or {}).get("u_abs")))
-    if len(ref) == len(PAPER_CASES) and not any(all(runs[c] is ref[c] for c in PAPER_CASES) for _, runs, _ in sets):
-        sets.append(("m-converged reference", ref, _reference_uncertainty(records, ref) or None))
+    if len(ref) == len(PAPER_CASES):
+        runs = {c: ref[c].record or _ensemble_run(records, c) for c in PAPER_CASES}
+        if not any(all(x[c] is runs[c] for c in PAPER_CASES) for _, x, _ in sets):
+            sets.append(("reference (converged where measured)", runs, max(x.u for x in ref.values()) or None))
     if not sets:
         return []
     lines = ["## The paper's findings", "",
@@ -368,6 +409,19 @@ def _findings_section(records, cal, ref) -> list:
                            "(3) equal at 180", "(4) plug for blunt, not for pointed noses"], rows) + [""]
 
 
+def _ensemble_run(records, case) -> dict:
+    """The finest reference-ladder level of a paper case as one run: the members' means of the
+    figures the findings read (a piece mass None where a member lacks it)."""
+    members = [r for r in records if r["study"] == "reference-ladder" and _ok(r) and _case3(r) == case + ((),)]
+    top = max(r["discretisation"]["layers"] for r in members)
+    members = [r for r in members if r["discretisation"]["layers"] == top]
+    out: dict = {}
+    for k in ("velocity_drop", "first_contact_time", "last_contact_time", "largest_piece_mass", "detached_mass"):
+        xs = [r.get(k) for r in members]
+        out[k] = None if any(x is None for x in xs) else sum(xs) / len(xs)
+    return out
+
+
 def _ladder_section(records, ref, figs) -> list:
     lines = [f"## m-ladder at fixed horizon (delta = {DELTA_REF * 1e3:.3f} mm, s_u = 0.03)", "",
              "Drop in m/s (its error against the reference in brackets); wall time of the hemispherical 100 m/s run.", ""]
@@ -382,8 +436,8 @@ def _ladder_section(records, ref, figs) -> list:
             if r is None:
                 cells.append("-")
             else:
-                e = r["velocity_drop"] - ref[c]["velocity_drop"] if c in ref else None
-                cells.append(f"{r['velocity_drop']:.2f}" + ("" if e is None or r is ref.get(c) else f" ({e:+.2f})"))
+                e = r["velocity_drop"] - ref[c].drop if c in ref else None
+                cells.append(f"{r['velocity_drop']:.2f}" + ("" if e is None or r is ref[c].record else f" ({e:+.2f})"))
         h = runs.get(("hemispherical", 100.0))
         rows.append([_disc_label(k)] + cells + [_fmt(h["wall_time_s"], 0) if h else "-"])
     lines += _table(["discretisation"] + [f"{CASE_LABEL[n]} {v:g}" for n, v in PAPER_CASES] + ["wall (s)"], rows)
@@ -618,7 +672,7 @@ def _speed_error_figure(records, ref, figs) -> list:
     pts = []
     for k, runs in cen.items():
         if len(runs) == len(PAPER_CASES) and all(c in ref for c in PAPER_CASES):
-            errs = [abs(runs[c]["velocity_drop"] - ref[c]["velocity_drop"]) for c in PAPER_CASES]
+            errs = [abs(runs[c]["velocity_drop"] - ref[c].drop) for c in PAPER_CASES]
             if max(errs) == 0.0:
                 continue
             wall = sum(runs[c]["wall_time_s"] for c in PAPER_CASES) / len(PAPER_CASES)

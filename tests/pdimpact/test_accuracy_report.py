@@ -41,8 +41,7 @@ def test_a_preset_whose_held_out_runs_miss_2u_is_widened_until_they_all_lie_insi
     import math
 
     from pdimpact.accuracy import VALIDATION_CASES
-    from pdimpact.accuracy_report import (_case3, _disc, _ok, held_out_reference, ladder_levels,
-                                          widen_out_of_sample)
+    from pdimpact.accuracy_report import _case3, _disc, _ok, held_out_reference, ladder_levels, widen_out_of_sample
 
     records = _records()
     plain = calibrate(records)
@@ -64,3 +63,34 @@ def test_a_preset_whose_held_out_runs_miss_2u_is_widened_until_they_all_lie_insi
             assert c["u_abs"] > plain[k]["u_abs"] == c["widened"]["from"] and "widened" in c["source"]
         else:
             assert c == plain[k]  # a lattice that covers its held-out cases keeps its fitted u
+
+
+def test_a_paper_case_with_two_ladder_levels_is_compared_with_its_converged_drop():
+    """The reference of a paper case is the reference ladder's finest ensemble mean once two levels
+    are stored (not one shifted run, whose registration scatter would be counted as error), and
+    every calibrated lattice's u puts that reference within 2u of each of its runs on the six cases
+    (e >= max |error| / 2 in calibrate)."""
+    from pdimpact.accuracy import load
+    from pdimpact.accuracy_report import _disc, by_disc, ladder_levels, reference
+
+    records = list(load(STORE).values())
+    ref = reference(records)
+    levels = ladder_levels(records)
+    converged_cases = 0
+    for c in PAPER_CASES:
+        lv = levels.get((c[0], c[1], ()), {})
+        full = sorted(k for k, v in lv.items() if len(v) >= 2)
+        if len(full) >= 2:
+            finest = lv[full[-1]]
+            assert ref[c].record is None and abs(ref[c].drop - sum(finest) / len(finest)) < 1e-12, c
+            converged_cases += 1
+    assert converged_cases >= 3  # hemispherical, conical and blunt 100 m/s have their 4- and 5-layer levels
+    cal = calibrate(records)
+    checked = 0
+    for k, runs in by_disc(records).items():
+        if len(runs) == len(PAPER_CASES) and k[:7] in cal:
+            u = cal[k[:7]]["u_abs"]
+            for c, r in runs.items():
+                assert abs(r["velocity_drop"] - ref[c].drop) <= 2 * u + 1e-9, (_disc(r), c)
+                checked += 1
+    assert checked >= 30
