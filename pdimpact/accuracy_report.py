@@ -329,7 +329,8 @@ def _digits_section(records, cal) -> list:
              "measured (the mirror-symmetric one included: a user can run it), so the reference lies within 2u of "
              "every case on every one of them, by construction: that is a fit, not a validation (see the "
              "validation section for what lies outside it). The references are listed below the table. An "
-             "ensemble mean states sqrt(bias^2 + std^2/N) with the bias of the shifted registrations' mean. A v_r is worth quoting to the decimal place of u.", ""]
+             "ensemble mean states sqrt(bias^2 + std^2/N) with the bias of the shifted registrations' mean. A v_r "
+             "is worth quoting to the decimal place of u.", ""]
     rows = []
     for k, c in sorted(cal.items()):
         u = c["u_abs"]
