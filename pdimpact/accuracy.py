@@ -83,8 +83,8 @@ def reference_ladder(members: int = 4, layers=(4, 5, 6), validation: bool = True
     """Registration ensembles at the presets' horizon (delta and s_u fixed) at each layer count, for
     the paper's cases and (validation) the held-out ones: members at the R2 registrations of
     engine.ensemble, full plate. The converged estimate of a case is the finest level's ensemble
-    mean, its u_ref the last step between ensemble means (Richardson where the steps shrink) with the
-    finest level's std/sqrt(N). Cheapest first (4 layers, paper cases), so a stopped study has the
+    mean, its u_ref the last step between ensemble means (Richardson where the means move one way
+    by shrinking steps) with the finest level's std/sqrt(N). Cheapest first (4 layers, paper cases), so a stopped study has the
     most decisive runs; every run is stored as it ends and the study resumes."""
     from engine.ensemble import member_registrations
 

@@ -528,18 +528,21 @@ def ladder_levels(records) -> dict:
 def converged(levels: dict) -> tuple | None:
     """(estimate, u_ref, finest layers) from one case's ensemble means per level, or None with fewer
     than two levels of two or more members: the finest mean; u_ref the last step between means, or
-    with three levels whose steps shrink the rest of the geometric series of the steps (Richardson
-    with the observed ratio), in quadrature with the finest level's std/sqrt(N)."""
+    with three levels whose steps keep their sign and shrink the rest of the geometric series of the
+    steps (Richardson with the observed ratio), in quadrature with the finest level's std/sqrt(N)."""
     full = sorted(k for k, v in levels.items() if len(v) >= 2)
     if len(full) < 2:
         return None
     means = [sum(levels[k]) / len(levels[k]) for k in full]
-    last = abs(means[-1] - means[-2])
-    tail = last
+    last = means[-1] - means[-2]
+    tail = abs(last)
     if len(means) >= 3:
-        prev = abs(means[-2] - means[-3])
-        if last < prev:  # monotone convergence: the remaining error is the geometric tail
-            tail = last * last / (prev - last)
+        prev = means[-2] - means[-3]
+        # monotone (same sign) and shrinking: the remaining error is the geometric tail of the steps
+        # (Richardson with the observed ratio r = last / prev: tail = last r / (1 - r)); an
+        # oscillating or growing sequence keeps the whole last step
+        if last * prev > 0 and abs(last) < abs(prev):
+            tail = last * last / (abs(prev) - abs(last))
     fin = levels[full[-1]]
     return means[-1], math.sqrt(tail**2 + _std(fin) ** 2 / len(fin)), full[-1]
 
@@ -552,7 +555,8 @@ def _validation_section(records, cal) -> list:
              "of 4 members at 4, 5 and 6 layers at the presets' horizon, for the six paper cases and for held-out "
              "cases the calibration never sees (the three noses at 80, 130 and 150 m/s, a 45 degree cone at 100 "
              "and 180 m/s, a hemispherical nose 2 mm off centre). A case's converged drop is the finest level's "
-             "ensemble mean; u_ref the last step between ensemble means (Richardson where the steps shrink) "
+             "ensemble mean; u_ref the last step between ensemble means (Richardson where the means move one way "
+             "by shrinking steps, the whole last step where they oscillate) "
              "with that level's std/sqrt(N). A preset's u holds out of sample where |its drop - converged| <= "
              "2 sqrt(u^2 + u_ref^2) on the held-out cases.", ""]
     want = reference_ladder()

@@ -94,3 +94,29 @@ def test_a_paper_case_with_two_ladder_levels_is_compared_with_its_converged_drop
                 assert abs(r["velocity_drop"] - ref[c].drop) <= 2 * u + 1e-9, (_disc(r), c)
                 checked += 1
     assert checked >= 30
+
+
+def test_the_converged_drop_takes_richardson_only_where_the_levels_converge_monotonely():
+    """converged(): the finest ensemble mean; u_ref the geometric tail of the steps where three
+    levels' means move one way by shrinking steps, else the whole last step; with the finest
+    level's std/sqrt(N) in quadrature (members chosen so each level's mean and std are exact)."""
+    import math
+
+    from pdimpact.accuracy_report import converged
+
+    def level(mean):  # two members, std sqrt(2) * 0.1, so std^2 / N = 0.01
+        return [mean - 0.1, mean + 0.1]
+
+    assert converged({4: level(10.0)}) is None  # one level: nothing to converge from
+    assert converged({4: level(10.0), 5: [9.0]}) is None  # one member is no ensemble mean
+    est, u, layers = converged({4: level(10.0), 5: level(9.0)})
+    assert layers == 5 and math.isclose(est, 9.0) and math.isclose(u, math.sqrt(1.0 + 0.01))
+    # monotone: steps -1.0 then -0.5, ratio 1/2: the rest of the series is 0.5 (0.25 + 0.125 + ...)
+    est, u, layers = converged({4: level(10.0), 5: level(9.0), 6: level(8.5)})
+    assert layers == 6 and math.isclose(est, 8.5) and math.isclose(u, math.sqrt(0.5**2 + 0.01))
+    # oscillating: -1.0 then +0.4: no observed order, the whole last step (not the tail 0.267)
+    est, u, _ = converged({4: level(10.0), 5: level(9.0), 6: level(9.4)})
+    assert math.isclose(est, 9.4) and math.isclose(u, math.sqrt(0.4**2 + 0.01))
+    # growing steps: the whole last step
+    _, u, _ = converged({4: level(10.0), 5: level(9.5), 6: level(8.5)})
+    assert math.isclose(u, math.sqrt(1.0 + 0.01))
