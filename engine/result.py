@@ -9,7 +9,7 @@ from .columns import HISTORY_FIELDS as HISTORY_FIELDS  # the history's column na
 from .physics.constants import bulk_modulus, ductile_fracture_energy
 from .scene import Scene
 from .solver.stop_rule import QUIET_WINDOW
-from .uncertainty import domain_warning, near_ballistic_limit, uncertainty
+from .uncertainty import closeness_unchecked, domain_warning, near_ballistic_limit, uncertainty
 
 # A run that stopped came close when its footprint damage (Stepper.footprint_damage) reached this:
 # the outcome may then flip with the lattice's registration. Chosen from tiny-plate runs of the three
@@ -17,6 +17,11 @@ from .uncertainty import domain_warning, near_ballistic_limit, uncertainty
 # the limit speed measured 0.21-0.61, a rebound at about half of it 0.11-0.12. A false alarm costs an
 # ensemble; a missed one, a wrong outcome stated as certain.
 CLOSE_FOOTPRINT_DAMAGE = 0.2
+# Signs that hold on any lattice: the sheet tore into petals or shed a plug around a nose it stopped
+# (the standard lattice 1 m/s under the limit: embedded in petals, footprint damage 0.10). Where the
+# damage threshold was not measured (uncertainty.closeness_unchecked) an open sheet is one too: there
+# the rebounds 1-2 m/s under the limit had holes of 1-5 mm (a false alarm costs an ensemble).
+TORN_MODES = ("plug", "petals", "plug+petals")
 
 
 @dataclass(frozen=True)
@@ -103,17 +108,40 @@ class Result:
         return float(self.history["velocity"][-1])
 
     @property
+    def stopped(self) -> bool:
+        return self.decided and self.outcome in ("rebounded", "embedded")
+
+    def closeness_signs(self) -> list:
+        """How the sheet under a stopped projectile shows it was nearly through, in words (empty: no sign)."""
+        if not self.stopped:
+            return []
+        out = []
+        if self.footprint_damage >= CLOSE_FOOTPRINT_DAMAGE:
+            out.append(f"lost {self.footprint_damage:.0%} of its bonds")
+        f = self.failure or {}
+        if f.get("mode") in TORN_MODES:
+            out.append({"plug": "shed a plug", "petals": "tore into petals"}.get(f["mode"], "shed a plug and tore into petals"))
+        hole = f.get("hole_diameter") or 0.0
+        if hole > 0.0 and closeness_unchecked(self.scene):
+            out.append(f"is open (a hole {hole * 1e3:.1f} mm across)")
+        return out
+
+    @property
     def came_close(self) -> bool:
-        """A run that stopped, but with the sheet under the nose nearly through (CLOSE_FOOTPRINT_DAMAGE)."""
-        return self.outcome in ("rebounded", "embedded") and self.footprint_damage >= CLOSE_FOOTPRINT_DAMAGE
+        """A run that stopped with a sign that the sheet under the nose was nearly through (closeness_signs)."""
+        return bool(self.closeness_signs())
 
     @property
     def outcome_confidence(self) -> str:
-        """'high', or 'low' where the outcome or v_r could flip with the lattice (a stopped run that came
-        close, a perforation near the ballistic limit), or 'none' when undecided."""
+        """'high'; 'low' where the outcome or v_r could flip with the lattice (a stopped run that came
+        close, a perforation near the ballistic limit); 'unchecked' for a stopped run with no sign on a
+        scene where the closeness check was not measured (uncertainty.closeness_unchecked); 'none'
+        when undecided."""
         if not self.decided:
             return "none"
-        return "low" if self.came_close or near_ballistic_limit(self) else "high"
+        if self.came_close or near_ballistic_limit(self):
+            return "low"
+        return "unchecked" if self.stopped and closeness_unchecked(self.scene) else "high"
 
     @property
     def bond_updates_per_s(self) -> float:
@@ -133,10 +161,14 @@ class Result:
             out.append(f"outcome uncertain: run an ensemble. Near the ballistic limit (the sheet took {frac:.0%} of "
                        f"the impact speed) the residual velocity depends strongly on the lattice and its "
                        f"uncertainty is not calibrated here")
-        if self.came_close:
+        signs = self.closeness_signs()
+        if signs:
             out.append(f"outcome uncertain: run an ensemble. The projectile {self.outcome} but the "
-                       f"sheet under it lost {self.footprint_damage:.0%} of its bonds: near the ballistic limit a "
-                       f"shifted lattice may perforate")
+                       f"sheet under it {' and '.join(signs)}: near the ballistic limit a shifted lattice may perforate")
+        elif self.stopped and closeness_unchecked(self.scene):
+            out.append("outcome not checked against the ballistic limit: " + "; ".join(closeness_unchecked(self.scene))
+                       + ". Here a stopped run 1-2 m/s under the limit can show no sign of it; if the speed may be "
+                       "near the limit, run an ensemble (--ensemble 4)")
         if (self.outcome == "rebounded" and self.last_contact_time is not None
                 and self.decided_time is not None and self.decided_time - self.last_contact_time < QUIET_WINDOW):
             out.append("the rebound speed was taken while the sheet still touched the projectile: it may still change")

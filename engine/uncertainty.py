@@ -130,23 +130,39 @@ def _differs(section: str, value, default, fields) -> list:
     return [f"{section}.{f}" for f in fields if getattr(value, f) != getattr(default, f)]
 
 
-def domain_differences(scene: Scene, drop: float | None = None, cal: Calibration | None = None) -> list:
-    """What sets this scene apart from the calibration runs, in words naming the fields (empty: inside)."""
+def differing_fields(scene: Scene) -> list:
+    """The scene fields (section.field) that differ from the paper's set-up the studies ran: the
+    plate, material, projectile and the model's corrections (numerics.volume_correction and
+    surface_correction change the drop by up to 3 m/s and are not in the calibration key)."""
     p, base = scene.projectile, Projectile()
-    out = []
     fields = _differs("plate", scene.plate, Plate(), Plate.model_fields)
     fields += _differs("material", scene.material, Material(), [f for f in Material.model_fields
                                                                 if f != "ultimate_stretch_horizon"])
     fields += _differs("projectile", p, base, ("mass", "diameter", "edge_radius"))
     if p.nose == "conical" and p.cone_angle_deg != base.cone_angle_deg:
         fields.append("projectile.cone_angle_deg")
-    if fields:
-        out.append("another " + ", ".join(fields) + " than the calibration runs'")
+    fields += [f"numerics.{f}" for f in ("volume_correction", "surface_correction") if not getattr(scene.numerics, f)]
+    return fields
+
+
+def _placement(p: Projectile) -> list:
+    out = []
     if (p.axis_x, p.axis_y) != (0.0, 0.0):
         out.append("an off-centre impact (projectile.axis_x/axis_y)")
     if p.obliquity_deg != 0.0:
         out.append(f"an oblique impact (projectile.obliquity_deg = {p.obliquity_deg:g} deg; the calibration runs are "
                    f"normal impacts)")
+    return out
+
+
+def domain_differences(scene: Scene, drop: float | None = None, cal: Calibration | None = None) -> list:
+    """What sets this scene apart from the calibration runs, in words naming the fields (empty: inside)."""
+    p = scene.projectile
+    out = []
+    fields = differing_fields(scene)
+    if fields:
+        out.append("another " + ", ".join(fields) + " than the calibration runs'")
+    out += _placement(p)
     if cal is not None:
         lo, hi = cal.speeds
         if not lo <= p.impact_velocity <= hi:
@@ -156,6 +172,27 @@ def domain_differences(scene: Scene, drop: float | None = None, cal: Calibration
             if not flo <= f <= fhi:
                 out.append(f"a drop of {f:.0%} of the impact speed, outside the calibration runs' {flo:.0%}-{fhi:.0%}")
     return out
+
+
+# The closeness check of a stopped run (engine.result.came_close) was measured on this lattice only
+# (layers, horizon m: the tiny and coarse presets', docs/results.md) with the paper's sheet, material
+# and projectile; on the standard preset's lattice a rebound 1 m/s under the limit read a footprint
+# damage of 0.06-0.10, far under the threshold.
+CLOSENESS_LATTICE = (2, 3.015 * 0.5e-3)  # the horizon as the presets compute it: 3.015 dx
+
+
+def closeness_unchecked(scene: Scene) -> list:
+    """Why a stopped run's closeness to the ballistic limit is not checked on this scene, in words
+    (empty: the check was measured here). The span is free: tiny (20 mm) and coarse (40 mm) share it."""
+    out = []
+    layers, horizon = CLOSENESS_LATTICE
+    if scene.layers != layers or abs(scene.horizon - horizon) > 1e-3 * horizon:
+        out.append(f"a {scene.layers}-layer lattice with delta {scene.horizon * 1e3:.3f} mm (the check was measured on "
+                   f"{layers} layers, delta {horizon * 1e3:.3f} mm)")
+    fields = [f for f in differing_fields(scene) if f != "plate.span_diameter"]
+    if fields:
+        out.append("another " + ", ".join(fields) + " than the runs it was measured on")
+    return out + _placement(scene.projectile)
 
 
 # The calibration runs lose 4-15 % of their impact speed. Near the ballistic limit, where a run

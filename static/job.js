@@ -134,6 +134,8 @@ function summaryRows(r) {
             ["max damage", fixed(r.max_damage, 2)], ["wall time", `${fixed(r.wall_time_s, 2)} s`], ["scene hash", r.scene_hash]);
   if (isNum(r.rebound_velocity)) rows.splice(2, 0, ["speed at the end", `${ms(r.rebound_velocity)} (negative: moving back)`]);
   if (r.outcome_confidence === "low") rows.splice(1, 0, ["outcome confidence", "LOW: outcome uncertain, run an ensemble"]);
+  if (r.outcome_confidence === "unchecked") rows.splice(1, 0, ["outcome confidence",
+    "UNCHECKED: not checked against the ballistic limit on this lattice; near the limit, run an ensemble"]);
   if (r.ensemble) {
     const e = r.ensemble;
     rows.splice(5, 0, ["ensemble", `${e.members} lattice registrations, ${e.perforated_members} perforated `

@@ -105,3 +105,52 @@ def test_an_ensemble_of_stopped_members_has_no_residual_velocity(at_40):
     assert s["residual_velocity_uncertainty"] == 0.0 and s["ensemble"]["perforation_probability"] == 0.0
     assert s["rebound_velocity"] == pytest.approx(stopped.summary()["rebound_velocity"])
     assert np.isclose(s["ensemble"]["perforation_interval"][1], 1.0 - 0.025 ** 0.5)
+
+
+# -- where the closeness check was not measured (docs/results.md, "Near the ballistic limit") --------
+def test_the_closeness_check_is_measured_on_the_tiny_and_coarse_lattice_only():
+    from engine.uncertainty import closeness_unchecked
+
+    assert closeness_unchecked(preset("tiny")) == [] and closeness_unchecked(preset("coarse")) == []
+    assert any("4-layer lattice" in w for w in closeness_unchecked(preset("standard")))
+    thin = preset("tiny", plate={"thickness": 0.5e-3})
+    assert any("plate.thickness" in w for w in closeness_unchecked(thin))
+    off = preset("coarse", numerics={"surface_correction": False})
+    assert any("numerics.surface_correction" in w for w in closeness_unchecked(off))
+
+
+def test_a_stopped_run_with_no_sign_where_the_check_was_not_measured_says_unchecked():
+    # a 0.5 mm sheet (1 layer) at 5 m/s: far under its limit (~13 m/s), but nothing measured says so
+    s = simulate(preset("tiny", nose="hemispherical", impact_velocity=5.0, plate={"thickness": 0.5e-3},
+                        numerics={"threads": 1})).summary()
+    assert s["outcome"] in ("rebounded", "embedded") and s["failure"]["hole_diameter"] == 0.0
+    assert s["outcome_confidence"] == "unchecked"
+    w = [x for x in s["warnings"] if x.startswith("outcome not checked against the ballistic limit")]
+    assert len(w) == 1 and "1-layer lattice" in w[0] and "plate.thickness" in w[0], s["warnings"]
+    assert not any("outcome uncertain" in x for x in s["warnings"])
+
+
+def test_a_sheet_torn_into_petals_or_open_under_a_stopped_nose_came_close():
+    """coarse on a 0.5 mm sheet (limit about 13 m/s): at 13 m/s on a shifted lattice the nose sticks in
+    petals with a footprint damage under 0.2; at 12 m/s the symmetric lattice rebounds through an open
+    sheet. Both are close (the symmetric lattice perforates at 13 m/s)."""
+    torn = simulate(preset("coarse", nose="hemispherical", impact_velocity=13.0, plate={"thickness": 0.5e-3},
+                           numerics={"threads": 1, "registration": (0.35, 0.15)}))
+    s = torn.summary()
+    assert s["outcome"] in ("rebounded", "embedded") and s["footprint_damage"] < CLOSE_FOOTPRINT_DAMAGE
+    assert s["failure"]["mode"] == "petals" and s["outcome_confidence"] == "low"
+    assert any(x.startswith("outcome uncertain: run an ensemble") and "tore into petals" in x for x in s["warnings"])
+    opened = simulate(preset("coarse", nose="hemispherical", impact_velocity=12.0, plate={"thickness": 0.5e-3},
+                             numerics={"threads": 1})).summary()
+    assert opened["outcome"] in ("rebounded", "embedded") and opened["failure"]["mode"] == "none"
+    assert opened["footprint_damage"] < CLOSE_FOOTPRINT_DAMAGE and opened["failure"]["hole_diameter"] > 0.0
+    assert opened["outcome_confidence"] == "low"
+    assert any("is open (a hole" in x for x in opened["warnings"]), opened["warnings"]
+
+
+def test_switching_off_a_correction_leaves_the_calibrated_domain():
+    s = simulate(preset("coarse", nose="hemispherical", impact_velocity=180.0,
+                        numerics={"threads": 1, "surface_correction": False})).summary()
+    assert s["perforated"] and "extrapolated" in s["uncertainty_method"]
+    assert any(w.startswith("outside the calibration's domain") and "numerics.surface_correction" in w
+               for w in s["warnings"]), s["warnings"]
