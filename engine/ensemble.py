@@ -94,9 +94,9 @@ def _residual_uncertainty(scene: Scene, v0: float, perf: list, n: int) -> tuple[
     mean, std = _mean(perf), _std(perf)
     cal = calibration(scene)
     if cal is None:
-        return None, (f"none: the discretisation is not calibrated (docs/accuracy.md), so its error is unknown; "
-                      f"the {k} perforated members' mean has a spread of {std / math.sqrt(k):.3g} m/s (std/sqrt(k)), "
-                      f"which leaves that error out")
+        spread = (f"the {k} perforated members' mean has a spread of {std / math.sqrt(k):.3g} m/s (std/sqrt(k)), "
+                  f"which leaves that error out") if k >= 2 else "one member perforated: no spread to measure"
+        return None, f"none: the discretisation is not calibrated (docs/accuracy.md), so its error is unknown; {spread}"
     if k == 1:  # no spread to measure: the single-run figure
         u = cal.of(v0 - mean)
         how = f"1 of {n} members perforated: its single-run calibration ({cal.source})"
@@ -164,9 +164,11 @@ def aggregate(scene: Scene, summaries: list) -> dict:
         "ensemble": {"members": n, "residual_velocity": v, "outcomes": [s["outcome"] for s in summaries],
                      "perforated_members": k, "perforation_probability": k / n,
                      "perforation_interval": [lo, hi], "perforation_interval_level": CONFIDENCE,
-                     # statistics of the perforated members' residual velocities (m/s; 0 and None without any)
-                     "mean": mean, "std": _std(perf), "min": min(perf, default=0.0), "max": max(perf, default=0.0),
-                     "std_of_mean": _std(perf) / math.sqrt(k) if k else None,
+                     # statistics of the perforated members' residual velocities, m/s: None where they
+                     # are not defined (no perforated member; a spread needs two)
+                     "mean": mean if k else None, "std": _std(perf) if k >= 2 else None,
+                     "min": min(perf) if k else None, "max": max(perf) if k else None,
+                     "std_of_mean": _std(perf) / math.sqrt(k) if k >= 2 else None,
                      "rebound_velocity": [s.get("rebound_velocity") for s in summaries],
                      "registrations": [list(s2.numerics.registration) for s2 in member_scenes(scene, n)],
                      "member_scene_hashes": [s["scene_hash"] for s in summaries]},

@@ -263,7 +263,8 @@ def _simulate_ensemble(scene, args) -> int:
               f"{ens['perforation_probability']:.2f}, {ens['perforation_interval_level']:.0%} interval {lo:.2f} to "
               f"{hi:.2f})")
         if ens["perforated_members"]:
-            print(f"residual velocity of the perforated members: mean {ens['mean']:.2f} m/s, std {ens['std']:.2f}, "
+            spread = f"std {ens['std']:.2f}, " if ens["std"] is not None else "one member: no spread, "
+            print(f"residual velocity of the perforated members: mean {ens['mean']:.2f} m/s, {spread}"
                   f"range {ens['min']:.2f} to {ens['max']:.2f} m/s; {summary['wall_time_s']:.1f} s wall")
         for w in summary["warnings"]:
             print(f"warning: {w}")

@@ -248,7 +248,7 @@ async function showDownloads(job) {
 
 async function showEnsemble(job) {
   const r = job.result, e = r.ensemble;
-  strip($("spread-plot"), { values: e.residual_velocity, mean: e.mean, std: e.std, unit: "m/s",
+  strip($("spread-plot"), { values: e.residual_velocity, mean: e.mean ?? 0, std: e.std ?? 0, unit: "m/s",
                             label: `Residual velocity of ${e.members} members (${e.perforated_members} perforated; `
                                    + `mean of those ${ms(e.mean)}, std ${ms(e.std)}, from ${ms(e.min)} to ${ms(e.max)})` });
   $("members").replaceChildren("Members: ", ...(job.ensemble_members || []).flatMap((m, k) => [

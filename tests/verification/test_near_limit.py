@@ -154,3 +154,15 @@ def test_switching_off_a_correction_leaves_the_calibrated_domain():
     assert s["perforated"] and "extrapolated" in s["uncertainty_method"]
     assert any(w.startswith("outside the calibration's domain") and "numerics.surface_correction" in w
                for w in s["warnings"]), s["warnings"]
+
+
+def test_an_ensemble_states_no_spread_it_did_not_measure(at_40):
+    scene, stopped, through = at_40
+    one = aggregate(scene, [through.summary()] + [stopped.summary()] * 3)
+    e = one["ensemble"]
+    assert e["perforated_members"] == 1 and e["mean"] == e["min"] == e["max"] == through.residual_velocity
+    assert e["std"] is None and e["std_of_mean"] is None  # one perforated member: no spread, not a spread of 0
+    none = aggregate(scene, [stopped.summary()] * 4)
+    e = none["ensemble"]
+    assert none["residual_velocity"] == 0.0 and none["outcome"] == "rebounded"  # 0 by definition
+    assert e["mean"] is None and e["min"] is None and e["max"] is None and e["std"] is None
