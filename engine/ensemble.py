@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 from .failure import aggregate_failure
 from .scene import Scene, with_overrides
-from .uncertainty import calibration, domain_differences, undecided_method
+from .uncertainty import UNCHECKED, calibration, domain_differences, undecided_method
 
 MAX_MEMBERS = 64
 _PLASTIC = 1.32471795724474602596  # plastic number: the R2 sequence (Roberts 2018)
@@ -131,7 +131,8 @@ def aggregate(scene: Scene, summaries: list) -> dict:
         u, method = _residual_uncertainty(scene, v0, perf, n)
     first = [s["first_contact_time"] for s in summaries if s["first_contact_time"] is not None]
     last = [s["last_contact_time"] for s in summaries if s["last_contact_time"] is not None]
-    warnings = sorted({w for s in summaries for w in s["warnings"]})
+    # a member's "not checked" is what the ensemble checks: its members' outcomes are the shots
+    warnings = sorted({w for s in summaries for w in s["warnings"] if not w.startswith(UNCHECKED)})
     mixed = len(outcomes) > 1
     if mixed:
         warnings.append(f"members disagree on the outcome ({k} of {n} perforated, probability {k / n:.2f}, "

@@ -181,6 +181,9 @@ def domain_differences(scene: Scene, drop: float | None = None, cal: Calibration
 CLOSENESS_LATTICE = (2, 3.015 * 0.5e-3)  # the horizon as the presets compute it: 3.015 dx
 
 
+UNCHECKED = "outcome not checked against the ballistic limit: "  # its warning's start (an ensemble drops it)
+
+
 def closeness_unchecked(scene: Scene) -> list:
     """Why a stopped run's closeness to the ballistic limit is not checked on this scene, in words
     (empty: the check was measured here). The span is free: tiny (20 mm) and coarse (40 mm) share it."""

@@ -166,3 +166,16 @@ def test_an_ensemble_states_no_spread_it_did_not_measure(at_40):
     e = none["ensemble"]
     assert none["residual_velocity"] == 0.0 and none["outcome"] == "rebounded"  # 0 by definition
     assert e["mean"] is None and e["min"] is None and e["max"] is None and e["std"] is None
+
+
+def test_an_ensemble_is_the_check_its_members_could_not_make():
+    # four agreeing stops where the closeness check was not measured: the ensemble's shots check it
+    from engine.uncertainty import UNCHECKED
+
+    scene = preset("tiny", nose="hemispherical", impact_velocity=5.0, plate={"thickness": 0.5e-3},
+                   numerics={"threads": 1})
+    member = simulate(scene).summary()
+    assert member["outcome_confidence"] == "unchecked" and any(w.startswith(UNCHECKED) for w in member["warnings"])
+    s = aggregate(scene, [member] * 4)
+    assert s["outcome_confidence"] == "high" and s["ensemble"]["perforation_probability"] == 0.0
+    assert not any(w.startswith(UNCHECKED) for w in s["warnings"])
