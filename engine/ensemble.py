@@ -59,6 +59,10 @@ def _std(xs: list) -> float:
 
 
 CONFIDENCE = 0.95  # of the perforation probability's interval
+# Agreeing members that check a stopped outcome where one run cannot (uncertainty.closeness_unchecked):
+# with 4 agreeing stops the perforation probability's 95 % interval reaches 0.60, with 2 already 0.84.
+CHECKING_MEMBERS = 4
+RUN_ONE = "outcome uncertain: run an ensemble. "  # a member's came-close warning (engine.result)
 
 
 def _binomial_tail(k: int, n: int, p: float) -> float:
@@ -131,13 +135,20 @@ def aggregate(scene: Scene, summaries: list) -> dict:
         u, method = _residual_uncertainty(scene, v0, perf, n)
     first = [s["first_contact_time"] for s in summaries if s["first_contact_time"] is not None]
     last = [s["last_contact_time"] for s in summaries if s["last_contact_time"] is not None]
-    # a member's "not checked" is what the ensemble checks: its members' outcomes are the shots
-    warnings = sorted({w for s in summaries for w in s["warnings"] if not w.startswith(UNCHECKED)})
+    # a member's "not checked" is what an ensemble of CHECKING_MEMBERS or more checks: its shots
+    checks = n >= CHECKING_MEMBERS
+    warnings = sorted({w.replace(RUN_ONE, "outcome uncertain (a member came close): ", 1)
+                       for s in summaries for w in s["warnings"] if not (checks and w.startswith(UNCHECKED))})
+    close = sum(s.get("outcome_confidence") == "low" for s in summaries)
     mixed = len(outcomes) > 1
     if mixed:
         warnings.append(f"members disagree on the outcome ({k} of {n} perforated, probability {k / n:.2f}, "
                         f"{CONFIDENCE:.0%} interval {lo:.2f}-{hi:.2f}): near the ballistic limit; the residual "
                         f"velocity is the mean of the perforated members")
+    elif close:
+        warnings.append(f"all {n} members {outcomes[0]} but {close} came close: the perforation probability is {k / n:.2f}, "
+                        f"{CONFIDENCE:.0%} interval {lo:.2f}-{hi:.2f}; more members narrow it")
+    unchecked = any(s.get("outcome_confidence") == "unchecked" for s in summaries)
     rebounds = [s.get("rebound_velocity") for s in summaries if s.get("rebound_velocity") is not None]
     wall = sum(s["wall_time_s"] for s in summaries)
     head = summaries[0]
@@ -147,8 +158,8 @@ def aggregate(scene: Scene, summaries: list) -> dict:
         "velocity_drop": v0 - mean, "perforated": k == n,
         "rebound_velocity": _mean(rebounds) if rebounds and k == 0 else None,
         "outcome": "mixed" if mixed else outcomes[0], "decided": decided,
-        "outcome_confidence": "none" if not decided else "low" if mixed or any(
-            s.get("outcome_confidence") == "low" for s in summaries) else "high",
+        "outcome_confidence": "none" if not decided else "low" if mixed or close else
+        "unchecked" if unchecked and not checks else "high",
         "footprint_damage": max(s.get("footprint_damage", 0.0) for s in summaries),
         "failure": aggregate_failure(summaries),
         "decided_time": max((s["decided_time"] for s in summaries if s["decided_time"] is not None), default=None),

@@ -27,7 +27,8 @@ _PRESETS: dict[str, Scene] = {
     # 4 points through the thickness on a lattice shifted along x (half model: 43.3 k points).
     "standard": Scene(numerics=Numerics(dx=0.25e-3, horizon=DELTA, registration=HALF_REGISTRATION),
                       preset="standard"),
-    # 5 points through the thickness, delta = 3.77 dx, shifted lattice: the m-converged reference.
+    # 5 points through the thickness, delta = 3.77 dx, shifted lattice (the converged references are
+    # the reference ladder's ensembles: docs/accuracy.md).
     "fine": Scene(numerics=Numerics(dx=0.2e-3, horizon=DELTA, registration=REGISTRATION), preset="fine"),
 }
 

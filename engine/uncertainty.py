@@ -192,6 +192,9 @@ def closeness_unchecked(scene: Scene) -> list:
     if scene.layers != layers or abs(scene.horizon - horizon) > 1e-3 * horizon:
         out.append(f"a {scene.layers}-layer lattice with delta {scene.horizon * 1e3:.3f} mm (the check was measured on "
                    f"{layers} layers, delta {horizon * 1e3:.3f} mm)")
+    n = scene.numerics
+    if n.family != "centre" or n.precision == "float32":  # measured on centre, mixed (float64: the same drops)
+        out.append(f"the {n.family} family in {n.precision} (the check was measured on centre, mixed)")
     fields = [f for f in differing_fields(scene) if f != "plate.span_diameter"]
     if fields:
         out.append("another " + ", ".join(fields) + " than the runs it was measured on")

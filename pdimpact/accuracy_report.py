@@ -69,7 +69,8 @@ class Reference:
     drop: float
     u: float
     what: str
-    record: dict | None = None
+    record: dict | None = None  # the single run it is
+    layers: int | None = None   # the reference-ladder level whose mean it is
 
 
 def single_reference(records) -> dict:
@@ -99,7 +100,7 @@ def reference(records) -> dict:
         conv = converged(levels.get((c[0], c[1], ()), {}))
         if conv is not None:
             n = len(levels[(c[0], c[1], ())][conv[2]])
-            out[c] = Reference(conv[0], conv[1], f"converged: {conv[2]}-layer ensemble mean (N {n})")
+            out[c] = Reference(conv[0], conv[1], f"converged: {conv[2]}-layer ensemble mean (N {n})", layers=conv[2])
         elif c in single:
             r = single[c]
             out[c] = Reference(r["velocity_drop"], u_single,
@@ -166,7 +167,8 @@ def calibrate(records) -> dict:
     reg = registration_spread(records)
     lattices: defaultdict = defaultdict(dict)  # lattice (registration dropped) -> {registration: {case: record}}
     for k, runs in by_disc(records).items():
-        if len(runs) == len(PAPER_CASES):
+        # a registration whose runs are members of their case's reference would be measured against itself
+        if len(runs) == len(PAPER_CASES) and not any(_in_reference(r, ref[c]) for c, r in runs.items()):
             lattices[k[:7]][k[7]] = runs
     out = {}
     for lk, by_reg in lattices.items():
@@ -200,6 +202,11 @@ def calibrate(records) -> dict:
                               f"max |drop error| {max(abs(x) for x in errs):.2f} m/s over the six paper cases on "
                               f"{len(by_reg)} registration(s)") + " (docs/accuracy.md)"}
     return out
+
+
+def _in_reference(r: dict, ref: Reference) -> bool:
+    """The run is a member of the ensemble whose mean is this reference."""
+    return ref.layers is not None and r["study"] == "reference-ladder" and r["discretisation"]["layers"] == ref.layers
 
 
 def held_out_reference(levels: dict) -> tuple | None:
@@ -359,7 +366,7 @@ def _findings_section(records, cal, ref) -> list:
         if name and len(runs) == len(PAPER_CASES):
             sets.append((f"`{name}`", runs, (cal.get(k[:7]) or {}).get("u_abs")))
     if len(ref) == len(PAPER_CASES):
-        runs = {c: ref[c].record or _ensemble_run(records, c) for c in PAPER_CASES}
+        runs = {c: ref[c].record or _ensemble_run(records, c, ref[c].layers) for c in PAPER_CASES}
         if not any(all(x[c] is runs[c] for c in PAPER_CASES) for _, x, _ in sets):
             sets.append(("reference (converged where measured)", runs, max(x.u for x in ref.values()) or None))
     if not sets:
@@ -410,12 +417,11 @@ def _findings_section(records, cal, ref) -> list:
                            "(3) equal at 180", "(4) plug for blunt, not for pointed noses"], rows) + [""]
 
 
-def _ensemble_run(records, case) -> dict:
-    """The finest reference-ladder level of a paper case as one run: the members' means of the
+def _ensemble_run(records, case, layers) -> dict:
+    """A paper case's reference-ladder level (the reference's) as one run: the members' means of the
     figures the findings read (a piece mass None where a member lacks it)."""
-    members = [r for r in records if r["study"] == "reference-ladder" and _ok(r) and _case3(r) == case + ((),)]
-    top = max(r["discretisation"]["layers"] for r in members)
-    members = [r for r in members if r["discretisation"]["layers"] == top]
+    members = [r for r in records if r["study"] == "reference-ladder" and _ok(r) and _case3(r) == case + ((),)
+               and r["discretisation"]["layers"] == layers]
     out: dict = {}
     for k in ("velocity_drop", "first_contact_time", "last_contact_time", "largest_piece_mass", "detached_mass"):
         xs = [r.get(k) for r in members]

@@ -427,7 +427,7 @@ def describe(summary: dict) -> str:
     back = summary.get("rebound_velocity")
     moving = f" (speed at the end {back:.2f} m/s, negative: moving back)" if back is not None else ""
     doubt = {"low": " OUTCOME UNCERTAIN: run an ensemble.",
-             "unchecked": " Outcome not checked against the ballistic limit on this lattice (see warnings)."
+             "unchecked": " Outcome not checked against the ballistic limit for this scene (see warnings)."
              }.get(str(summary.get("outcome_confidence")), "")
     return (head + f"{summary['outcome']}{moving}, residual velocity {summary['residual_velocity']:.2f}{pm} m/s "
             f"(drop {summary['velocity_drop']:.2f} m/s; {summary['uncertainty_method']}); decided at "

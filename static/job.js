@@ -135,13 +135,14 @@ function summaryRows(r) {
   if (isNum(r.rebound_velocity)) rows.splice(2, 0, ["speed at the end", `${ms(r.rebound_velocity)} (negative: moving back)`]);
   if (r.outcome_confidence === "low") rows.splice(1, 0, ["outcome confidence", "LOW: outcome uncertain, run an ensemble"]);
   if (r.outcome_confidence === "unchecked") rows.splice(1, 0, ["outcome confidence",
-    "UNCHECKED: not checked against the ballistic limit on this lattice; near the limit, run an ensemble"]);
+    "UNCHECKED: not checked against the ballistic limit for this scene (see warnings); near the limit, run an ensemble"]);
   if (r.ensemble) {
     const e = r.ensemble;
     rows.splice(5, 0, ["ensemble", `${e.members} lattice registrations, ${e.perforated_members} perforated `
                                    + `(probability ${fixed(e.perforation_probability, 2)}, 95 % interval `
                                    + `${fixed(e.perforation_interval[0], 2)} to ${fixed(e.perforation_interval[1], 2)})`
-                                   + (e.perforated_members ? `; perforated members: mean ${ms(e.mean)}, std ${ms(e.std)}, `
+                                   + (e.perforated_members ? `; perforated members: mean ${ms(e.mean)}, `
+                                      + (isNum(e.std) ? `std ${ms(e.std)}, ` : "one member: no spread, ")
                                       + `range ${fixed(e.min, 2)} to ${ms(e.max)}` : "")]);
   }
   return rows;
@@ -249,8 +250,10 @@ async function showDownloads(job) {
 async function showEnsemble(job) {
   const r = job.result, e = r.ensemble;
   strip($("spread-plot"), { values: e.residual_velocity, mean: e.mean ?? 0, std: e.std ?? 0, unit: "m/s",
-                            label: `Residual velocity of ${e.members} members (${e.perforated_members} perforated; `
-                                   + `mean of those ${ms(e.mean)}, std ${ms(e.std)}, from ${ms(e.min)} to ${ms(e.max)})` });
+                            label: `Residual velocity of ${e.members} members (${e.perforated_members} perforated`
+                                   + (e.perforated_members ? `; mean of those ${ms(e.mean)}, `
+                                      + (isNum(e.std) ? `std ${ms(e.std)}, ` : "")
+                                      + `from ${ms(e.min)} to ${ms(e.max)})` : ")") });
   $("members").replaceChildren("Members: ", ...(job.ensemble_members || []).flatMap((m, k) => [
     el("a", { href: `#/jobs/${m.id}`, text: `${k + 1}: ${isNum(m.residual_velocity) ? ms(m.residual_velocity) : m.status}` }), " "]));
   const members = job.ensemble_members || [];

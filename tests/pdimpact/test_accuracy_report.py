@@ -67,11 +67,11 @@ def test_a_preset_whose_held_out_runs_miss_2u_is_widened_until_they_all_lie_insi
 
 def test_a_paper_case_with_two_ladder_levels_is_compared_with_its_converged_drop():
     """The reference of a paper case is the reference ladder's finest ensemble mean once two levels
-    are stored (not one shifted run, whose registration scatter would be counted as error), and
-    every calibrated lattice's u puts that reference within 2u of each of its runs on the six cases
-    (e >= max |error| / 2 in calibrate)."""
+    are stored (not one shifted run, whose registration scatter would be counted as error), and no
+    lattice's calibration counts the members of that mean among its runs (they would be measured
+    against their own mean: fine's 5-layer members, 0.00-0.12 m/s from it)."""
     from pdimpact.accuracy import load
-    from pdimpact.accuracy_report import _disc, by_disc, ladder_levels, reference
+    from pdimpact.accuracy_report import ladder_levels, reference
 
     records = list(load(STORE).values())
     ref = reference(records)
@@ -82,18 +82,17 @@ def test_a_paper_case_with_two_ladder_levels_is_compared_with_its_converged_drop
         full = sorted(k for k, v in lv.items() if len(v) >= 2)
         if len(full) >= 2:
             finest = lv[full[-1]]
-            assert ref[c].record is None and abs(ref[c].drop - sum(finest) / len(finest)) < 1e-12, c
+            assert ref[c].record is None and ref[c].layers == full[-1], c
+            assert abs(ref[c].drop - sum(finest) / len(finest)) < 1e-12, c
             converged_cases += 1
-    assert converged_cases >= 3  # hemispherical, conical and blunt 100 m/s have their 4- and 5-layer levels
+    assert converged_cases == len(PAPER_CASES)  # every paper case has its 4- and 5-layer levels stored
     cal = calibrate(records)
-    checked = 0
-    for k, runs in by_disc(records).items():
-        if len(runs) == len(PAPER_CASES) and k[:7] in cal:
-            u = cal[k[:7]]["u_abs"]
-            for c, r in runs.items():
-                assert abs(r["velocity_drop"] - ref[c].drop) <= 2 * u + 1e-9, (_disc(r), c)
-                checked += 1
-    assert checked >= 30
+    ladder_regs = {tuple(round(x, 4) for x in r["discretisation"]["registration"]) for r in records
+                   if r["study"] == "reference-ladder" and r["discretisation"]["layers"] == 5}
+    fine = next(c for c in cal.values() if c["layers"] == 5 and c["family"] == "centre" and c["precision"] == "mixed")
+    assert not ladder_regs & {tuple(round(x, 4) for x in reg) for reg in fine["registrations"]}
+    standard = next(c for c in cal.values() if c["layers"] == 4 and c["family"] == "centre" and c["precision"] == "mixed")
+    assert len(standard["registrations"]) >= 5  # the 4-layer members are measured against the 5-layer means
 
 
 def test_the_converged_drop_takes_richardson_only_where_the_levels_converge_monotonely():

@@ -179,3 +179,15 @@ def test_an_ensemble_is_the_check_its_members_could_not_make():
     s = aggregate(scene, [member] * 4)
     assert s["outcome_confidence"] == "high" and s["ensemble"]["perforation_probability"] == 0.0
     assert not any(w.startswith(UNCHECKED) for w in s["warnings"])
+    # two agreeing stops leave a perforation probability up to 0.84: not a check
+    two = aggregate(scene, [member] * 2)
+    assert two["outcome_confidence"] == "unchecked" and any(w.startswith(UNCHECKED) for w in two["warnings"])
+
+
+def test_an_ensemble_of_close_stops_does_not_ask_for_an_ensemble(at_40):
+    scene, stopped, _ = at_40
+    s = aggregate(scene, [stopped.summary()] * 4)
+    assert s["outcome"] == "rebounded" and s["outcome_confidence"] == "low"
+    assert not any("run an ensemble" in w for w in s["warnings"]), s["warnings"]
+    lo, hi = binomial_interval(0, 4)
+    assert any(w.startswith("all 4 members rebounded but 4 came close") and f"{hi:.2f}" in w for w in s["warnings"])
