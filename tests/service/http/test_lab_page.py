@@ -465,6 +465,10 @@ def test_an_ensemble_shows_the_spread_of_its_members(server, page):
     assert r["ensemble"]["members"] == 2
     assert page.is_visible("#ensemble-view") and page.is_hidden("#fields")
     assert page.locator("#spread-plot circle.member").count() == 2
+    # no member perforated: the server states no mean or spread (null), and the label makes up none
+    assert r["ensemble"]["perforated_members"] == 0 and r["ensemble"]["mean"] is None
+    label = page.get_attribute("#spread-plot svg", "aria-label")
+    assert label == "Residual velocity of 2 members (0 perforated)", label
     page.wait_for_selector("#members-plot svg")
     assert page.locator("#members-plot svg path.line").count() == 2
     assert page.inner_text("#headline").startswith(f"v_r ≤ {r['residual_velocity']:.2f}")
