@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 from .failure import aggregate_failure
 from .scene import Scene, with_overrides
-from .uncertainty import UNCHECKED, calibration, domain_differences, undecided_method
+from .uncertainty import RUN_ONE, UNCHECKED, calibration, domain_differences, undecided_method
 
 MAX_MEMBERS = 64
 _PLASTIC = 1.32471795724474602596  # plastic number: the R2 sequence (Roberts 2018)
@@ -62,7 +62,6 @@ CONFIDENCE = 0.95  # of the perforation probability's interval
 # Agreeing members that check a stopped outcome where one run cannot (uncertainty.closeness_unchecked):
 # with 4 agreeing stops the perforation probability's 95 % interval reaches 0.60, with 2 already 0.84.
 CHECKING_MEMBERS = 4
-RUN_ONE = "outcome uncertain: run an ensemble. "  # a member's came-close warning (engine.result)
 
 
 def _binomial_tail(k: int, n: int, p: float) -> float:

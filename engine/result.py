@@ -9,7 +9,7 @@ from .columns import HISTORY_FIELDS as HISTORY_FIELDS  # the history's column na
 from .physics.constants import bulk_modulus, ductile_fracture_energy
 from .scene import Scene
 from .solver.stop_rule import QUIET_WINDOW
-from .uncertainty import UNCHECKED, closeness_unchecked, domain_warning, near_ballistic_limit, uncertainty
+from .uncertainty import RUN_ONE, UNCHECKED, closeness_unchecked, domain_warning, near_ballistic_limit, uncertainty
 
 # A run that stopped came close when its footprint damage (Stepper.footprint_damage) reached this:
 # the outcome may then flip with the lattice's registration. Chosen from tiny-plate runs of the three
@@ -158,15 +158,16 @@ class Result:
                        f"speed at the cap, an upper bound; raise numerics.max_time")
         if self.decided and near_ballistic_limit(self):
             frac = self.velocity_drop / self.scene.projectile.impact_velocity
-            out.append(f"outcome uncertain: run an ensemble. Near the ballistic limit (the sheet took {frac:.0%} of "
+            out.append(f"{RUN_ONE}Near the ballistic limit (the sheet took {frac:.0%} of "
                        f"the impact speed) the residual velocity depends strongly on the lattice and its "
                        f"uncertainty is not calibrated here")
         signs = self.closeness_signs()
+        unchecked = closeness_unchecked(self.scene) if self.stopped and not signs else []
         if signs:
-            out.append(f"outcome uncertain: run an ensemble. The projectile {self.outcome} but the "
+            out.append(f"{RUN_ONE}The projectile {self.outcome} but the "
                        f"sheet under it {' and '.join(signs)}: near the ballistic limit a shifted lattice may perforate")
-        elif self.stopped and closeness_unchecked(self.scene):
-            out.append(UNCHECKED + "; ".join(closeness_unchecked(self.scene))
+        elif unchecked:
+            out.append(UNCHECKED + "; ".join(unchecked)
                        + ". Here a stopped run 1-2 m/s under the limit can show no sign of it; if the speed may be "
                        "near the limit, run an ensemble (--ensemble 4)")
         if (self.outcome == "rebounded" and self.last_contact_time is not None

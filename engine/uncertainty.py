@@ -182,6 +182,7 @@ CLOSENESS_LATTICE = (2, 3.015 * 0.5e-3)  # the horizon as the presets compute it
 
 
 UNCHECKED = "outcome not checked against the ballistic limit: "  # its warning's start (an ensemble drops it)
+RUN_ONE = "outcome uncertain: run an ensemble. "  # a single run's came-close warnings start (an ensemble rewords it)
 
 
 def closeness_unchecked(scene: Scene) -> list:
