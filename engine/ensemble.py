@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 from .failure import aggregate_failure
 from .scene import Scene, with_overrides
-from .uncertainty import RUN_ONE, UNCHECKED, calibration, domain_differences, undecided_method
+from .uncertainty import CALIBRATED_DROP_FRACTION, RUN_ONE, UNCHECKED, calibration, domain_differences, undecided_method
 
 MAX_MEMBERS = 64
 _PLASTIC = 1.32471795724474602596  # plastic number: the R2 sequence (Roberts 2018)
@@ -136,17 +136,20 @@ def aggregate(scene: Scene, summaries: list) -> dict:
     last = [s["last_contact_time"] for s in summaries if s["last_contact_time"] is not None]
     # a member's "not checked" is what an ensemble of CHECKING_MEMBERS or more checks: its shots
     checks = n >= CHECKING_MEMBERS
-    warnings = sorted({w.replace(RUN_ONE, "outcome uncertain (a member came close): ", 1)
+    warnings = sorted({w.replace(RUN_ONE, "a member's outcome is uncertain: ", 1)
                        for s in summaries for w in s["warnings"] if not (checks and w.startswith(UNCHECKED))})
-    close = sum(s.get("outcome_confidence") == "low" for s in summaries)
+    close = sum(s.get("outcome_confidence") == "low" for s in summaries)  # stopped close, or perforated near the limit
     mixed = len(outcomes) > 1
+    odds = f"the perforation probability is {k / n:.2f}, {CONFIDENCE:.0%} interval {lo:.2f}-{hi:.2f}"
     if mixed:
         warnings.append(f"members disagree on the outcome ({k} of {n} perforated, probability {k / n:.2f}, "
                         f"{CONFIDENCE:.0%} interval {lo:.2f}-{hi:.2f}): near the ballistic limit; the residual "
                         f"velocity is the mean of the perforated members")
+    elif close and k == n:
+        warnings.append(f"all {n} members perforated but {close} lost over {CALIBRATED_DROP_FRACTION:.0%} of the "
+                        f"speed, near the ballistic limit: {odds}; the residual velocity depends strongly on the lattice there")
     elif close:
-        warnings.append(f"all {n} members {outcomes[0]} but {close} came close: the perforation probability is {k / n:.2f}, "
-                        f"{CONFIDENCE:.0%} interval {lo:.2f}-{hi:.2f}; more members narrow it")
+        warnings.append(f"all {n} members {outcomes[0]} but {close} came close: {odds}; more members narrow it")
     unchecked = any(s.get("outcome_confidence") == "unchecked" for s in summaries)
     rebounds = [s.get("rebound_velocity") for s in summaries if s.get("rebound_velocity") is not None]
     wall = sum(s["wall_time_s"] for s in summaries)

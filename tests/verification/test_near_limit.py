@@ -191,3 +191,16 @@ def test_an_ensemble_of_close_stops_does_not_ask_for_an_ensemble(at_40):
     assert not any("run an ensemble" in w for w in s["warnings"]), s["warnings"]
     lo, hi = binomial_interval(0, 4)
     assert any(w.startswith("all 4 members rebounded but 4 came close") and f"{hi:.2f}" in w for w in s["warnings"])
+
+
+def test_an_ensemble_of_near_limit_perforations_says_so_without_calling_them_close(at_40):
+    # every member through but each lost over 25 % of its speed: certain perforation, sensitive v_r
+    scene, _, through = at_40
+    assert through.summary()["outcome_confidence"] == "low"
+    s = aggregate(scene, [through.summary()] * 4)
+    assert s["outcome"] == "perforated" and s["outcome_confidence"] == "low"
+    assert s["ensemble"]["perforation_probability"] == 1.0
+    assert not any("came close" in w or "outcome uncertain: run an ensemble" in w for w in s["warnings"]), s["warnings"]
+    lo, _ = binomial_interval(4, 4)
+    assert any(w.startswith("all 4 members perforated but 4 lost over 25%") and f"{lo:.2f}-1.00" in w
+               for w in s["warnings"]), s["warnings"]
