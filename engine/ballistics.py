@@ -5,9 +5,11 @@ absorbed energy (pure numpy/scipy; docs/ballistics.md gives the definitions and 
   probability of perforation is fitted by maximum likelihood as a probit, P = Phi((v - V50) / s),
   or a logistic, P = 1 / (1 + exp(-(v - V50) / s)) (the V50 practice of MIL-STD-662F and NIJ
   0101.06); V50's interval is the profile-likelihood one (the likelihood-ratio statistic against
-  chi-squared with 1 degree of freedom, Wilks 1938). Completely separated shots (every stopped
-  shot slower than every perforating one) have no maximum-likelihood estimate: V50 is then the
-  bracket's midpoint and its interval the bracket.
+  chi-squared with 1 degree of freedom, Wilks 1938). Separated shots (every stopped shot slower
+  than every perforating one, or the two meeting at one speed) have no maximum-likelihood spread:
+  the likelihood's supremum is reached as s -> 0. V50 is then the bracket's midpoint (or the shared
+  speed) and its interval still the profile-likelihood one, with the spread free: few shots leave it
+  wider than the bracket, or open.
 - The residual-velocity curve v_r = a (v_i^p - v_bl^p)^(1/p) (Lambert & Jonas 1976; Recht & Ipson
   1963: p = 2, a = m_p / (m_p + m_plug)) fitted by weighted least squares on the perforated points,
   the covariance taken as absolute (scipy.optimize.curve_fit, absolute_sigma=True).
@@ -31,6 +33,9 @@ Z = float(stats.norm.ppf(0.5 + LEVEL / 2))  # 1.96: the two-sided normal quantil
 # neither dominate the fit nor drop out of it. The fit states when it used it.
 U_FLOOR = 1.0  # m/s
 LINKS = ("probit", "logistic")
+# The spread's search reaches S_MAX speed spans, far beyond the WALK spans that V50's interval is
+# walked out to: so a profile that only flattens (few shots) is not cut into a bound by the cap.
+S_MAX, WALK = 1e6, 1e3
 
 
 # --- shots and the bracket -------------------------------------------------------------------
@@ -69,11 +74,20 @@ def _loglik(v: np.ndarray, y: np.ndarray, mu: float, log_s: float, link: str) ->
     return float(np.sum(np.where(y, lp, lq)))
 
 
+_LOG_S_GRID = 49  # points of the coarse search over log s that the bounded search then polishes
+
+
 def _best_log_s(v: np.ndarray, y: np.ndarray, mu: float, link: str, lo: float, hi: float) -> tuple[float, float]:
-    """(max over log s of the log-likelihood at V50 = mu, the log s there): the profile likelihood."""
-    r = optimize.minimize_scalar(lambda ls: -_loglik(v, y, mu, ls, link), bounds=(lo, hi), method="bounded",
+    """(max over log s of the log-likelihood at V50 = mu, the log s there): the profile likelihood.
+    A grid over [lo, hi] first, so that an optimum at the bound s -> 0 (separated shots) or a second
+    hump is not missed, then a bounded search between the best point's neighbours."""
+    grid = np.linspace(lo, hi, _LOG_S_GRID)
+    ll = [_loglik(v, y, mu, g, link) for g in grid]
+    i = int(np.argmax(ll))
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, _LOG_S_GRID - 1)]
+    r = optimize.minimize_scalar(lambda ls: -_loglik(v, y, mu, ls, link), bounds=(a, b), method="bounded",
                                  options={"xatol": 1e-9})
-    return -float(r.fun), float(r.x)
+    return (-float(r.fun), float(r.x)) if -r.fun >= ll[i] else (ll[i], float(grid[i]))
 
 
 def v50_fit(speeds: Sequence[float], perforated: Sequence[bool], link: str = "probit") -> dict[str, Any]:
@@ -94,28 +108,48 @@ def v50_fit(speeds: Sequence[float], perforated: Sequence[bool], link: str = "pr
     if k == n:
         return {**out, "v50": None, "interval": [None, float(v.min())],
                 "method": "bound (every shot perforated: V50 is below the slowest)"}
+    levels = np.unique(v)
+    if levels.size == 1:  # both outcomes at one speed: any spread fits them, so nothing bounds V50
+        return {**out, "v50": float(levels[0]), "interval": [None, None],
+                "method": "one speed with both outcomes: V50 near it, but the shots bound it on neither side at 95 %"}
     top_stop, low_perf = float(v[~y].max()), float(v[y].min())
-    if top_stop <= low_perf:  # complete (or quasi-complete, at one shared speed) separation: no MLE
-        below = v[v < top_stop] if top_stop == low_perf else np.array([top_stop])
-        above = v[v > low_perf] if top_stop == low_perf else np.array([low_perf])
-        lo = float(below.max()) if below.size else top_stop
-        hi = float(above.min()) if above.size else low_perf
-        return {**out, "v50": 0.5 * (lo + hi), "interval": [lo, hi], "method": "bracket (separated)"}
-    # overlap: the maximum-likelihood estimate exists. Scale of the search: the overlap zone.
-    span = max(float(np.ptp(v)), 1e-9)
-    width = max(top_stop - low_perf, 1e-6 * span)
-    lo_ls, hi_ls = math.log(1e-4 * width), math.log(1e3 * span)
-    best = optimize.minimize(lambda p: -_loglik(v, y, p[0], p[1], link),
-                             x0=[0.5 * (top_stop + low_perf), math.log(0.5 * width)], method="Nelder-Mead",
-                             options={"xatol": 1e-9, "fatol": 1e-12, "maxiter": 4000})
-    mu_hat = float(best.x[0])
-    l_hat, ls_hat = _best_log_s(v, y, mu_hat, link, lo_ls, hi_ls)
-    # polish mu on the profile (the 2-D simplex stops at its tolerance)
-    r = optimize.minimize_scalar(lambda m: -_best_log_s(v, y, m, link, lo_ls, hi_ls)[0],
-                                 bracket=(mu_hat - 0.1 * width, mu_hat + 0.1 * width), options={"xtol": 1e-12})
-    if -r.fun > l_hat:
-        mu_hat, l_hat = float(r.x), -float(r.fun)
-        ls_hat = _best_log_s(v, y, mu_hat, link, lo_ls, hi_ls)[1]
+    span = float(np.ptp(v))
+    spread: float | None
+    if top_stop <= low_perf:
+        # separated (completely, or at one shared speed): the likelihood's supremum is reached as s -> 0
+        # (Albert & Anderson 1984), so no spread is estimated; the profile over s still bounds V50
+        gap = float(np.min(np.diff(levels)))
+        lo_ls, hi_ls = math.log(1e-6 * gap), math.log(S_MAX * span)
+        if top_stop < low_perf:
+            mu_hat, width = 0.5 * (top_stop + low_perf), 0.5 * (low_perf - top_stop)
+            est = mu_hat
+            method = "bracket (separated): V50 the midpoint of the outcomes' bracket"
+        else:
+            q = float(y[v == top_stop].mean())
+            # where P(shared speed) = its perforated share at the smallest s searched (probit or logistic)
+            z = float(special.ndtri(q)) if link == "probit" else math.log(q / (1.0 - q))
+            mu_hat, width, est = top_stop - math.exp(lo_ls) * z, gap, top_stop
+            method = f"bracket (separated at {top_stop:g} m/s): V50 the speed where both outcomes occur"
+        method += "; the spread is not estimable, the profile-likelihood interval (chi2 1 dof) leaves it free"
+        l_hat = _best_log_s(v, y, mu_hat, link, lo_ls, hi_ls)[0]
+        spread = None
+    else:
+        # overlap: the maximum-likelihood estimate exists. Scale of the search: the overlap zone.
+        width = max(top_stop - low_perf, 1e-6 * span)
+        lo_ls, hi_ls = math.log(1e-4 * width), math.log(S_MAX * span)
+        best = optimize.minimize(lambda p: -_loglik(v, y, p[0], p[1], link),
+                                 x0=[0.5 * (top_stop + low_perf), math.log(0.5 * width)], method="Nelder-Mead",
+                                 options={"xatol": 1e-9, "fatol": 1e-12, "maxiter": 4000})
+        mu_hat = float(best.x[0])
+        l_hat, ls_hat = _best_log_s(v, y, mu_hat, link, lo_ls, hi_ls)
+        # polish mu on the profile (the 2-D simplex stops at its tolerance)
+        r = optimize.minimize_scalar(lambda m: -_best_log_s(v, y, m, link, lo_ls, hi_ls)[0],
+                                     bracket=(mu_hat - 0.1 * width, mu_hat + 0.1 * width), options={"xtol": 1e-12})
+        if -r.fun > l_hat:
+            mu_hat, l_hat = float(r.x), -float(r.fun)
+            ls_hat = _best_log_s(v, y, mu_hat, link, lo_ls, hi_ls)[1]
+        method = f"{link} maximum likelihood, profile-likelihood interval (chi2 1 dof)"
+        spread, est = math.exp(ls_hat), mu_hat
 
     def excess(m: float) -> float:  # likelihood-ratio statistic minus its 95 % threshold
         return 2.0 * (l_hat - _best_log_s(v, y, m, link, lo_ls, hi_ls)[0]) - CHI2_1
@@ -128,14 +162,15 @@ def v50_fit(speeds: Sequence[float], perforated: Sequence[bool], link: str = "pr
             if excess(far) > 0:
                 edge = float(optimize.brentq(excess, *sorted((mu_hat, far)), xtol=1e-9))
                 break
-            if step > 1e3 * span:  # the profile flattens: the data do not bound V50 on this side
+            if step > WALK * span:  # the profile flattens: the data do not bound V50 on this side
                 break
             step *= 2.0
-        bounds.append(edge)
-    method = f"{link} maximum likelihood, profile-likelihood interval (chi2 1 dof)"
-    if None in bounds:
+        bounds.append(edge if edge is None or edge > 0.0 else None)  # a bound at or below 0 m/s bounds nothing
+    if bounds == [None, None]:
+        method += "; the interval is open (the shots do not bound V50 on either side at 95 %)"
+    elif None in bounds:
         method += "; the interval is open on one side (the shots do not bound V50 there at 95 %)"
-    return {**out, "v50": mu_hat, "interval": bounds, "method": method, "spread": math.exp(ls_hat)}
+    return {**out, "v50": est, "interval": bounds, "method": method, "spread": spread}
 
 
 def shots_of(points: Sequence[dict]) -> tuple[list[float], list[bool]]:
@@ -161,6 +196,20 @@ def lambert_jonas(v_i: np.ndarray, a: float, p: float, v_bl: float) -> np.ndarra
 def _recht_ipson(v_i: np.ndarray, a: float, v_bl: float) -> np.ndarray:
     """v_r = a (v_i^2 - v_bl^2)^(1/2) (Recht & Ipson 1963), m/s."""
     return lambert_jonas(v_i, a, 2.0, v_bl)
+
+
+def _cautions(a: float, se_a: float, p: float, p_at_bound: bool, floored: int, points: int) -> list[str]:
+    """What makes a fitted curve unfit to read beyond its points, in words (empty: nothing)."""
+    out = []
+    if a > 1.0:  # a = m_p / (m_p + m_plug) <= 1 (Recht & Ipson 1963): more would exit faster than it came
+        out.append(f"a = {a:.3g} +- {se_a:.2g} exceeds 1 (m_p / (m_p + m_plug) <= 1): at high speed the fitted "
+                   f"curve leaves faster than it came; read it only between its points")
+    if p_at_bound:
+        out.append(f"p = {p:.3g} sits at a bound of its search: its standard error means nothing")
+    if floored == points:
+        out.append(f"every point's residual velocity has no stated u (uncalibrated lattice): each was given "
+                   f"{U_FLOOR:g} m/s, so v_bl's interval reflects that assumption, not the lattice's error")
+    return out
 
 
 def recht_ipson_fit(v_i: Sequence[float], v_r: Sequence[float], u: Sequence[float | None],
@@ -230,9 +279,12 @@ def recht_ipson_fit(v_i: Sequence[float], v_r: Sequence[float], u: Sequence[floa
         dof = len(x) - len(popt)
         return {**base, "fitted": True, "method": how, "a": a, "p": p, "v_bl": v_bl,
                 "a_u": se_a, "p_u": se_p, "v_bl_u": se_v,
-                "v_bl_interval": [v_bl - Z * se_v, v_bl + Z * se_v],
+                "v_bl_interval": [max(v_bl - Z * se_v, 0.0), v_bl + Z * se_v],  # a limit is >= 0 m/s
                 "residuals": [float(t) for t in yv - fit], "chi2": chi2, "dof": dof,
-                "v_bl_at_bound": bool(v_bl >= v_top * (1 - 1e-6) or v_bl <= 0.0)}
+                "v_bl_at_bound": bool(v_bl >= v_top * (1 - 1e-6) or v_bl <= 0.0),
+                "p_at_bound": bool(free_p and (p <= lo[1] * (1 + 1e-6) or p >= hi[1] * (1 - 1e-6))),
+                "cautions": _cautions(a, se_a, p, free_p and (p <= lo[1] * (1 + 1e-6) or p >= hi[1] * (1 - 1e-6)),
+                                      len(floored), len(x))}
     return {**base, "fitted": False, "reason": f"the fit did not converge ({last_error})"}
 
 

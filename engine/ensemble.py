@@ -22,12 +22,13 @@ MAX_MEMBERS = 64
 _PLASTIC = 1.32471795724474602596  # plastic number: the R2 sequence (Roberts 2018)
 
 
-def member_registrations(members: int) -> list:
-    """Lattice registrations (x, y) of the members, in lattice spacings: the R2 low-discrepancy
-    sequence over [0, 1/2)^2 (the lattice is mirror-symmetric about its cell edges and column
-    centres, so that square holds every registration of the axis)."""
+def member_registrations(members: int, start: int = 0) -> list:
+    """Lattice registrations (x, y) of the members, in lattice spacings: terms start+1 .. start+members
+    of the R2 low-discrepancy sequence over [0, 1/2)^2 (the lattice is mirror-symmetric about its
+    cell edges and column centres, so that square holds every registration of the axis)."""
     a1, a2 = 1.0 / _PLASTIC, 1.0 / _PLASTIC**2
-    return [(0.5 * ((0.5 + a1 * (k + 1)) % 1.0), 0.5 * ((0.5 + a2 * (k + 1)) % 1.0)) for k in range(members)]
+    return [(0.5 * ((0.5 + a1 * (k + 1)) % 1.0), 0.5 * ((0.5 + a2 * (k + 1)) % 1.0))
+            for k in range(start, start + members)]
 
 
 def member_offsets(members: int, dx: float) -> list:
@@ -35,7 +36,7 @@ def member_offsets(members: int, dx: float) -> list:
     return [(rx * dx, ry * dx) for rx, ry in member_registrations(members)]
 
 
-def member_scenes(scene: Scene, members: int) -> list:
+def member_scenes(scene: Scene, members: int, start: int = 0) -> list:
     """The members' scenes: the base scene on the lattice registrations of member_registrations
     (full model; the base scene's own registration is replaced)."""
     if not 2 <= members <= MAX_MEMBERS:
@@ -43,7 +44,7 @@ def member_scenes(scene: Scene, members: int) -> list:
     # a member's lattice has no mirror plane under the axis: auto runs it on the full plate
     sym = {"symmetry": "auto"} if scene.numerics.symmetry in ("half", "quarter") else {}
     return [with_overrides(scene, {"numerics": {"registration": reg, **sym}})
-            for reg in member_registrations(members)]
+            for reg in member_registrations(members, start)]
 
 
 def _mean(xs: list) -> float:

@@ -22,6 +22,7 @@ MAX_SWEEP_MEMBERS = 2000   # runs in one sweep (points x members, plus a refinem
 DEFAULT_TOLERANCE = 2.0    # m/s: --refine-limit stops once V50's 95 % interval is at most this wide
 DEFAULT_BUDGET = 48        # runs --refine-limit may add in all (every nose together)
 SPEED_RESOLUTION = 0.1     # m/s: refinement adds no speed closer than this to one already run
+STEP_OUT = 0.05            # of the speed: how far a refinement steps beyond the tested range
 MAX_SPEED = 1500.0         # m/s, the scene schema's bound on projectile.impact_velocity
 CHUNK_PER_WORKER = 4       # runs handed to the pool at a time, per worker (bounds the Results held)
 
@@ -147,10 +148,21 @@ class Plan:
         return with_overrides(self.base, {"projectile": {"nose": nose, "impact_velocity": float(speed)}})
 
     def member_scenes(self, nose: str, speed: float) -> list[Scene]:
+        """The point's runs: the scene itself, or members on registrations of their own speed's."""
         from .ensemble import member_scenes
 
         sc = self.scene(nose, speed)
-        return [sc] if self.members == 1 else member_scenes(sc, self.members)
+        return [sc] if self.members == 1 else member_scenes(sc, self.members, registration_start(speed, self.members))
+
+
+def registration_start(speed: float, members: int) -> int:
+    """Where a sweep point's members start in the registration sequence: a block of its own per
+    speed (to 1 mm/s). The same N lattices at every speed would make each lattice's own limit a
+    hidden common factor of all its shots: the V50 fit takes shots as independent, and its interval
+    would then narrow with the number of speeds, not of lattices (a synthetic refinement held the
+    true V50 in 61 of 100 'met' intervals). Fresh lattices per speed make every shot an independent
+    draw of the registration, as every gas-gun shot lands on the sheet's grains anew."""
+    return members * int(round(speed * 1000.0))
 
 
 ProgressFn = Callable[[int, int, str], None]  # (runs done, runs planned so far, what finished)
@@ -220,30 +232,25 @@ def _width(limit: dict[str, Any]) -> float:
 
 
 def propose(limit: dict[str, Any], tested: Sequence[float], top: float) -> list[float]:
-    """Speeds to add inside the bracket (m/s): the midpoint of a separated bracket (bisection), else
-    V50's estimate, or where it was run already the midpoints between it and its tested neighbours.
-    Nothing within SPEED_RESOLUTION of a tested speed, nor above `top`."""
-    lo, hi = limit["interval"]
-    if limit["v50"] is None or lo is None or hi is None:
-        return []  # no bracket to refine inside (every shot the same outcome, or an open interval)
+    """Speeds to add (m/s) where V50's interval is still too wide: V50's estimate (for a separated
+    bracket its midpoint: bisection); where that was run already (both outcomes at one speed, or an
+    estimate on a tested speed), the midpoints between it and its tested neighbours, or STEP_OUT of
+    it beyond the tested range on a side with no neighbour. Nothing within SPEED_RESOLUTION of a
+    tested speed, nor above `top`; nothing where every shot had one outcome (no V50 to refine)."""
+    if limit["v50"] is None:
+        return []
     runs = sorted(set(tested))
 
     def fresh(v: float) -> bool:
         return 0 < v <= top and all(abs(v - t) >= SPEED_RESOLUTION for t in runs)
 
-    if limit["method"].startswith("bracket"):
-        mid = round(0.5 * (lo + hi), 3)
-        return [mid] if fresh(mid) else []
     c = round(float(limit["v50"]), 3)
     if fresh(c):
         return [c]
     below = [t for t in runs if t < c - 0.5 * SPEED_RESOLUTION]
     above = [t for t in runs if t > c + 0.5 * SPEED_RESOLUTION]
-    out = []
-    if below:
-        out.append(round(0.5 * (c + below[-1]), 3))
-    if above:
-        out.append(round(0.5 * (c + above[0]), 3))
+    out = [round(0.5 * (c + below[-1]) if below else c * (1.0 - STEP_OUT), 3),
+           round(0.5 * (c + above[0]) if above else c * (1.0 + STEP_OUT), 3)]
     return [v for v in out if fresh(v)]
 
 
@@ -298,6 +305,8 @@ def run_sweep(plan: Plan, progress: ProgressFn | None = None,
 
 WITHIN_TOLERANCE = "every nose's V50 interval is within the tolerance"
 NO_SPEED_LEFT = "no speed left to add inside the bracket (see each nose's refinement)"
+NO_BRACKET = ("every shot of a nose had one outcome: no V50 to refine; add speeds beyond the grid "
+              "(the interval's bound says on which side)")
 BUDGET_SPENT = "the refinement budget is spent"
 
 
@@ -308,16 +317,17 @@ def next_speeds(plan: Plan, summaries: dict[tuple[str, float], list[dict]],
     at most budget_left runs in all, nose by nose), or none and why the refinement stops. What
     run_sweep's loop and the service's refining sweeps (service.jobs.sweeps) both ask."""
     todo: list[tuple[str, float]] = []
-    within = True
+    within, unbracketed = True, False
     for nose in plan.noses:
         limit = _nose(plan, nose, summaries)["ballistic_limit"]
         if _width(limit) <= plan.tolerance:
             continue
         within = False
+        unbracketed |= limit["v50"] is None
         tested = [v for (n, v) in summaries if n == nose]
         todo += [(nose, v) for v in propose(limit, tested, plan.limit)]
     if not todo:
-        return {}, WITHIN_TOLERANCE if within else NO_SPEED_LEFT
+        return {}, WITHIN_TOLERANCE if within else NO_BRACKET if unbracketed else NO_SPEED_LEFT
     fit = budget_left // plan.members
     if fit == 0:
         return {}, BUDGET_SPENT
@@ -361,8 +371,11 @@ def document(plan: Plan, summaries: dict[tuple[str, float], list[dict]], runs: i
         warnings.append(f"{undecided} run(s) reached the cap undecided: they are no shots of V50 and no point of the "
                         f"curve's fit (raise numerics.max_time)")
     if plan.members == 1:
-        warnings.append("one run per speed on the preset's own lattice: near the limit the outcome can flip with the "
-                        "lattice's registration; --ensemble N makes every point N shots")
+        warnings.append("one run per speed on the preset's own lattice: near the limit the outcome flips with the "
+                        "lattice's registration, and V50's interval, which takes every run as an independent shot, "
+                        "leaves that scatter out; --ensemble N makes every point N shots on fresh lattices")
+    for nose, nd in out_noses.items():
+        warnings += [f"{nose}: the residual-velocity fit's {c}" for c in nd["recht_ipson"].get("cautions", [])]
     if any("mirrored" in (p["petals_counted_on"] or "") for nd in out_noses.values() for p in nd["curve"]):
         warnings.append("petals are counted on the model that ran: a mirrored (half or quarter) model shows only "
                         "patterns symmetric about its planes (failure.petals_counted_on); ensemble members run "

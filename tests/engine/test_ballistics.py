@@ -87,15 +87,55 @@ def test_exact_probit_data_give_its_v50_and_spread():
     assert f["method"].startswith("probit maximum likelihood")
 
 
-def test_separated_shots_give_the_bracket():
-    f = v50_fit([30, 40, 50, 60, 70], [False, False, True, True, True])
-    assert f["method"] == "bracket (separated)"
-    assert f["interval"] == [40.0, 50.0] and f["v50"] == 45.0
-    # quasi-complete separation (both outcomes at 50 only): still no estimate; the speeds either side
-    g = v50_fit([30, 40, 50, 50, 60], [False, False, False, True, True])
-    assert g["method"] == "bracket (separated)" and g["interval"] == [40.0, 60.0] and g["v50"] == 50.0
+def test_separated_shots_give_the_bracket_only_where_the_shots_bound_it():
+    # separated shots: no spread estimable (s -> 0), V50 the bracket's midpoint, the interval the
+    # profile one with s free. Just outside the bracket n stops at its low end each have P(perforate)
+    # >= 1/2, so the statistic is >= 2 n log 2: with n = 3 that passes 3.841 and the interval is the
+    # bracket; with n = 2 (2.77) it is not, and the interval reaches beyond it
+    three = v50_fit([38.0] * 3 + [40.0] * 3, [False] * 3 + [True] * 3)
+    assert three["method"].startswith("bracket (separated)") and three["spread"] is None
+    assert three["v50"] == 39.0 and three["interval"] == pytest.approx([38.0, 40.0], abs=1e-6)
+    two = v50_fit([38.0] * 2 + [40.0] * 2, [False] * 2 + [True] * 2)
+    lo, hi = two["interval"]
+    assert lo is not None and hi is not None and lo < 38.0 - 0.1 and hi > 40.0 + 0.1
+    # one shot each side: the profile only flattens to 4 log 2 = 2.77 < 3.841, nothing bounds V50
+    one = v50_fit([38.0, 40.0], [False, True])
+    assert one["v50"] == 39.0 and one["interval"] == [None, None] and "open" in one["method"]
     b = bracket([30, 40, 50, 50, 60], [False, False, False, True, True])
     assert b["highest_without_perforation"] == 40.0 and b["lowest_all_perforated"] == 60.0 and b["ordered"]
+
+
+def test_both_outcomes_at_one_speed_never_give_a_zero_width_interval():
+    # 3 of 4 through at 40 m/s and nothing else: any spread fits, V50 is bounded on neither side
+    # (before: "40 to 40", which a refinement took as met)
+    only = v50_fit([40.0] * 4, [True, True, True, False])
+    assert only["v50"] == 40.0 and only["interval"] == [None, None]
+    # with 4 of 4 through at 42 too: V50 is most likely below 40 (3 of 4 went through there), so the
+    # interval may not start at 40 (before: the bracket 40-42)
+    edge = v50_fit([40.0] * 4 + [42.0] * 4, [True, True, True, False] + [True] * 4)
+    lo, hi = edge["interval"]
+    assert edge["method"].startswith("bracket (separated at 40 m/s)") and (lo is None or lo < 39.0)
+    assert hi is not None and 40.0 < hi < 42.0
+    # and with 0 of 4 at 38: bounded on both sides, around the shared speed
+    mid = v50_fit([38.0] * 4 + [40.0] * 4 + [42.0] * 4, [False] * 4 + [True, True, True, False] + [True] * 4)
+    lo, hi = mid["interval"]
+    assert mid["v50"] == 40.0 and 38.0 <= lo < 40.0 < hi <= 42.0
+
+
+def test_separated_single_shots_are_covered_near_the_nominal_rate():
+    # one shot per speed on a 2 m/s grid about a probit of V50 40.3 m/s, s 1.5 m/s (about the
+    # registration scatter of the tiny lattice): mostly separated. The bracket alone covered V50 in
+    # about half of the seeds; the profile interval with s free, measured: 183 of 200 (91.5 %).
+    # Below 95 % as small sensitivity tests are; the bound asks for 85 %, far above the bracket's.
+    speeds = np.arange(30.0, 51.0, 2.0)
+    p = stats.norm.cdf((speeds - 40.3) / 1.5)
+    hits = separated = 0
+    for seed in range(200):
+        f = v50_fit(speeds, np.random.default_rng(seed).random(len(speeds)) < p)
+        lo, hi = f["interval"]
+        hits += (lo is None or lo <= 40.3) and (hi is None or 40.3 <= hi)
+        separated += f["method"].startswith("bracket")
+    assert separated > 150 and hits >= 170, (hits, separated)
 
 
 def test_one_sided_shots_bound_v50_only():
@@ -108,15 +148,28 @@ def test_one_sided_shots_bound_v50_only():
 
 
 def test_overlapping_shots_give_an_interval_around_the_estimate():
-    # a stopped shot above a perforating one: the estimate exists and the likelihood-ratio statistic at
-    # each bound of its interval is the chi2 threshold (the bound is where it crosses it)
-    v = [40, 45, 50, 55, 60, 65]
-    y = [False, True, False, True, False, True]
+    # stopped shots above perforating ones: the estimate exists, and at each bound of its interval the
+    # likelihood-ratio statistic is the chi2 threshold (profile recomputed here by brute force over s)
+    v = [30, 35, 40, 45, 50, 55, 60, 65, 70, 75]
+    y = [False, False, False, True, False, True, False, True, True, True]
     f = v50_fit(v, y)
     lo, hi = f["interval"]
     assert f["method"].startswith("probit maximum likelihood") and lo < f["v50"] < hi
+
+    def profile(mu: float) -> float:
+        s = np.exp(np.linspace(np.log(0.01), np.log(1e4), 20001))[:, None]
+        z = (np.asarray(v, float)[None, :] - mu) / s
+        return float(np.max(np.sum(np.where(y, stats.norm.logcdf(z), stats.norm.logcdf(-z)), axis=1)))
+    top = profile(f["v50"])
+    for edge in (lo, hi):
+        assert 2 * (top - profile(edge)) == pytest.approx(CHI2_1, abs=0.01)  # the grid's resolution
     b = bracket(v, y)
     assert b["highest_without_perforation"] == 60.0 and b["lowest_all_perforated"] == 45.0 and not b["ordered"]
+    # six alternating shots: even s -> infinity (every P = 1/2) costs less than the threshold, so the
+    # profile only flattens and the interval is open (before: +-23,000 m/s, the cap of s as a bound)
+    six = v50_fit([40, 45, 50, 55, 60, 65], [False, True, False, True, False, True])
+    assert six["interval"] == [None, None]
+    assert not bracket([40, 45, 50, 55, 60, 65], [False, True, False, True, False, True])["ordered"]
 
 
 def test_shots_of_points_count_every_member():
@@ -176,3 +229,17 @@ def test_absorbed_energy_and_its_uncertainty():
     slope = (absorbed_energy(0.03, 100.0, 60.0 + h, None)[0] - absorbed_energy(0.03, 100.0, 60.0 - h, None)[0]) / (2 * h)
     assert u == pytest.approx(abs(slope) * 2.0, rel=1e-8)
     assert absorbed_energy(0.03, 100.0, 0.0, None) == (150.0, None)
+
+
+def test_an_unphysical_curve_fit_says_so():
+    # a = m_p / (m_p + m_plug) <= 1 (Recht & Ipson 1963): an exact curve with a = 1.2 is fitted as such
+    # and flagged; the test's own curve (a = 0.85, u stated) has nothing to flag
+    over = recht_ipson_fit(V_I, lambert_jonas(V_I, 1.2, P, V_BL), [0.5] * len(V_I))
+    assert over["a"] == pytest.approx(1.2, rel=1e-6) and any(c.startswith("a = 1.2") for c in over["cautions"])
+    assert recht_ipson_fit(V_I, lambert_jonas(V_I, A, P, V_BL), [0.5] * len(V_I))["cautions"] == []
+    # no u stated on any point: the interval of v_bl rests on the assumed floor, and says so
+    bare = recht_ipson_fit(V_I, lambert_jonas(V_I, A, P, V_BL), [None] * len(V_I))
+    assert bare["points_at_u_floor"] == len(V_I) and any("no stated u" in c for c in bare["cautions"])
+    # three noisy points: v_bl 15.6 +- 11.2 m/s, whose 1.96 sigma reach below 0: the interval stops at 0
+    noisy = recht_ipson_fit([20.0, 30.0, 40.0], [10.0, 25.0, 30.0], [10.0] * 3)
+    assert noisy["v_bl"] - 1.96 * noisy["v_bl_u"] < 0.0 and noisy["v_bl_interval"][0] == 0.0

@@ -10,6 +10,7 @@ import pytest
 from engine import preset
 from engine.sweep import (
     BUDGET_SPENT,
+    NO_BRACKET,
     NO_SPEED_LEFT,
     WITHIN_TOLERANCE,
     Plan,
@@ -42,8 +43,8 @@ def plan_of(speeds, tolerance=2.0, budget=48, noses=("hemispherical", "blunt")) 
     return plan
 
 
-def ran(plan: Plan, speeds_by_nose: dict[str, list[float]] | None = None) -> dict:
-    out = {(n, v): [shot(n, v)] for n in plan.noses for v in plan.speeds}
+def ran(plan: Plan, speeds_by_nose: dict[str, list[float]] | None = None, shots: int = 1) -> dict:
+    out = {(n, v): [shot(n, v)] * shots for n in plan.noses for v in plan.speeds}
     for n, vs in (speeds_by_nose or {}).items():
         out.update({(n, v): [shot(n, v)] for v in vs})
     return out
@@ -55,14 +56,32 @@ def test_a_separated_bracket_is_bisected_nose_by_nose_within_the_budget():
     assert next_speeds(plan, ran(plan), 1) == ({"hemispherical": [90.0]}, "")  # one run left: the first nose's
 
 
-@pytest.mark.parametrize("budget,tolerance,noses,speeds,why", [
-    (0, 2.0, ("hemispherical",), [30.0, 150.0], BUDGET_SPENT),
-    (48, 500.0, ("hemispherical", "blunt"), [30.0, 150.0], WITHIN_TOLERANCE),  # 30 to 150 m/s is narrower
-    (48, 2.0, ("hemispherical",), [100.0, 150.0], NO_SPEED_LEFT),  # every shot perforated: no bracket
+@pytest.mark.parametrize("budget,tolerance,noses,speeds,shots,why", [
+    (0, 2.0, ("hemispherical",), [30.0, 150.0], 1, BUDGET_SPENT),
+    # 3 shots a side bound V50 (every P = 1/2 costs 2 x 6 log 2 > 3.84): narrower than 500 m/s
+    (48, 500.0, ("hemispherical", "blunt"), [20.0, 25.0, 30.0, 150.0, 160.0, 170.0], 1, WITHIN_TOLERANCE),
+    (48, 2.0, ("hemispherical",), [100.0, 150.0], 1, NO_BRACKET),  # every shot perforated: no bracket
 ])
-def test_it_stops_and_says_why(budget, tolerance, noses, speeds, why):
+def test_it_stops_and_says_why(budget, tolerance, noses, speeds, shots, why):
     plan = plan_of(speeds, tolerance, noses=noses)
-    assert next_speeds(plan, ran(plan), budget) == ({}, why)
+    assert next_speeds(plan, ran(plan, shots=shots), budget) == ({}, why)
+
+
+def test_a_single_shot_a_side_leaves_v50_open_and_the_refinement_goes_on():
+    # one stop and one perforation bound nothing at 95 % (2 x 2 log 2 < 3.84): never 'within'
+    plan = plan_of([30.0, 150.0], 500.0, noses=("hemispherical",))
+    assert next_speeds(plan, ran(plan), 48) == ({"hemispherical": [90.0]}, "")
+
+
+def test_a_speed_with_both_outcomes_is_bisected_on_both_sides():
+    # 0 of 4 at 38, 3 of 4 at 40, 4 of 4 at 42: V50 sits at 40, already run; before, nothing was
+    # proposed and the refinement stopped with its budget unspent
+    limit = {"v50": 40.0, "interval": [38.5, 40.5], "method": "bracket (separated at 40 m/s): ..."}
+    assert propose(limit, [38.0, 40.0, 42.0], 200.0) == [39.0, 41.0]
+    # alone, or at the edge of the tested range: a step of STEP_OUT beyond it
+    assert propose({**limit, "interval": [None, None]}, [40.0], 200.0) == [38.0, 42.0]
+    assert propose(limit, [40.0, 42.0], 200.0) == [38.0, 41.0]
+    assert NO_SPEED_LEFT != NO_BRACKET
 
 
 def replaced_loop(plan: Plan, summaries: dict) -> tuple[list[tuple[str, float]], str]:
