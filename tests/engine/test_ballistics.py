@@ -125,7 +125,7 @@ def test_both_outcomes_at_one_speed_never_give_a_zero_width_interval():
 def test_separated_single_shots_are_covered_near_the_nominal_rate():
     # one shot per speed on a 2 m/s grid about a probit of V50 40.3 m/s, s 1.5 m/s (about the
     # registration scatter of the tiny lattice): mostly separated. The bracket alone covered V50 in
-    # about half of the seeds; the profile interval with s free, measured: 183 of 200 (91.5 %).
+    # about half of the seeds; the profile interval with s free, measured: 179 of 200 (89.5 %).
     # Below 95 % as small sensitivity tests are; the bound asks for 85 %, far above the bracket's.
     speeds = np.arange(30.0, 51.0, 2.0)
     p = stats.norm.cdf((speeds - 40.3) / 1.5)

@@ -254,13 +254,14 @@ def test_a_refining_sweep_adds_members_inside_the_bracket_and_says_why_it_stoppe
 
 
 def test_a_refinement_already_within_the_tolerance_adds_nothing(two):
-    # 30 to 60 m/s brackets V50 in a 30 m/s wide interval: a 40 m/s tolerance is met before any round
-    body = {"noses": ["hemispherical"], "velocities": [30, 60], "preset": "tiny", "refine_limit": True,
-            "tolerance": 40.0, "budget": 3}
+    # stops at 25 and 30, perforations at 60 and 65 m/s: V50's interval is 21.4-68.6 m/s (every P = 1/2
+    # would cost 2 x 4 log 2 > 3.84), so a 50 m/s tolerance is met before any round
+    body = {"noses": ["hemispherical"], "velocities": [25, 30, 60, 65], "preset": "tiny", "refine_limit": True,
+            "tolerance": 50.0, "budget": 3}
     sid = post(two, body).json()["id"]
     done = wait_until(lambda: (s := two.get(f"/sweeps/{sid}").json())["status"] in ("succeeded", "failed") and s,
-                      2 * JOB_S, "the sweep to end", interval=0.3)
-    assert done["status"] == "succeeded" and done["members"] == 2 and done["progress"] == 1.0
+                      3 * JOB_S, "the sweep to end", interval=0.3)
+    assert done["status"] == "succeeded" and done["members"] == 4 and done["progress"] == 1.0
     assert done["refinement_stopped"] == WITHIN_TOLERANCE and done["refinement_budget_left"] == 3
     ref = done["noses"]["hemispherical"]["refinement"]
     assert ref["added"] == [] and ref["met"] is True

@@ -137,7 +137,11 @@ def test_a_refining_sweep_adds_its_rounds_once_and_ends_with_the_refinement(stor
     assert doc["refinement_stopped"] == BUDGET_SPENT and doc["refinement_budget_left"] == 0
     steps = doc["noses"]["hemispherical"]["refinement"]["added"]
     assert [e["added"] for e in steps] == [90.0, 60.0] and doc["runs"] == 4  # 47.3 < 90, then bisect 30..90
-    assert steps[0]["interval"] == [30.0, 90.0] and steps[1]["interval"] == [30.0, 60.0]  # V50's, once each ran
+    # V50's interval once each ran: single shots bound it no tighter than their bracket (a side may stay open)
+    for step, (below, above) in zip(steps, [(30.0, 90.0), (30.0, 60.0)]):
+        lo, hi = step["interval"]
+        assert (lo is None or lo <= below) and (hi is None or hi >= above), step
+    assert steps[-1]["interval"] == doc["noses"]["hemispherical"]["ballistic_limit"]["interval"]
     assert [p["impact_velocity"] for p in doc["noses"]["hemispherical"]["curve"]] == [30.0, 60.0, 90.0, 150.0]
     assert store.settle_group(sid)["finished_at"] == group["finished_at"]  # an earlier end wins
     assert [e["kind"] for e in store.events(sid)].count("refined") == 2
