@@ -185,6 +185,9 @@ def point(plan: Plan, nose: str, speed: float, summaries: list[dict]) -> dict[st
         v_end, u_end, basis = s["residual_velocity"], u, "residual velocity (mean of the perforated members)"
     elif s.get("rebound_velocity") is not None:
         v_end, u_end, basis = abs(s["rebound_velocity"]), None, "rebound speed (no u stated)"
+    elif not s["decided"]:  # still moving at the cap: what the sheet took so far, at least
+        v_end, u_end = abs(s["residual_velocity"]), None
+        basis = "undecided: the speed at the cap (the energy is a lower bound)"
     else:
         v_end, u_end, basis = 0.0, None, "stopped"
     e, ue = B.absorbed_energy(mass, speed, v_end, u_end)

@@ -166,6 +166,8 @@ def _scene_from_args(args):
         return with_overrides(scene, {k: v for k, v in over.items() if v})
     except FileNotFoundError as e:
         _fail(f"--scene: no such file {e.filename}")
+    except (IsADirectoryError, PermissionError) as e:
+        _fail(f"--scene: cannot read {args.scene} as a JSON file ({e.strerror})")
     except json.JSONDecodeError as e:
         _fail(f"--scene: not valid JSON ({e})")
     except ValueError as e:
@@ -292,7 +294,8 @@ class SweepProgress:
 
 def cmd_sweep(args) -> int:
     from engine import SimulationError
-    from engine.sweep import DEFAULT_BUDGET, Plan, SweepError, parse_velocities, run_sweep, write_csv, write_png
+    from engine.sweep import (DEFAULT_BUDGET, DEFAULT_TOLERANCE, Plan, SweepError, parse_velocities, run_sweep,
+                              write_csv, write_png)
 
     try:
         speeds = parse_velocities(args.velocities or [])
@@ -300,9 +303,13 @@ def cmd_sweep(args) -> int:
         _fail(str(e))
     if not args.nose:
         _fail("--nose: give at least one nose (hemispherical, conical, blunt; repeatable)")
+    if not args.refine_limit:  # as the HTTP API's 422: a refinement's knobs without the refinement
+        for flag, value in (("--tolerance", args.tolerance), ("--budget", args.budget)):
+            if value is not None:
+                _fail(f"{flag}: only with --refine-limit (it sets the refinement, which was not asked)")
     scene = _scene_from_args(argparse.Namespace(**{**vars(args), "nose": None}))  # the noses come per point
     plan = Plan(base=scene, noses=list(dict.fromkeys(args.nose)), speeds=speeds, members=args.ensemble,
-                refine=args.refine_limit, tolerance=args.tolerance,
+                refine=args.refine_limit, tolerance=args.tolerance if args.tolerance is not None else DEFAULT_TOLERANCE,
                 budget=args.budget if args.budget is not None else DEFAULT_BUDGET, link=args.link,
                 workers=args.workers)
     try:
@@ -514,7 +521,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--refine-limit", action="store_true",
                     help="add speeds inside the bracket until V50's 95 %% interval is at most --tolerance wide or "
                          "--budget runs are spent")
-    sw.add_argument("--tolerance", type=float, default=2.0, metavar="M/S", help="with --refine-limit: interval width, m/s")
+    sw.add_argument("--tolerance", type=float, default=None, metavar="M/S",
+                    help="with --refine-limit: interval width, m/s (default: 2)")
     sw.add_argument("--budget", type=int, default=None, metavar="RUNS",
                     help="with --refine-limit: runs it may add, every nose together (default: 48)")
     sw.add_argument("--link", choices=["probit", "logistic"], default="probit", help="the V50 fit's link function")

@@ -39,6 +39,10 @@ def test_bad_velocities_name_the_flag(spec, needle):
     (["--nose", "blunt", "--nose", "conical", "--velocities", "30:200:1", "--ensemble", "8"],
      ["--velocities", f"cap of {MAX_SWEEP_MEMBERS} runs", "2736 runs"]),
     (["--nose", "blunt", "--velocities", "30", "--refine-limit", "--tolerance", "0"], ["--tolerance", "> 0"]),
+    # a refinement's knobs without it were ignored silently (HTTP says 422)
+    (["--nose", "blunt", "--velocities", "30", "--tolerance", "0.5"], ["--tolerance", "only with --refine-limit"]),
+    (["--nose", "blunt", "--velocities", "30", "--budget", "3"], ["--budget", "only with --refine-limit"]),
+    (["--nose", "blunt", "--velocities", "30", "--scene", "/"], ["--scene", "cannot read /"]),
 ])
 def test_bad_sweep_input_exits_2_with_one_line(capsys, args, needles):
     with pytest.raises(SystemExit) as e:

@@ -133,3 +133,14 @@ def test_run_sweeps_loop_adds_what_the_replaced_loop_added(budget, tolerance):
     # each nose's record lists its added speeds in order, each inside the bracket it refined
     assert [(n, e["added"]) for n in plan.noses for e in refinement[n]] == sorted(before, key=lambda p: plan.noses.index(p[0]))
     assert all(30.0 < e["added"] < 150.0 for es in refinement.values() for e in es)
+
+
+def test_an_undecided_point_is_not_called_stopped():
+    # a run still moving at 12 m/s at the cap: its absorbed energy is what the sheet took so far
+    from engine.sweep import point
+
+    plan = plan_of([30.0])
+    s = {**shot("hemispherical", 30.0), "decided": False, "outcome": "undecided", "residual_velocity": 12.0}
+    pt = point(plan, "hemispherical", 30.0, [s])
+    assert pt["energy_basis"].startswith("undecided") and pt["undecided_members"] == 1
+    assert pt["energy_absorbed"] == pytest.approx(0.5 * plan.base.projectile.mass * (30.0**2 - 12.0**2), rel=1e-12)
