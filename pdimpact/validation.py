@@ -731,7 +731,7 @@ def write_report(opts: Options, study: dict, wall_s: float, load_start: tuple, l
     # 3. ballistic curves
     L += ["## 3. Ballistic curves (the paper's fig. 6)", "", "![ballistic curves](validation/ballistic_curve.png)", "",
           "V50 from every run as a shot (probit, profile-likelihood 95 % interval; separated shots: the bracket's "
-          "midpoint and the bracket); v_bl from the Lambert-Jonas fit v_r = a (v_i^p - v_bl^p)^(1/p) to the perforated "
+          "midpoint, the profile interval with the spread free); v_bl from the Lambert-Jonas fit v_r = a (v_i^p - v_bl^p)^(1/p) to the perforated "
           "points weighted by their u (docs/ballistics.md). **One run per speed on one lattice cannot show the "
           "registration scatter**: a bracket of single runs is that lattice's. The registration ensemble at the V50 "
           "estimate (and a step from it) makes those shots scatter where they do; every one counts in V50.", ""]
@@ -765,10 +765,10 @@ def write_report(opts: Options, study: dict, wall_s: float, load_start: tuple, l
                      f"{width}{inside}")
     if notes:
         L += ["**Registration scatter.** " + "; ".join(notes) + ". Where the shots stay separated (every stopped shot "
-              "slower than every perforating one), V50's interval is the bracket of all shots, which may pair a run on "
-              "the single runs' lattice with one on a shifted lattice: it is the bracket of the outcomes seen, not a "
-              "confidence interval of the registration scatter; the registrations' own bracket above is the wider "
-              "statement of where the limit lies on this discretisation.", ""]
+              "slower than every perforating one), V50's interval is the profile one with the spread free, over shots "
+              "that mix the single runs' lattice with shifted ones: it takes them as independent, which runs on one "
+              "lattice are not; the registrations' own bracket above is the wider statement of where the limit lies "
+              "on this discretisation.", ""]
     for n, nd in noses.items():
         L += [f"<details><summary>{n}: every point</summary>", ""]
         L += _table(["v_i (m/s)", "runs", "perforated", "v_r ± u (m/s)", "E_abs ± u (J)", "failure", "decided"],
