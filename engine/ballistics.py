@@ -90,6 +90,34 @@ def _best_log_s(v: np.ndarray, y: np.ndarray, mu: float, link: str, lo: float, h
     return (-float(r.fun), float(r.x)) if -r.fun >= ll[i] else (ll[i], float(grid[i]))
 
 
+def _one_sided(v: np.ndarray, y: np.ndarray, link: str, perforated: bool) -> dict[str, Any]:
+    """Every shot one outcome: the likelihood's supremum (1) is reached with V50 beyond the shots, so
+    V50 has no estimate, only a bound: the speed past the slowest perforation (the fastest stop)
+    where the profile likelihood, s free, falls by the chi2 threshold. Few shots never fall that far
+    (even every P = 1/2 costs only 2 n log 2 for n shots: under 3.841 for n <= 2): no bound at 95 %."""
+    edge = float(v.min()) if perforated else float(v.max())
+    sign = 1.0 if perforated else -1.0  # the bound lies beyond the edge, away from the shots
+    scale = max(float(np.ptp(v)), 0.05 * edge)
+    lo_ls, hi_ls = math.log(1e-6 * scale), math.log(S_MAX * scale)
+
+    def excess(m: float) -> float:  # the supremum's log-likelihood is 0
+        return -2.0 * _best_log_s(v, y, m, link, lo_ls, hi_ls)[0] - CHI2_1
+
+    step, bound = 1e-9 * scale, None
+    while step <= WALK * scale:
+        far = edge + sign * step
+        if excess(far) > 0:
+            bound = float(optimize.brentq(excess, *sorted((edge, far)), xtol=1e-9)) if step > 1e-9 * scale else edge
+            break
+        step *= 2.0
+    which = "every shot perforated: V50 is below" if perforated else "no shot perforated: V50 is above"
+    if bound is None or bound <= 0.0:
+        return {"interval": [None, None],
+                "method": f"no bound ({which.split(':')[0]}, too few shots to bound V50 at 95 %)"}
+    return {"interval": [None, bound] if perforated else [bound, None],
+            "method": f"bound ({which} {bound:.4g} m/s at 95 %)"}
+
+
 def v50_fit(speeds: Sequence[float], perforated: Sequence[bool], link: str = "probit") -> dict[str, Any]:
     """V50 (m/s) of the shots with its 95 % interval and how it was obtained (see the module doc).
     `v50` is None where the shots do not bound it (all perforated or none); the interval's bound is
@@ -102,12 +130,8 @@ def v50_fit(speeds: Sequence[float], perforated: Sequence[bool], link: str = "pr
                            "spread": None}
     if n == 0:
         return {**out, "v50": None, "interval": [None, None], "method": "none (no shots)"}
-    if k == 0:
-        return {**out, "v50": None, "interval": [float(v.max()), None],
-                "method": "bound (no shot perforated: V50 is above the fastest)"}
-    if k == n:
-        return {**out, "v50": None, "interval": [None, float(v.min())],
-                "method": "bound (every shot perforated: V50 is below the slowest)"}
+    if k == 0 or k == n:
+        return {**out, "v50": None, **_one_sided(v, y, link, perforated=k == n)}
     levels = np.unique(v)
     if levels.size == 1:  # both outcomes at one speed: any spread fits them, so nothing bounds V50
         return {**out, "v50": float(levels[0]), "interval": [None, None],

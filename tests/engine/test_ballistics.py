@@ -138,11 +138,20 @@ def test_separated_single_shots_are_covered_near_the_nominal_rate():
     assert separated > 150 and hits >= 170, (hits, separated)
 
 
-def test_one_sided_shots_bound_v50_only():
-    f = v50_fit([30, 40], [True, True])
-    assert f["v50"] is None and f["interval"] == [None, 30.0] and f["method"].startswith("bound")
-    g = v50_fit([30, 40], [False, False])
-    assert g["v50"] is None and g["interval"] == [40.0, None]
+def test_one_sided_shots_bound_v50_only_where_enough_shots_do():
+    # every shot one outcome: no estimate, a bound where the profile (s free) falls by 3.841. Just
+    # past the edge its n shots each get P <= 1/2 of their outcome: 2 n log 2, which 3 shots pass at
+    # once (the bound is the edge) and 2 never do (before: 'V50 below 30 m/s at 95 %' from 2 runs)
+    three = v50_fit([30.0] * 3, [True] * 3)
+    assert three["v50"] is None and three["interval"] == [None, pytest.approx(30.0, abs=1e-6)]
+    assert three["method"].startswith("bound")
+    stops = v50_fit([40.0] * 3, [False] * 3)
+    assert stops["interval"] == [pytest.approx(40.0, abs=1e-6), None]
+    two = v50_fit([30, 40], [True, True])
+    assert two["v50"] is None and two["interval"] == [None, None] and two["method"].startswith("no bound")
+    # spread shots: the bound lies past the edge, where the profile crosses the threshold
+    spread = v50_fit([150.0, 160.0, 170.0], [True] * 3)
+    assert 150.0 < spread["interval"][1] < 160.0
     assert bracket([30, 40], [False, False]) == {"highest_without_perforation": 40.0, "lowest_all_perforated": None,
                                                  "ordered": True, "unit": "m/s"}
 

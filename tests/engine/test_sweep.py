@@ -152,8 +152,8 @@ def test_an_ensemble_point_counts_every_member_as_a_shot():
     (pt,) = nd["curve"]
     assert doc["runs"] == 2 and pt["members"] == 2 and pt["perforated_members"] == 2 and pt["undecided_members"] == 0
     assert pt["perforation_probability"] == 1.0 and nd["ballistic_limit"]["shots"] == 2
-    # every shot perforated: V50 is only bounded above by the slowest
-    assert nd["ballistic_limit"]["v50"] is None and nd["ballistic_limit"]["interval"] == [None, 150.0]
+    # every shot perforated: no estimate, and 2 shots bound nothing at 95 % (2 x 2 log 2 < 3.841)
+    assert nd["ballistic_limit"]["v50"] is None and nd["ballistic_limit"]["interval"] == [None, None]
     # full-plate members: the failure block counts petals without mirrors
     assert pt["petals_counted_on"] == "full model" and pt["failure_mode"] in ("petals", "plug+petals")
     assert not any("mirrored" in w for w in doc["warnings"])
