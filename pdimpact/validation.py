@@ -416,6 +416,7 @@ def run_study(opts: Options) -> dict[str, Any]:
     near: dict[str, list[float]] = {}
     if opts.near_limit_members:
         from engine.ensemble import member_scenes
+        from engine.sweep import registration_start
 
         # the speed of each nose's next ensemble, m/s: V50's estimate from the single runs first (None: done)
         nxt: dict[str, float | None] = {}
@@ -433,7 +434,9 @@ def run_study(opts: Options) -> dict[str, Any]:
                     w = round(w + 0.01, 2)
                 near.setdefault(n, []).append(w)
                 keys += [(n, w)] * opts.near_limit_members
-                items += [(sc, False) for sc in member_scenes(plan.scene(n, w), opts.near_limit_members)]
+                # fresh lattices per speed, as a sweep's (engine.sweep.registration_start): independent shots
+                items += [(sc, False) for sc in member_scenes(plan.scene(n, w), opts.near_limit_members,
+                                                              registration_start(w, opts.near_limit_members))]
             for key, rec in zip(keys, runner.run(items)):
                 summaries.setdefault(key, []).append(rec["summary"])
             for n in NOSES:
