@@ -45,6 +45,8 @@ def _arrays(speeds: Sequence[float], perforated: Sequence[bool]) -> tuple[np.nda
     y = np.asarray(perforated, dtype=bool)
     if v.shape != y.shape or v.ndim != 1:
         raise ValueError("shots: speeds and outcomes must be 1-D and of the same length")
+    if not np.all(np.isfinite(v) & (v > 0.0)):
+        raise ValueError("shots: every speed must be a finite number > 0 m/s")
     return v, y
 
 
@@ -96,7 +98,7 @@ def _one_sided(v: np.ndarray, y: np.ndarray, link: str, perforated: bool) -> dic
     where the profile likelihood, s free, falls by the chi2 threshold. Few shots never fall that far
     (even every P = 1/2 costs only 2 n log 2 for n shots: under 3.841 for n <= 2): no bound at 95 %."""
     edge = float(v.min()) if perforated else float(v.max())
-    sign = 1.0 if perforated else -1.0  # the bound lies beyond the edge, away from the shots
+    sign = 1.0 if perforated else -1.0  # from the slowest perforation up (the fastest stop down)
     scale = max(float(np.ptp(v)), 0.05 * edge)
     lo_ls, hi_ls = math.log(1e-6 * scale), math.log(S_MAX * scale)
 
@@ -104,7 +106,7 @@ def _one_sided(v: np.ndarray, y: np.ndarray, link: str, perforated: bool) -> dic
         return -2.0 * _best_log_s(v, y, m, link, lo_ls, hi_ls)[0] - CHI2_1
 
     step, bound = 1e-9 * scale, None
-    while step <= WALK * scale:
+    while step <= WALK * scale:  # walk until the statistic passes the threshold
         far = edge + sign * step
         if excess(far) > 0:
             bound = float(optimize.brentq(excess, *sorted((edge, far)), xtol=1e-9)) if step > 1e-9 * scale else edge
@@ -172,6 +174,9 @@ def v50_fit(speeds: Sequence[float], perforated: Sequence[bool], link: str = "pr
         if -r.fun > l_hat:
             mu_hat, l_hat = float(r.x), -float(r.fun)
             ls_hat = _best_log_s(v, y, mu_hat, link, lo_ls, hi_ls)[1]
+        if ls_hat > hi_ls - 1.0:  # the best spread is the search's cap: outcomes that do not grow with speed
+            return {**out, "v50": None, "interval": [None, None],
+                    "method": "no increasing law fits (perforations at lower speeds than stops): no V50"}
         method = f"{link} maximum likelihood, profile-likelihood interval (chi2 1 dof)"
         spread, est = math.exp(ls_hat), mu_hat
 
@@ -180,15 +185,13 @@ def v50_fit(speeds: Sequence[float], perforated: Sequence[bool], link: str = "pr
 
     bounds: list[float | None] = []
     for sign in (-1.0, 1.0):
-        step, edge = width, None
-        for _ in range(40):  # walk out until the statistic passes the threshold
+        step, edge = max(width, 1e-6 * span), None
+        while step <= 2.0 * WALK * span:  # walk out until the statistic passes the threshold
             far = mu_hat + sign * step
             if excess(far) > 0:
                 edge = float(optimize.brentq(excess, *sorted((mu_hat, far)), xtol=1e-9))
                 break
-            if step > WALK * span:  # the profile flattens: the data do not bound V50 on this side
-                break
-            step *= 2.0
+            step *= 2.0  # past WALK spans the profile only flattens: the data do not bound V50 there
         bounds.append(edge if edge is None or edge > 0.0 else None)  # a bound at or below 0 m/s bounds nothing
     if bounds == [None, None]:
         method += "; the interval is open (the shots do not bound V50 on either side at 95 %)"
@@ -301,14 +304,13 @@ def recht_ipson_fit(v_i: Sequence[float], v_r: Sequence[float], u: Sequence[floa
             how = f"p = 2 fixed (Recht & Ipson 1963), a and v_bl free: {why}"
         fit = lambert_jonas(x, a, p, v_bl)
         dof = len(x) - len(popt)
+        p_at_bound = bool(free_p and (p <= lo[1] * (1 + 1e-6) or p >= hi[1] * (1 - 1e-6)))
         return {**base, "fitted": True, "method": how, "a": a, "p": p, "v_bl": v_bl,
                 "a_u": se_a, "p_u": se_p, "v_bl_u": se_v,
                 "v_bl_interval": [max(v_bl - Z * se_v, 0.0), v_bl + Z * se_v],  # a limit is >= 0 m/s
                 "residuals": [float(t) for t in yv - fit], "chi2": chi2, "dof": dof,
                 "v_bl_at_bound": bool(v_bl >= v_top * (1 - 1e-6) or v_bl <= 0.0),
-                "p_at_bound": bool(free_p and (p <= lo[1] * (1 + 1e-6) or p >= hi[1] * (1 - 1e-6))),
-                "cautions": _cautions(a, se_a, p, free_p and (p <= lo[1] * (1 + 1e-6) or p >= hi[1] * (1 - 1e-6)),
-                                      len(floored), len(x))}
+                "p_at_bound": p_at_bound, "cautions": _cautions(a, se_a, p, p_at_bound, len(floored), len(x))}
     return {**base, "fitted": False, "reason": f"the fit did not converge ({last_error})"}
 
 

@@ -234,6 +234,14 @@ def _width(limit: dict[str, Any]) -> float:
     return math.inf if lo is None or hi is None else hi - lo
 
 
+def tolerance_met(limit: dict[str, Any], tolerance: float) -> bool:
+    """V50's interval is at most `tolerance` wide and rests on an estimated spread. A separated
+    bracket's interval (no spread: s -> 0) is the bracket itself once 3 shots bound each side,
+    however narrow beside the true scatter, and bisecting until one is narrow enough selects chance
+    separations (docs/ballistics.md, "Refinement's coverage"). So a separated bracket never meets it."""
+    return _width(limit) <= tolerance and not limit["method"].startswith("bracket")
+
+
 def propose(limit: dict[str, Any], tested: Sequence[float], top: float) -> list[float]:
     """Speeds to add (m/s) where V50's interval is still too wide: V50's estimate (for a separated
     bracket its midpoint: bisection); where that was run already (both outcomes at one speed, or an
@@ -308,8 +316,8 @@ def run_sweep(plan: Plan, progress: ProgressFn | None = None,
 
 WITHIN_TOLERANCE = "every nose's V50 interval is within the tolerance"
 NO_SPEED_LEFT = "no speed left to add inside the bracket (see each nose's refinement)"
-NO_BRACKET = ("every shot of a nose had one outcome: no V50 to refine; add speeds beyond the grid "
-              "(the interval's bound says on which side)")
+NO_BRACKET = ("a nose's shots give no V50 to refine (every shot one outcome, or no law that grows with speed "
+              "fits them): add speeds beyond the grid")
 BUDGET_SPENT = "the refinement budget is spent"
 
 
@@ -323,7 +331,7 @@ def next_speeds(plan: Plan, summaries: dict[tuple[str, float], list[dict]],
     within, unbracketed = True, False
     for nose in plan.noses:
         limit = _nose(plan, nose, summaries)["ballistic_limit"]
-        if _width(limit) <= plan.tolerance:
+        if tolerance_met(limit, plan.tolerance):
             continue
         within = False
         unbracketed |= limit["v50"] is None
@@ -366,7 +374,7 @@ def document(plan: Plan, summaries: dict[tuple[str, float], list[dict]], runs: i
         doc["refinement"] = {"asked": plan.refine, "tolerance": plan.tolerance if plan.refine else None,
                              "added": refinement.get(nose, []),
                              "interval_width": None if math.isinf(_width(lim)) else _width(lim),
-                             "met": _width(lim) <= plan.tolerance if plan.refine else None}
+                             "met": tolerance_met(lim, plan.tolerance) if plan.refine else None}
         out_noses[nose] = doc
     warnings = []
     undecided = sum(p["undecided_members"] for nd in out_noses.values() for p in nd["curve"])

@@ -294,8 +294,16 @@ class SweepProgress:
 
 def cmd_sweep(args) -> int:
     from engine import SimulationError
-    from engine.sweep import (DEFAULT_BUDGET, DEFAULT_TOLERANCE, Plan, SweepError, parse_velocities, run_sweep,
-                              write_csv, write_png)
+    from engine.sweep import (
+        DEFAULT_BUDGET,
+        DEFAULT_TOLERANCE,
+        Plan,
+        SweepError,
+        parse_velocities,
+        run_sweep,
+        write_csv,
+        write_png,
+    )
 
     try:
         speeds = parse_velocities(args.velocities or [])

@@ -378,7 +378,7 @@ def outside(limit: dict[str, Any], tested: Sequence[float], top: float) -> list[
 
 def run_study(opts: Options) -> dict[str, Any]:
     """Run (or read from the store) every run of the report; returns what the report is built from."""
-    from engine.sweep import SweepError, nose_document, parse_velocities, propose
+    from engine.sweep import SweepError, nose_document, parse_velocities, propose, tolerance_met
 
     try:
         grid = parse_velocities(list(opts.velocities))
@@ -401,8 +401,7 @@ def run_study(opts: Options) -> dict[str, Any]:
         todo = []
         for n in NOSES:
             lim = nose_document(plan, n, summaries)["ballistic_limit"]
-            lo, hi = lim["interval"]
-            if lo is not None and hi is not None and hi - lo <= opts.tolerance:
+            if tolerance_met(lim, opts.tolerance):
                 continue
             tested = [v for (m, v) in summaries if m == n]
             todo += [(n, v) for v in propose(lim, tested, plan.limit) or outside(lim, tested, plan.limit)]
@@ -734,8 +733,9 @@ def write_report(opts: Options, study: dict, wall_s: float, load_start: tuple, l
     # 3. ballistic curves
     L += ["## 3. Ballistic curves (the paper's fig. 6)", "", "![ballistic curves](validation/ballistic_curve.png)", "",
           "V50 from every run as a shot (probit, profile-likelihood 95 % interval; separated shots: the bracket's "
-          "midpoint, the profile interval with the spread free); v_bl from the Lambert-Jonas fit v_r = a (v_i^p - v_bl^p)^(1/p) to the perforated "
-          "points weighted by their u (docs/ballistics.md). **One run per speed on one lattice cannot show the "
+          "midpoint, the profile interval with the spread free); v_bl from the Lambert-Jonas fit "
+          "v_r = a (v_i^p - v_bl^p)^(1/p) to the perforated points weighted by their u (docs/ballistics.md). "
+          "**One run per speed on one lattice cannot show the "
           "registration scatter**: a bracket of single runs is that lattice's. The registration ensemble at the V50 "
           "estimate (and a step from it) makes those shots scatter where they do; every one counts in V50.", ""]
     rows = []

@@ -53,7 +53,7 @@ def test_probit_v50_interval_covers_the_true_v50_at_the_nominal_rate():
     n = 200
     hits, widths = coverage("probit", n)
     lo, hi = binomial_band(n, 0.95)
-    assert lo <= hits <= min(hi, n - 1), hits  # (measured: 185 of 200)
+    assert lo <= hits <= min(hi, n - 1), hits  # (measured: 184 of 200)
     # the interval is as wide as the information in the shots says: 2 x 1.96 x the asymptotic standard
     # error of V50 from the probit's Fisher information (Finney 1971), within 25 % (the profile interval of
     # 28 shots departs from the asymptotic one by the sampling of the spread; measured 6 %)

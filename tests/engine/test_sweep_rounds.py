@@ -20,6 +20,7 @@ from engine.sweep import (
     propose,
     record_round,
     speed_limit,
+    tolerance_met,
 )
 
 LIMITS = {"hemispherical": 47.3, "blunt": 61.8}  # m/s: the synthetic plates' ballistic limits
@@ -58,13 +59,39 @@ def test_a_separated_bracket_is_bisected_nose_by_nose_within_the_budget():
 
 @pytest.mark.parametrize("budget,tolerance,noses,speeds,shots,why", [
     (0, 2.0, ("hemispherical",), [30.0, 150.0], 1, BUDGET_SPENT),
-    # 3 shots a side bound V50 (every P = 1/2 costs 2 x 6 log 2 > 3.84): narrower than 500 m/s
-    (48, 500.0, ("hemispherical", "blunt"), [20.0, 25.0, 30.0, 150.0, 160.0, 170.0], 1, WITHIN_TOLERANCE),
     (48, 2.0, ("hemispherical",), [100.0, 150.0], 1, NO_BRACKET),  # every shot perforated: no bracket
 ])
 def test_it_stops_and_says_why(budget, tolerance, noses, speeds, shots, why):
     plan = plan_of(speeds, tolerance, noses=noses)
     assert next_speeds(plan, ran(plan, shots=shots), budget) == ({}, why)
+
+
+def stop_at(nose: str, v: float) -> dict:
+    """shot() at v, but stopped: a lattice whose limit lies above v."""
+    return {**shot(nose, v), "perforated": False, "outcome": "stopped", "residual_velocity": 0.0,
+            "residual_velocity_uncertainty": None, "failure": {"mode": "none"}}
+
+
+def test_an_estimated_v50_within_the_tolerance_stops_the_refinement():
+    # a stop at 50 m/s above a perforation at 40: overlap, so a spread is estimated; V50's interval
+    # (13.4-141.4 m/s) is within 500 m/s
+    plan = plan_of([20.0, 25.0, 30.0, 40.0, 50.0, 150.0, 160.0, 170.0], 500.0, noses=("blunt",))
+    shots = {("blunt", v): [shot("blunt", v) if v != 50.0 else stop_at("blunt", v)] for v in plan.speeds}
+    shots[("blunt", 40.0)] = [{**shot("blunt", 100.0), "impact_velocity": 40.0}]  # through at 40
+    assert next_speeds(plan, shots, 48) == ({}, WITHIN_TOLERANCE)
+
+
+def test_a_separated_bracket_never_meets_the_tolerance():
+    # 4 stops at 40, 4 perforations at 40.2 m/s: the interval is the bracket, 0.2 m/s wide, because no
+    # spread is estimated; bisecting to such a chance separation is no 95 % interval: refine on
+    from engine.ballistics import v50_fit
+
+    sep = v50_fit([40.0] * 4 + [40.2] * 4, [False] * 4 + [True] * 4)
+    assert sep["interval"] == pytest.approx([40.0, 40.2], abs=1e-6) and _width(sep) <= 2.0
+    assert not tolerance_met(sep, 2.0)
+    # shots that overlap, as wide: an estimated spread, and the same width meets it
+    est = v50_fit([39.0] * 40 + [41.0] * 40, [False] * 36 + [True] * 4 + [True] * 36 + [False] * 4)
+    assert est["spread"] is not None and _width(est) <= 2.0 and tolerance_met(est, 2.0)
 
 
 def test_a_single_shot_a_side_leaves_v50_open_and_the_refinement_goes_on():
@@ -91,12 +118,12 @@ def replaced_loop(plan: Plan, summaries: dict) -> tuple[list[tuple[str, float]],
         todo = []
         for nose in plan.noses:
             limit = _nose(plan, nose, summaries)["ballistic_limit"]
-            if _width(limit) <= plan.tolerance:
+            if tolerance_met(limit, plan.tolerance):  # the rule both loops share
                 continue
             tested = [v for (n, v) in summaries if n == nose]
             todo += [(nose, v) for v in propose(limit, tested, plan.limit)]
         if not todo:
-            stopped = (WITHIN_TOLERANCE if all(_width(_nose(plan, n, summaries)["ballistic_limit"]) <= plan.tolerance
+            stopped = (WITHIN_TOLERANCE if all(tolerance_met(_nose(plan, n, summaries)["ballistic_limit"], plan.tolerance)
                                                for n in plan.noses) else NO_SPEED_LEFT)
             break
         fit = budget // plan.members

@@ -12,7 +12,7 @@ from fastapi.testclient import TestClient
 from svc_helpers import JOB_S, WRITE_HEADERS, assert_problem, make_settings, wait_until, wait_workers
 
 from engine import preset
-from engine.sweep import BUDGET_SPENT, CSV_FIELDS, WITHIN_TOLERANCE, Plan, document, run_sweep
+from engine.sweep import BUDGET_SPENT, CSV_FIELDS, Plan, document, run_sweep
 from service.http.app import create_app
 
 NOSES = ["hemispherical", "blunt"]
@@ -253,18 +253,18 @@ def test_a_refining_sweep_adds_members_inside_the_bracket_and_says_why_it_stoppe
     assert all(two.get(f"/jobs/{j}").status_code == 404 for j in added)
 
 
-def test_a_refinement_already_within_the_tolerance_adds_nothing(two):
-    # stops at 25 and 30, perforations at 60 and 65 m/s: V50's interval is 21.4-68.6 m/s (every P = 1/2
-    # would cost 2 x 4 log 2 > 3.84), so a 50 m/s tolerance is met before any round
+def test_a_separated_bracket_within_the_tolerance_is_not_met_and_refines_on(two):
+    # stops at 25 and 30, perforations at 60 and 65 m/s: V50's interval, 21.4-68.6 m/s, is within 50 m/s,
+    # but rests on no estimated spread (separated shots): not met, so the one run of the budget bisects
     body = {"noses": ["hemispherical"], "velocities": [25, 30, 60, 65], "preset": "tiny", "refine_limit": True,
-            "tolerance": 50.0, "budget": 3}
+            "tolerance": 50.0, "budget": 1}
     sid = post(two, body).json()["id"]
     done = wait_until(lambda: (s := two.get(f"/sweeps/{sid}").json())["status"] in ("succeeded", "failed") and s,
                       3 * JOB_S, "the sweep to end", interval=0.3)
-    assert done["status"] == "succeeded" and done["members"] == 4 and done["progress"] == 1.0
-    assert done["refinement_stopped"] == WITHIN_TOLERANCE and done["refinement_budget_left"] == 3
+    assert done["status"] == "succeeded" and done["members"] == 5 and done["progress"] == 1.0
+    assert done["refinement_stopped"] == BUDGET_SPENT and done["refinement_budget_left"] == 0
     ref = done["noses"]["hemispherical"]["refinement"]
-    assert ref["added"] == [] and ref["met"] is True
+    assert [e["added"] for e in ref["added"]] == [45.0] and ref["met"] is False
 
 
 def test_a_refinement_budget_over_a_queue_cap_is_422_naming_the_cap(bare):
