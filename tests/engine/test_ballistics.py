@@ -252,3 +252,14 @@ def test_an_unphysical_curve_fit_says_so():
     # three noisy points: v_bl 15.6 +- 11.2 m/s, whose 1.96 sigma reach below 0: the interval stops at 0
     noisy = recht_ipson_fit([20.0, 30.0, 40.0], [10.0, 25.0, 30.0], [10.0] * 3)
     assert noisy["v_bl"] - 1.96 * noisy["v_bl_u"] < 0.0 and noisy["v_bl_interval"][0] == 0.0
+
+
+def test_outcomes_that_fall_with_speed_give_no_v50_and_bad_speeds_are_refused():
+    # a perforation at 40 and a stop at 60 m/s: the best probit is the flat one (s at the search's
+    # cap), not an estimate (before: 'maximum likelihood', V50 49.97 m/s, spread 2e7 m/s)
+    f = v50_fit([40.0] * 10 + [60.0] * 10, [True] * 10 + [False] * 10)
+    assert f["v50"] is None and f["spread"] is None and f["interval"] == [None, None]
+    assert f["method"].startswith("no increasing law fits")
+    for bad in ([30.0, math.nan, 50.0], [0.0] * 3, [30.0, math.inf]):
+        with pytest.raises(ValueError, match="finite number > 0"):
+            v50_fit(bad, [False] + [True] * (len(bad) - 1))
