@@ -79,6 +79,9 @@ VALIDATION_CASES = tuple([(nose, v, {}) for nose in ("hemispherical", "conical",
                             ("hemispherical", 100.0, {"axis_x": 2e-3})])
 
 
+HELD_OUT_PRESETS = ("coarse", "standard", "fine")  # whose single runs on the held-out cases test their u
+
+
 def reference_ladder(members: int = 4, layers=(4, 5, 6), validation: bool = True) -> list:
     """Registration ensembles at the presets' horizon (delta and s_u fixed) at each layer count, for
     the paper's cases and (validation) the held-out ones: members at the R2 registrations of
@@ -93,7 +96,7 @@ def reference_ladder(members: int = 4, layers=(4, 5, 6), validation: bool = True
     cases += list(VALIDATION_CASES) if validation else []
     # the presets' own single runs on the held-out cases: what the coverage of their u is measured on
     held_out = [Run(f"preset {p}", n, v, projectile=proj, preset=p)
-                for p in ("coarse", "standard") for n, v, proj in (VALIDATION_CASES if validation else ())]
+                for p in HELD_OUT_PRESETS for n, v, proj in (VALIDATION_CASES if validation else ())]
     ladder = [Run("reference-ladder", n, v, {**_fixed_delta(k), "registration": reg}, projectile=proj)
               for k in layers for n, v, proj in cases for reg in regs]
     return ladder[:len(cases) * len(regs)] + held_out + ladder[len(cases) * len(regs):]

@@ -554,7 +554,7 @@ def converged(levels: dict) -> tuple | None:
 
 
 def _validation_section(records, cal) -> list:
-    from .accuracy import VALIDATION_CASES, reference_ladder
+    from .accuracy import HELD_OUT_PRESETS, VALIDATION_CASES, reference_ladder
 
     lines = ["## Validation: converged references and the presets' u out of sample", "",
              "The reference ladder (`pdimpact bench --accuracy --study reference-ladder`): registration ensembles "
@@ -564,7 +564,9 @@ def _validation_section(records, cal) -> list:
              "ensemble mean; u_ref the last step between ensemble means (Richardson where the means move one way "
              "by shrinking steps, the whole last step where they oscillate) "
              "with that level's std/sqrt(N). A preset's u holds out of sample where |its drop - converged| <= "
-             "2 sqrt(u^2 + u_ref^2) on the held-out cases.", ""]
+             "2 sqrt(u^2 + u_ref^2) on the held-out cases. `fine` is the 5-layer lattice: against a converged "
+             "drop from 4 and 5 layers its distance is its registration part only, until the 6-layer level exists.",
+             ""]
     want = reference_ladder()
     have = {r["physics_hash"] for r in records if "error" not in r}
     from .accuracy import physics_hash
@@ -586,7 +588,7 @@ def _validation_section(records, cal) -> list:
                         rows) + [""]
     held = {(n, v, tuple(sorted(p.items()))) for n, v, p in VALIDATION_CASES}
     cover = []
-    for name in ("coarse", "standard"):
+    for name in HELD_OUT_PRESETS:
         runs = {_case3(r): r for r in records if r["study"] == f"preset {name}" and _ok(r) and _case3(r) in held}
         c = next((x for k, x in cal.items() if _preset_of(k) == name), None)
         inside, total = 0, 0
