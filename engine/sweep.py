@@ -159,9 +159,8 @@ def registration_start(speed: float, members: int) -> int:
     """Where a sweep point's members start in the registration sequence: a block of its own per
     speed (to 1 mm/s). The same N lattices at every speed would make each lattice's own limit a
     hidden common factor of all its shots: the V50 fit takes shots as independent, and its interval
-    would then narrow with the number of speeds, not of lattices (a synthetic refinement held the
-    true V50 in 61 of 100 'met' intervals). Fresh lattices per speed make every shot an independent
-    draw of the registration, as every gas-gun shot lands on the sheet's grains anew."""
+    would then narrow with the number of speeds, not of lattices (docs/ballistics.md, "Why fresh
+    lattices per speed"). Fresh lattices make every shot an independent draw of the registration."""
     return members * int(round(speed * 1000.0))
 
 
