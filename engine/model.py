@@ -154,6 +154,27 @@ def check_time_step(scene: Scene, bound: float) -> float:
     return dt
 
 
+def lowest_impact_velocity(scene: Scene) -> float:
+    """The slowest impact the lattice resolves, m/s: the nose advancing one spacing (numerics.dx)
+    before the cap. Slower, nothing the model resolves happens, and near float64's smallest speeds
+    E0 = M v^2 / 2 underflows and only the energy guard (whose advice is the time step) would stop it."""
+    return scene.numerics.dx / scene.cap_time
+
+
+def check_impact(scene: Scene) -> None:
+    """Refuse an impact slower than lowest_impact_velocity; raises SceneError naming the field. The
+    entry points ask it (CLI, sweep plans, HTTP intake); build_model does not, so a benchmark may time
+    a few steps of a short cap."""
+    v, dx, cap = scene.projectile.impact_velocity, scene.numerics.dx, scene.cap_time
+    lowest = lowest_impact_velocity(scene)
+    if v < lowest:
+        cap_name = "numerics.end_time" if scene.numerics.end_time is not None else "numerics.max_time"
+        raise SceneError(
+            f"projectile.impact_velocity ({v:.4g} m/s) moves the nose less than one lattice spacing (numerics.dx "
+            f"= {dx:g} m) before the cap ({cap_name} = {cap:g} s): nothing the model resolves would happen; "
+            f"use at least {lowest:.4g} m/s (up to 1500), a longer {cap_name} or a smaller numerics.dx")
+
+
 def build_model(scene: Scene, symmetry: str | None = None) -> Model:
     """Discretise and check a scene; raises SceneError with what to change."""
     try:

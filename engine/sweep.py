@@ -108,7 +108,7 @@ class Plan:
         """Raises SweepError naming the flag when the plan cannot run."""
         from .ensemble import MAX_MEMBERS
         from .errors import SceneError
-        from .model import check_time_step, stable_dt_bound
+        from .model import check_time_step, lowest_impact_velocity, stable_dt_bound
 
         if not self.noses:
             raise SweepError("--nose", "give at least one nose")
@@ -128,11 +128,13 @@ class Plan:
         except SceneError as e:
             raise SweepError("--set", str(e)) from None
         self.limit = speed_limit(self.base)
-        bad = [v for v in self.speeds if not 0.0 < v <= self.limit]
+        lowest = lowest_impact_velocity(self.base)
+        bad = [v for v in self.speeds if not lowest <= v <= self.limit]
         if bad:
-            raise SweepError("--velocities", f"{bad[0]:g} m/s is outside the allowed range 0 < v <= {self.limit:.4g} "
-                                             f"m/s for this scene (preset {self.base.preset}: the projectile may "
-                                             f"move at most dx/4 per time step)")
+            raise SweepError("--velocities", f"{bad[0]:g} m/s is outside the allowed range {lowest:.4g} <= v <= "
+                                             f"{self.limit:.4g} m/s for this scene (preset {self.base.preset}: the "
+                                             f"nose must advance one spacing before the cap, and may move at most "
+                                             f"dx/4 per time step)")
         if self.runs() > MAX_SWEEP_MEMBERS:
             extra = f" + a refinement budget of {self.budget}" if self.refine else ""
             raise SweepError("--velocities", f"the sweep takes {self.runs()} runs ({len(self.noses)} nose(s) x "
@@ -241,18 +243,18 @@ def tolerance_met(limit: dict[str, Any], tolerance: float) -> bool:
     return _width(limit) <= tolerance and not limit["method"].startswith("bracket")
 
 
-def propose(limit: dict[str, Any], tested: Sequence[float], top: float) -> list[float]:
+def propose(limit: dict[str, Any], tested: Sequence[float], top: float, bottom: float = 0.0) -> list[float]:
     """Speeds to add (m/s) where V50's interval is still too wide: V50's estimate (for a separated
     bracket its midpoint: bisection); where that was run already (both outcomes at one speed, or an
     estimate on a tested speed), the midpoints between it and its tested neighbours, or STEP_OUT of
     it beyond the tested range on a side with no neighbour. Nothing within SPEED_RESOLUTION of a
-    tested speed, nor above `top`; nothing where every shot had one outcome (no V50 to refine)."""
+    tested speed, nor outside `bottom` to `top`; nothing where every shot had one outcome (no V50 to refine)."""
     if limit["v50"] is None:
         return []
     runs = sorted(set(tested))
 
     def fresh(v: float) -> bool:
-        return 0 < v <= top and all(abs(v - t) >= SPEED_RESOLUTION for t in runs)
+        return 0 < v and bottom <= v <= top and all(abs(v - t) >= SPEED_RESOLUTION for t in runs)
 
     c = round(float(limit["v50"]), 3)
     if fresh(c):
@@ -326,8 +328,11 @@ def next_speeds(plan: Plan, summaries: dict[tuple[str, float], list[dict]],
     speeds to add per nose (propose, for each nose whose V50 interval is wider than the tolerance;
     at most budget_left runs in all, nose by nose), or none and why the refinement stops. What
     run_sweep's loop and the service's refining sweeps (service.jobs.sweeps) both ask."""
+    from .model import lowest_impact_velocity
+
     todo: list[tuple[str, float]] = []
     within, unbracketed = True, False
+    bottom = lowest_impact_velocity(plan.base)
     for nose in plan.noses:
         limit = _nose(plan, nose, summaries)["ballistic_limit"]
         if tolerance_met(limit, plan.tolerance):
@@ -335,7 +340,7 @@ def next_speeds(plan: Plan, summaries: dict[tuple[str, float], list[dict]],
         within = False
         unbracketed |= limit["v50"] is None
         tested = [v for (n, v) in summaries if n == nose]
-        todo += [(nose, v) for v in propose(limit, tested, plan.limit)]
+        todo += [(nose, v) for v in propose(limit, tested, plan.limit, bottom)]
     if not todo:
         return {}, WITHIN_TOLERANCE if within else NO_BRACKET if unbracketed else NO_SPEED_LEFT
     fit = budget_left // plan.members

@@ -197,7 +197,7 @@ def _guarded(run):
 def cmd_simulate(args) -> int:
     from engine import SceneError, run_model
     from engine.io.hdf5 import write_result
-    from engine.model import build_model
+    from engine.model import build_model, check_impact
 
     if args.out and Path(args.out).suffix.lower() == ".xdmf":  # the sidecar would overwrite the fields
         _fail(f"--out {args.out}: name the HDF5 file (e.g. run.h5); its .xdmf sidecar is written beside it")
@@ -205,6 +205,7 @@ def cmd_simulate(args) -> int:
     if args.ensemble is not None:
         return _simulate_ensemble(scene, args)
     try:
+        check_impact(scene)
         model = build_model(scene)
     except SceneError as e:
         _fail(str(e))
@@ -235,13 +236,14 @@ def _simulate_ensemble(scene, args) -> int:
     from engine.ensemble import member_scenes
     from engine.ensemble_pool import simulate_ensemble_parallel
     from engine.io.hdf5 import write_result
-    from engine.model import check_time_step, stable_dt_bound
+    from engine.model import check_impact, check_time_step, stable_dt_bound
 
     try:
         member_scenes(scene, args.ensemble)
     except ValueError as e:
         _fail(f"--{e}")
-    try:
+    try:  # before a pool starts: a member's SceneError would come back as a traceback
+        check_impact(scene)
         check_time_step(scene, stable_dt_bound(scene))
     except SceneError as e:
         _fail(str(e))

@@ -118,15 +118,14 @@ def result_bytes(scene: Scene) -> int:
 
 
 def check_impact(scene: Scene) -> None:
-    """Refuse an impact too slow to matter: a nose that cannot advance one lattice spacing before
-    the cap does nothing the lattice resolves (and speeds near float64's smallest, 1e-320 m/s,
-    would only end in the engine's energy guard, whose advice is about the time step)."""
-    v, dx, cap = scene.projectile.impact_velocity, scene.numerics.dx, scene.cap_time
-    lowest = dx / cap
-    if v < lowest:
-        cap_name = "numerics.end_time" if scene.numerics.end_time is not None else "numerics.max_time"
-        msg = (f"impact_velocity ({v:.4g} m/s) moves the nose less than one lattice spacing (numerics.dx = "
-               f"{dx:g} m) before the cap ({cap_name} = {cap:g} s): nothing the model resolves would happen; "
-               f"use at least {lowest:.4g} m/s (up to 1500), a longer {cap_name} or a smaller numerics.dx")
-        raise SceneRejected(msg, [{"field": "impact_velocity", "message": msg,
-                                   "allowed": {"ge": lowest, "le": 1500.0}}])
+    """Refuse, before the job is queued, an impact too slow for the lattice to resolve (the engine's
+    check and message, engine.model.check_impact), with its allowed range in the error item."""
+    from engine import SceneError
+    from engine.model import check_impact as engine_check
+    from engine.model import lowest_impact_velocity
+
+    try:
+        engine_check(scene)
+    except SceneError as e:
+        raise SceneRejected(str(e), [{"field": "impact_velocity", "message": str(e),
+                                      "allowed": {"ge": lowest_impact_velocity(scene), "le": 1500.0}}]) from None

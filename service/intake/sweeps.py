@@ -20,6 +20,7 @@ from pydantic import Field, ValidationError, field_validator
 import engine
 from engine.ballistics import LINKS
 from engine.ensemble import MAX_MEMBERS
+from engine.model import lowest_impact_velocity
 from engine.presets import preset as make_preset
 from engine.scene import Nose, describe_error
 from engine.sweep import (
@@ -191,7 +192,7 @@ def checked_plan(settings: Settings, body: Any) -> Plan:
         msg = str(e).removeprefix(f"{e.flag}: ")
         allowed: Any = None
         if field == "velocities" and "allowed range" in msg:
-            allowed = {"gt": 0, "le": plan.limit}
+            allowed = {"ge": lowest_impact_velocity(base), "le": plan.limit}
         elif field == "velocities" and "cap of" in msg:
             allowed = {"runs": MAX_SWEEP_MEMBERS}
         elif field == "ensemble":

@@ -52,6 +52,12 @@ def test_simulate_json_has_exactly_the_contract_keys(tmp_path):
     (["simulate", "--nose", "conical", "--velocity", "150", "--preset", "tiny", "--set", "numerics.dt=1e-15"],
      "numerics.dt (1e-15 s) is below 0.05 x the stable bound"),
     (["simulate", "--scene", "/nonexistent.json"], "--scene"),
+    # too slow for the lattice: tiny's nose must advance dx = 0.5 mm before its 1 ms cap, so 0.5 m/s;
+    # 1e-300 m/s once ended in the energy guard (E0 underflows to 0) with advice about the time step
+    (["simulate", "--nose", "conical", "--velocity", "1e-300", "--preset", "tiny"],
+     "projectile.impact_velocity (1e-300 m/s) moves the nose less than one lattice spacing"),
+    (["simulate", "--nose", "conical", "--velocity", "0.3", "--preset", "tiny", "--ensemble", "2"],
+     "use at least 0.5 m/s"),
     # the footprint over the clamped rim: contact with the clamp is not modelled, so it is refused
     (["simulate", "--preset", "tiny", "--velocity", "100", "--set", "plate.span_diameter=0.014", "--set",
       "projectile.axis_x=0.005"], "projectile.axis_x/axis_y (0.005, 0 m) with projectile.diameter"),

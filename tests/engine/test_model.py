@@ -8,7 +8,7 @@ import pytest
 
 from engine import SceneError, preset
 from engine.discretization.lattice import FREE
-from engine.model import build_model, check_time_step, scene_constants, stable_dt
+from engine.model import build_model, check_impact, check_time_step, lowest_impact_velocity, scene_constants, stable_dt
 from engine.physics.bond_law import NEVER_YIELDS
 from engine.physics.constants import BRITTLE, DUCTILE
 
@@ -183,3 +183,14 @@ def test_the_remembered_stable_bound_follows_density_and_stiffness():
     assert light == pytest.approx(0.5 * b0, rel=1e-12)  # round-off only
     assert stiff == pytest.approx(0.5 * b0, rel=1e-12)
     assert stable_dt_bound(preset("tiny", impact_velocity=40.0, nose="blunt")) == b0  # the projectile is not in it
+
+
+def test_an_impact_too_slow_for_the_lattice_is_refused():
+    # lowest_impact_velocity = dx / cap: tiny's 0.5 mm over its 1 ms cap is 0.5 m/s; the CLI, sweep
+    # plans and HTTP intake all ask check_impact, so they refuse the same scenes with one message
+    assert lowest_impact_velocity(preset("tiny")) == pytest.approx(0.5)
+    with pytest.raises(SceneError, match=r"projectile\.impact_velocity \(0\.49 m/s\).*at least 0\.5 m/s"):
+        check_impact(preset("tiny", impact_velocity=0.49))
+    check_impact(preset("tiny", impact_velocity=0.5))
+    with pytest.raises(SceneError, match=r"numerics\.max_time = 2e-06 s.*at least 250 m/s"):  # a short cap
+        check_impact(preset("tiny", impact_velocity=150.0, numerics={"max_time": 2e-6}))

@@ -30,7 +30,9 @@ def test_bad_velocities_name_the_flag(spec, needle):
 
 @pytest.mark.parametrize("args,needles", [
     (["--nose", "hemispherical", "--velocities", "60:30:10"], ["--velocities", "empty range"]),
-    (["--nose", "hemispherical", "--velocities", "30,5000"], ["--velocities", "5000 m/s", "allowed range 0 < v <="]),
+    (["--nose", "hemispherical", "--velocities", "30,5000"], ["--velocities", "5000 m/s", "allowed range 0.5 <= v <="]),
+    # tiny: the nose must advance one spacing (0.5 mm) before the 1 ms cap
+    (["--nose", "hemispherical", "--velocities", "0.3,30"], ["--velocities", "0.3 m/s", "allowed range 0.5 <= v <="]),
     (["--nose", "ogive", "--velocities", "30"], ["--nose", "invalid choice", "hemispherical"]),
     (["--velocities", "30"], ["--nose"]),
     (["--nose", "blunt"], ["--velocities"]),

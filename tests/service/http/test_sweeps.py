@@ -133,8 +133,9 @@ def test_a_sweep_larger_than_a_queue_cap_is_422_naming_the_cap(bare):
 @pytest.mark.parametrize("change,field,needle", [
     ({"velocities": "60:30:10"}, "velocities", "empty range"),
     ({"velocities": "fast"}, "velocities", "not a number"),
-    ({"velocities": [0]}, "velocities", "allowed range 0 < v <="),
-    ({"velocities": [30, 5000]}, "velocities", "allowed range 0 < v <="),
+    ({"velocities": [0]}, "velocities", "allowed range 0.5 <= v <="),  # tiny: dx 0.5 mm over a 1 ms cap
+    ({"velocities": [0.3, 30]}, "velocities", "0.3 m/s is outside the allowed range 0.5 <= v <="),
+    ({"velocities": [30, 5000]}, "velocities", "allowed range 0.5 <= v <="),
     ({"velocities": []}, "velocities", "1 to 2000 speeds"),
     ({"velocities": ["30"]}, "velocities", "a list of numbers"),
     ({"noses": ["ogive"]}, "noses.0", "hemispherical"),
@@ -164,7 +165,7 @@ def test_bad_sweeps_are_422_naming_the_field(bare, change, field, needle):
                                 {"ge": 2 if "ensemble" in change else 1, "le": 2000}), e
     if change.get("velocities") == [30, 5000]:
         e = next(e for e in p["errors"] if e["field"] == "velocities")
-        assert e["allowed"]["gt"] == 0 and 30 < e["allowed"]["le"] < 5000
+        assert e["allowed"]["ge"] == pytest.approx(0.5) and 30 < e["allowed"]["le"] < 5000
 
 
 def test_an_unknown_sweep_is_404(bare):
