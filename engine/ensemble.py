@@ -116,18 +116,23 @@ def _residual_uncertainty(scene: Scene, v0: float, perf: list, n: int) -> tuple[
 
 
 def aggregate(scene: Scene, summaries: list) -> dict:
-    """One summary for the ensemble of `scene` from its members' summaries. Every member is a shot:
-    the perforation probability is perforated / N with its binomial interval, the residual velocity
-    the mean of the perforated members only (a member that stopped has no residual velocity to
-    average in), the outcome `mixed` where members disagree."""
+    """One summary for the ensemble of `scene` from its members' summaries. Every decided member is
+    a shot: the perforation probability is perforated / decided members with its binomial interval
+    (a member undecided at the cap has no outcome yet), the residual velocity the mean of the
+    perforated members only (a member that stopped has no residual velocity to average in), the
+    outcome `mixed` where members disagree. While any member is undecided the residual velocity is
+    an upper bound: the largest of the perforated members' and the undecided members' speeds at the
+    cap (an undecided member either stops, or perforates no faster than it moves at the cap)."""
     n = len(summaries)
     v = [s["residual_velocity"] for s in summaries]
     outcomes = sorted({s["outcome"] for s in summaries})
     decided = all(s["decided"] for s in summaries)
     perf = [s["residual_velocity"] for s in summaries if s["perforated"]]
     k = len(perf)
-    lo, hi = binomial_interval(k, n)
-    mean = _mean(perf) if perf else 0.0
+    shots = sum(1 for s in summaries if s["decided"])
+    lo, hi = binomial_interval(k, shots) if shots else (0.0, 1.0)
+    at_cap = [abs(s["residual_velocity"]) for s in summaries if not s["decided"]]
+    mean = _mean(perf) if decided and perf else max(perf + at_cap, default=0.0)
     v0 = scene.projectile.impact_velocity
     if not decided:
         u, method = None, undecided_method(f"{sum(not s['decided'] for s in summaries)} of {n} members")
@@ -135,17 +140,22 @@ def aggregate(scene: Scene, summaries: list) -> dict:
         u, method = _residual_uncertainty(scene, v0, perf, n)
     first = [s["first_contact_time"] for s in summaries if s["first_contact_time"] is not None]
     last = [s["last_contact_time"] for s in summaries if s["last_contact_time"] is not None]
-    # a member's "not checked" is what an ensemble of CHECKING_MEMBERS or more checks: its shots
-    checks = n >= CHECKING_MEMBERS
+    # a member's "not checked" is what an ensemble of CHECKING_MEMBERS or more decided members checks: its shots
+    checks = shots >= CHECKING_MEMBERS
     warnings = sorted({w.replace(RUN_ONE, "a member's outcome is uncertain: ", 1)
                        for s in summaries for w in s["warnings"] if not (checks and w.startswith(UNCHECKED))})
     close = sum(s.get("outcome_confidence") == "low" for s in summaries)  # stopped close, or perforated near the limit
     mixed = len(outcomes) > 1
-    odds = f"the perforation probability is {k / n:.2f}, {CONFIDENCE:.0%} interval {lo:.2f}-{hi:.2f}"
+    undecided_note = f", {n - shots} undecided at the cap" if shots < n else ""
+    odds = (f"the perforation probability is {k / shots:.2f}, {CONFIDENCE:.0%} interval {lo:.2f}-{hi:.2f}"
+            if shots else "no member is decided: no perforation probability")
     if mixed:
-        warnings.append(f"members disagree on the outcome ({k} of {n} perforated, probability {k / n:.2f}, "
-                        f"{CONFIDENCE:.0%} interval {lo:.2f}-{hi:.2f}): near the ballistic limit; the residual "
-                        f"velocity is the mean of the perforated members")
+        counts = (f"{k} of {shots} decided members perforated{undecided_note}, probability {k / shots:.2f}, "
+                  f"{CONFIDENCE:.0%} interval {lo:.2f}-{hi:.2f}" if shots else f"none of {n} decided")
+        residual = ("the residual velocity is the mean of the perforated members" if decided else
+                    "the residual velocity is an upper bound (undecided members' speeds at the cap)")
+        warnings.append(f"members disagree on the outcome ({', '.join(outcomes)}: {counts}): near the ballistic "
+                        f"limit; {residual}")
     elif close and k == n:
         warnings.append(f"all {n} members perforated but {close} lost over {CALIBRATED_DROP_FRACTION:.0%} of the "
                         f"speed, near the ballistic limit: {odds}; the residual velocity depends strongly on the lattice there")
@@ -177,7 +187,8 @@ def aggregate(scene: Scene, summaries: list) -> dict:
         "preset": scene.preset, "dx": scene.effective_dx, "discretisation": head["discretisation"],
         "warnings": warnings, "engine_version": head["engine_version"], "scene_hash": scene.scene_hash(),
         "ensemble": {"members": n, "residual_velocity": v, "outcomes": [s["outcome"] for s in summaries],
-                     "perforated_members": k, "perforation_probability": k / n,
+                     "perforated_members": k, "decided_members": shots,
+                     "perforation_probability": k / shots if shots else None,
                      "perforation_interval": [lo, hi], "perforation_interval_level": CONFIDENCE,
                      # statistics of the perforated members' residual velocities, m/s: None where they
                      # are not defined (no perforated member; a spread needs two)

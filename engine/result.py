@@ -7,7 +7,7 @@ import numpy as np
 
 from .columns import HISTORY_FIELDS as HISTORY_FIELDS  # the history's column names (re-exported)
 from .physics.constants import bulk_modulus, ductile_fracture_energy
-from .scene import Scene
+from .scene import DEFAULT_MAX_ENERGY_ERROR, Scene
 from .solver.stop_rule import QUIET_WINDOW
 from .uncertainty import RUN_ONE, UNCHECKED, closeness_unchecked, domain_warning, near_ballistic_limit, uncertainty
 
@@ -173,6 +173,11 @@ class Result:
         if (self.outcome == "rebounded" and self.last_contact_time is not None
                 and self.decided_time is not None and self.decided_time - self.last_contact_time < QUIET_WINDOW):
             out.append("the rebound speed was taken while the sheet still touched the projectile: it may still change")
+        if self.energy_balance_error_max > DEFAULT_MAX_ENERGY_ERROR:  # only where the guard was raised
+            out.append(f"the energy balance error reached {self.energy_balance_error_max:.2g} of the impact energy, "
+                       f"over the default guard {DEFAULT_MAX_ENERGY_ERROR:g} (numerics.max_energy_error is "
+                       f"{self.scene.numerics.max_energy_error:g}): the sheet's share of the energy, and with it the "
+                       f"residual velocity, is not trustworthy at that level")
         beyond = domain_warning(self)
         if beyond is not None:
             out.append(beyond)

@@ -42,6 +42,7 @@ MAX_OBLIQUITY_DEG = 60.0
 # steps grow as 1/dt (dt = 1e-15 s on tiny would be ~1e12 steps, a run that never ends). It
 # admits a 20x finer step than the bound for time-step studies.
 MIN_DT_FRACTION = 0.05
+DEFAULT_MAX_ENERGY_ERROR = 0.01  # of E0: numerics.max_energy_error's default (why: at the field)
 
 
 def layer_count(thickness: float, dx: float) -> int:
@@ -159,7 +160,7 @@ class Numerics(_Frozen):
     surface_correction: bool = True
     # 1 % of the impact energy is ~4 % of what the sheet absorbs at 100 m/s (~0.5 m/s of the drop);
     # the errors the studies reach: docs/accuracy.md
-    max_energy_error: float = Field(0.01, gt=0.0, le=10.0,
+    max_energy_error: float = Field(DEFAULT_MAX_ENERGY_ERROR, gt=0.0, le=10.0,
                                     description="stop with an error when the ledger error |E0 - sum| / E0 "
                                                 "exceeds this, -")
 

@@ -263,9 +263,12 @@ def _simulate_ensemble(scene, args) -> int:
         ens = summary["ensemble"]
         print(describe(summary))
         lo, hi = ens["perforation_interval"]
-        print(f"ensemble of {ens['members']} lattice registrations: {ens['perforated_members']} perforated (probability "
-              f"{ens['perforation_probability']:.2f}, {ens['perforation_interval_level']:.0%} interval {lo:.2f} to "
-              f"{hi:.2f})")
+        prob = ens["perforation_probability"]
+        odds = (f"probability {prob:.2f}, {ens['perforation_interval_level']:.0%} interval {lo:.2f} to {hi:.2f}"
+                if prob is not None else "no member decided: no probability")
+        undecided = ens["members"] - ens["decided_members"]
+        print(f"ensemble of {ens['members']} lattice registrations: {ens['perforated_members']} perforated ({odds})"
+              + (f", {undecided} undecided at the cap" if undecided else ""))
         if ens["perforated_members"]:
             spread = f"std {ens['std']:.2f}, " if ens["std"] is not None else "one member: no spread, "
             print(f"residual velocity of the perforated members: mean {ens['mean']:.2f} m/s, {spread}"

@@ -118,3 +118,40 @@ def test_members_side_by_side_are_the_serial_members(four, tiny_hemi_150):
             assert np.array_equal(a.history[k], b.history[k]), k
     drop = ("wall_time_s", "bond_updates_per_s")
     assert {k: v for k, v in par_summary.items() if k not in drop} == {k: v for k, v in summary.items() if k not in drop}
+
+
+@pytest.fixture(scope="module")
+def at_cap():
+    # a 60 us cap stops both members mid-contact (conical 60 m/s on tiny perforates after ~200 us)
+    return simulate_ensemble(preset("tiny", nose="conical", impact_velocity=60.0,
+                                    numerics={"max_time": 60e-6, "threads": 1}), 2)
+
+
+def test_undecided_members_are_no_shots_and_bound_the_residual_velocity_from_above(at_cap):
+    summary, results = at_cap
+    e = summary["ensemble"]
+    assert not any(r.decided for r in results) and summary["outcome"] == "undecided" and not summary["decided"]
+    # no decided member: no probability, the interval says nothing (it once said 0 of 2, 0.00-0.84)
+    assert e["decided_members"] == 0 and e["perforation_probability"] is None and e["perforation_interval"] == [0.0, 1.0]
+    # still moving at the cap: the residual velocity is at most the fastest member's speed there, not 0
+    cap = max(abs(r.summary()["residual_velocity"]) for r in results)
+    assert cap > 0.5 * 60.0 and summary["residual_velocity"] == cap
+    assert summary["velocity_drop"] == pytest.approx(60.0 - cap)
+
+
+def test_a_members_undecided_at_the_cap_leave_the_decided_ones_as_the_shots(at_cap, tiny_hemi_150):
+    # real summaries of two scenes: the decided perforations of hemispherical 150 m/s and two runs
+    # undecided at a 60 us cap, aggregated as one ensemble of 4 (only the counting is under test)
+    scene = tiny_hemi_150.scene
+    decided = [tiny_hemi_150.summary()] * 2
+    undecided = [r.summary() for r in at_cap[1]]
+    s = aggregate(scene, decided + undecided)
+    e = s["ensemble"]
+    assert e["members"] == 4 and e["decided_members"] == 2 and e["perforated_members"] == 2
+    assert e["perforation_probability"] == 1.0
+    # Clopper-Pearson for 2 of 2: lower bound 0.025^(1/2); over 4 members it would be 2 of 4
+    assert e["perforation_interval"][0] == pytest.approx(0.025 ** 0.5) and e["perforation_interval"][1] == 1.0
+    warning = next(w for w in s["warnings"] if w.startswith("members disagree"))
+    assert "2 of 2 decided members perforated, 2 undecided at the cap" in warning and "upper bound" in warning
+    assert s["residual_velocity"] == max(tiny_hemi_150.residual_velocity,
+                                         *(abs(u["residual_velocity"]) for u in undecided))
