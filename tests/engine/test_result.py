@@ -184,3 +184,15 @@ def test_a_perforation_near_the_ballistic_limit_warns(r):
     assert not any("ballistic limit" in w for w in far.warnings)
     assert any("ballistic limit" in w for w in near.warnings)
     assert "ballistic limit" in near.summary()["uncertainty_method"]
+
+
+def test_an_energy_error_over_the_default_guard_is_a_warning_where_the_guard_was_raised():
+    # the brittle law on tiny at dt_safety 0.8 closes its ledger to ~4.6 % (0.95 % at dt_safety 0.2),
+    # which the default guard (1 %) would stop; raised to 20 %, the run ends and must say so
+    from engine import preset, simulate
+
+    r = simulate(preset("tiny", nose="conical", impact_velocity=20.0,
+                        material={"bond_law": "brittle"}, numerics={"max_energy_error": 0.2, "threads": 1}))
+    assert r.energy_balance_error_max > 0.01
+    w = [x for x in r.warnings if x.startswith("the energy balance error reached")]
+    assert len(w) == 1 and "numerics.max_energy_error is 0.2" in w[0], r.warnings
