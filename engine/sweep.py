@@ -389,6 +389,11 @@ def document(plan: Plan, summaries: dict[tuple[str, float], list[dict]], runs: i
         warnings.append("one run per speed on the preset's own lattice: near the limit the outcome flips with the "
                         "lattice's registration, and V50's interval, which takes every run as an independent shot, "
                         "leaves that scatter out; --ensemble N makes every point N shots on fresh lattices")
+    base = plan.base
+    warnings.append(f"V50, its interval and v_bl are this discretisation's (dx {base.effective_dx * 1e3:.3g} mm, horizon "
+                    f"{base.horizon * 1e3:.3g} mm): the interval holds the shots' scatter, not the lattice's error, "
+                    f"which near the limit is far larger than the residual velocity's u; a finer lattice's limit "
+                    f"can lie outside it (docs/ballistics.md, 'The limit on finer lattices')")
     for nose, nd in out_noses.items():
         warnings += [f"{nose}: the residual-velocity fit's {c}" for c in nd["recht_ipson"].get("cautions", [])]
     if any("mirrored" in (p["petals_counted_on"] or "") for nd in out_noses.values() for p in nd["curve"]):

@@ -159,3 +159,7 @@ def test_an_ensemble_point_counts_every_member_as_a_shot():
     # full-plate members: the failure block counts petals without mirrors
     assert pt["petals_counted_on"] == "full model" and pt["failure_mode"] in ("petals", "plug+petals")
     assert not any("mirrored" in w for w in doc["warnings"])
+    # V50 is the lattice's: the sweep names its dx and horizon (tiny: 0.5 mm, 3.015 dx) and says its
+    # interval leaves the discretisation's error out
+    (lattice,) = [w for w in doc["warnings"] if w.startswith("V50, its interval and v_bl are this discretisation's")]
+    assert "dx 0.5 mm, horizon 1.51 mm" in lattice and "not the lattice's error" in lattice
