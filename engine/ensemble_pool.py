@@ -45,11 +45,14 @@ def default_workers(runs: int) -> int:
 
 
 def run_many(scenes: list, workers: int | None = None, progress: Callable[[float, float], None] | None = None,
-             should_stop: Callable[[], bool] | None = None) -> list:
+             should_stop: Callable[[], bool] | None = None, failed: list | None = None) -> list:
     """simulate() of every scene, `workers` processes at a time (default: one per core); returns
     the Results in the order of `scenes`. progress(fraction, 0.0) hears each finished run;
     should_stop() is asked every POLL_S and, returning True, stops the workers and raises
-    Cancelled. workers=1 runs the scenes here, one after the other."""
+    Cancelled. workers=1 runs the scenes here, one after the other. A run a guard stops
+    (SimulationError) raises, unless `failed` is a list: then (index, message) goes there, its
+    Result is None and the other runs go on."""
+    from .errors import SimulationError
     from .solver.timeloop import simulate
 
     workers = default_workers(len(scenes)) if workers is None else max(1, min(workers, len(scenes)))
@@ -57,7 +60,13 @@ def run_many(scenes: list, workers: int | None = None, progress: Callable[[float
         out = []
         for k, sc in enumerate(scenes):
             sub = None if progress is None else (lambda f, t, k=k: progress((k + f) / len(scenes), t))
-            out.append(simulate(sc, progress=sub, should_stop=should_stop))
+            try:
+                out.append(simulate(sc, progress=sub, should_stop=should_stop))
+            except SimulationError as e:
+                if failed is None:
+                    raise
+                failed.append((k, str(e)))
+                out.append(None)
         return out
     ctx = multiprocessing.get_context("spawn")
     saved = os.environ.get("NUMBA_NUM_THREADS")
@@ -76,9 +85,14 @@ def run_many(scenes: list, workers: int | None = None, progress: Callable[[float
         while pending:
             done, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
             for f in done:
-                results[futures[f]] = f.result()  # a member's error is raised here, as in a serial run
+                try:
+                    results[futures[f]] = f.result()  # a member's error is raised here, as in a serial run
+                except SimulationError as e:
+                    if failed is None:
+                        raise
+                    failed.append((futures[f], str(e)))
             if done and progress is not None:
-                progress(sum(r is not None for r in results) / len(scenes), 0.0)
+                progress((sum(r is not None for r in results) + len(failed or ())) / len(scenes), 0.0)
             if pending and should_stop is not None and should_stop():
                 raise Cancelled(f"cancelled with {len(pending)} of {len(scenes)} runs unfinished")
     except BaseException:

@@ -276,6 +276,7 @@ def run_sweep(plan: Plan, progress: ProgressFn | None = None,
     summaries: dict[tuple[str, float], list[dict]] = {}
     done = [0]
     planned = [0]
+    failed: list[dict[str, Any]] = []
 
     def run_points(points: list[tuple[str, float]]) -> None:
         jobs = [(nose, v, sc) for nose, v in points for sc in plan.member_scenes(nose, v)]
@@ -291,9 +292,14 @@ def run_sweep(plan: Plan, progress: ProgressFn | None = None,
                 if progress is not None and done[0] < now < base + len(part):  # the chunk's end is said below
                     done[0] = now
                     progress(done[0], planned[0], "")
-            results = run_many([sc for _, _, sc in part], plan.workers, hear, should_stop)
+            stops: list[tuple[int, str]] = []
+            results = run_many([sc for _, _, sc in part], plan.workers, hear, should_stop, failed=stops)
             for (nose, v, _), r in zip(part, results):
-                summaries.setdefault((nose, v), []).append(r.summary())
+                got = summaries.setdefault((nose, v), [])  # a speed tried is tested, even with no run left
+                if r is not None:
+                    got.append(r.summary())
+            failed.extend({"nose": part[k][0], "impact_velocity": part[k][1],
+                           "registration": list(part[k][2].numerics.registration), "error": msg} for k, msg in stops)
             done[0] = base + len(part)
             del results  # the Results (snapshots) go; the summaries stay
             if progress is not None:
@@ -312,7 +318,7 @@ def run_sweep(plan: Plan, progress: ProgressFn | None = None,
         run_points([(nose, v) for nose, vs in todo.items() for v in vs])
         record_round(plan, summaries, todo, refinement)
     return document(plan, summaries, done[0], time.perf_counter() - t0, refinement,
-                    budget if plan.refine else None, stopped)
+                    budget if plan.refine else None, stopped, failed)
 
 
 WITHIN_TOLERANCE = "every nose's V50 interval is within the tolerance"
@@ -364,10 +370,12 @@ def record_round(plan: Plan, summaries: dict[tuple[str, float], list[dict]], add
 
 def document(plan: Plan, summaries: dict[tuple[str, float], list[dict]], runs: int, wall_time_s: float,
              refinement: dict[str, list[dict[str, Any]]] | None = None, budget_left: int | None = None,
-             stopped: str | None = "not asked") -> dict[str, Any]:
+             stopped: str | None = "not asked", failed: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     """The sweep's document (docs/ballistics.md) from the summaries of the runs that finished, by
     (nose, speed): what run_sweep returns and what the service serves for a sweep of member jobs
-    (there, partial while members run). A nose without a finished point has an empty curve."""
+    (there, partial while members run). A nose without a finished point has an empty curve.
+    failed: the runs a guard stopped (nose, impact_velocity, registration, error): no shots."""
+    failed = failed or []
     if not plan.limit:
         plan.limit = speed_limit(plan.base)
     refinement = refinement if refinement is not None else {n: [] for n in plan.noses}
@@ -385,6 +393,10 @@ def document(plan: Plan, summaries: dict[tuple[str, float], list[dict]], runs: i
     if undecided:
         warnings.append(f"{undecided} run(s) reached the cap undecided: they are no shots of V50 and no point of the "
                         f"curve's fit (raise numerics.max_time)")
+    if failed:
+        first = failed[0]
+        warnings.append(f"{len(failed)} run(s) stopped by a guard are no shots of V50 and no point of the curve "
+                        f"(failed_runs), e.g. {first['nose']} {first['impact_velocity']:g} m/s: {first['error']}")
     if plan.members == 1:
         warnings.append("one run per speed on the preset's own lattice: near the limit the outcome flips with the "
                         "lattice's registration, and V50's interval, which takes every run as an independent shot, "
@@ -403,11 +415,12 @@ def document(plan: Plan, summaries: dict[tuple[str, float], list[dict]], runs: i
     return {"preset": plan.base.preset, "noses": out_noses, "speeds": plan.speeds, "members_per_point": plan.members,
             "runs": runs, "run_cap": MAX_SWEEP_MEMBERS, "refinement_budget_left": budget_left,
             "refinement_stopped": stopped, "speed_limit": plan.limit, "wall_time_s": wall_time_s,
+            "failed_runs": failed,
             "warnings": warnings, "units": {"speed": "m/s", "energy": "J", "mass": "kg", "length": "m"}}
 
 
 def _nose(plan: Plan, nose: str, summaries: dict[tuple[str, float], list[dict]]) -> dict[str, Any]:
-    pts = [point(plan, n, v, s) for (n, v), s in summaries.items() if n == nose]
+    pts = [point(plan, n, v, s) for (n, v), s in summaries.items() if n == nose and s]  # s empty: every run failed
     return analyse(nose, pts, plan.base.projectile.mass, plan.link)
 
 

@@ -163,3 +163,34 @@ def test_an_ensemble_point_counts_every_member_as_a_shot():
     # interval leaves the discretisation's error out
     (lattice,) = [w for w in doc["warnings"] if w.startswith("V50, its interval and v_bl are this discretisation's")]
     assert "dx 0.5 mm, horizon 1.51 mm" in lattice and "not the lattice's error" in lattice
+
+
+def test_a_run_stopped_by_a_guard_is_no_shot_and_the_sweep_keeps_the_others():
+    # tiny hemispherical: the rebound at 40 m/s closes its ledger to ~2.4e-3, the perforation at
+    # 150 m/s to ~4.6e-4; a 1e-3 guard stops the first only. The sweep once lost every finished run.
+    from engine import preset
+    from engine.sweep import Plan, run_sweep
+
+    base = preset("tiny", numerics={"max_energy_error": 1e-3})
+    doc = run_sweep(Plan(base=base, noses=["hemispherical"], speeds=[40.0, 150.0], workers=1))
+    (failed,) = doc["failed_runs"]
+    assert failed["nose"] == "hemispherical" and failed["impact_velocity"] == 40.0
+    assert "energy balance error" in failed["error"] and "max_energy_error = 0.001" in failed["error"]
+    curve = doc["noses"]["hemispherical"]["curve"]
+    assert [p["impact_velocity"] for p in curve] == [150.0] and curve[0]["perforated_members"] == 1
+    assert doc["noses"]["hemispherical"]["ballistic_limit"]["shots"] == 1
+    assert any(w.startswith("1 run(s) stopped by a guard are no shots") and "40 m/s" in w for w in doc["warnings"])
+
+
+def test_run_many_hands_back_a_guard_stop_when_asked_in_worker_processes():
+    from engine import SimulationError, preset
+    from engine.ensemble_pool import run_many
+
+    scenes = [preset("tiny", nose="hemispherical", impact_velocity=v, numerics={"max_energy_error": 1e-3})
+              for v in (40.0, 150.0)]
+    failed: list = []
+    results = run_many(scenes, workers=2, failed=failed)
+    assert results[0] is None and results[1].outcome == "perforated"
+    assert [k for k, _ in failed] == [0] and "energy balance error" in failed[0][1]
+    with pytest.raises(SimulationError):  # not asked: raised as before
+        run_many(scenes[:1], workers=1)
