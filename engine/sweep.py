@@ -326,6 +326,8 @@ NO_SPEED_LEFT = "no speed left to add inside the bracket (see each nose's refine
 NO_BRACKET = ("a nose's shots give no V50 to refine (every shot one outcome, or no law that grows with speed "
               "fits them): add speeds beyond the grid")
 BUDGET_SPENT = "the refinement budget is spent"
+CAPPED = ("a nose's runs reach the cap undecided at a speed (no shots there, and bisecting towards them "
+          "adds more): raise numerics.max_time")
 
 
 def next_speeds(plan: Plan, summaries: dict[tuple[str, float], list[dict]],
@@ -337,18 +339,24 @@ def next_speeds(plan: Plan, summaries: dict[tuple[str, float], list[dict]],
     from .model import lowest_impact_velocity
 
     todo: list[tuple[str, float]] = []
-    within, unbracketed = True, False
+    within, unbracketed, capped = True, False, False
     bottom = lowest_impact_velocity(plan.base)
     for nose in plan.noses:
         limit = _nose(plan, nose, summaries)["ballistic_limit"]
         if tolerance_met(limit, plan.tolerance):
             continue
         within = False
+        # a speed whose every run reached the cap: the limit's neighbourhood outlasts the cap (tiny at
+        # the standard lattice: 12 of a 16-run budget went undecided at 31-32.5 m/s), so stop this nose
+        if any(ms and not any(m["decided"] for m in ms) for (n, _), ms in summaries.items() if n == nose):
+            capped = True
+            continue
         unbracketed |= limit["v50"] is None
         tested = [v for (n, v) in summaries if n == nose]
         todo += [(nose, v) for v in propose(limit, tested, plan.limit, bottom)]
     if not todo:
-        return {}, WITHIN_TOLERANCE if within else NO_BRACKET if unbracketed else NO_SPEED_LEFT
+        return {}, (WITHIN_TOLERANCE if within else NO_BRACKET if unbracketed else CAPPED if capped
+                    else NO_SPEED_LEFT)
     fit = budget_left // plan.members
     if fit == 0:
         return {}, BUDGET_SPENT

@@ -10,6 +10,7 @@ import pytest
 from engine import preset
 from engine.sweep import (
     BUDGET_SPENT,
+    CAPPED,
     NO_BRACKET,
     NO_SPEED_LEFT,
     WITHIN_TOLERANCE,
@@ -171,3 +172,21 @@ def test_an_undecided_point_is_not_called_stopped():
     pt = point(plan, "hemispherical", 30.0, [s])
     assert pt["energy_basis"].startswith("undecided") and pt["undecided_members"] == 1
     assert pt["energy_absorbed"] == pytest.approx(0.5 * plan.base.projectile.mass * (30.0**2 - 12.0**2), rel=1e-12)
+
+
+def test_a_speed_whose_every_run_reached_the_cap_stops_that_noses_refinement():
+    # on tiny at the standard lattice the refinement once spent 12 of its 16 runs at 31-32.5 m/s,
+    # all undecided at the 1 ms cap: no shots, and bisecting towards them only adds more
+    plan = plan_of([30.0, 150.0], noses=("hemispherical",))
+    shots = ran(plan)
+    capped = {**shot("hemispherical", 90.0), "decided": False, "perforated": False, "outcome": "undecided"}
+    shots[("hemispherical", 90.0)] = [capped]
+    assert next_speeds(plan, shots, 48) == ({}, CAPPED)
+    # decided there, it is a shot: the bracket 90-150 is bisected on
+    shots[("hemispherical", 90.0)] = [stop_at("hemispherical", 90.0)]
+    assert next_speeds(plan, shots, 48) == ({"hemispherical": [120.0]}, "")
+    # the other nose refines on while this one is stopped
+    both = plan_of([30.0, 150.0])
+    shots = ran(both)
+    shots[("hemispherical", 90.0)] = [capped]
+    assert next_speeds(both, shots, 48) == ({"blunt": [90.0]}, "")
