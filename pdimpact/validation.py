@@ -640,8 +640,10 @@ def discretisation_section(opts: Options, paper: dict) -> list[str]:
     else:
         lines += ["", f"No stored run of the paper's cases on `{nxt}`: what the numbers would move by is not measured."]
     lines += ["", "The ballistic limit has no calibration: near the limit lattices disagree by far more than the "
-              "calibrated u (docs/stability.md), so V50 and v_bl here are those of this lattice; a finer preset's "
-              "sweep was not run for this report.", ""]
+              "calibrated u (docs/stability.md), so V50 and v_bl here are those of this lattice, and their "
+              "intervals leave its error out. On the tiny plate, coarse's lattice puts the hemispherical nose's "
+              "V50 8-9 m/s above the standard and fine lattices' (docs/ballistics.md, 'The limit on finer "
+              "lattices'); a finer preset's sweep was not run for this report.", ""]
     return lines
 
 
