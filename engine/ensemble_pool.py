@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-from .errors import Cancelled
+from .errors import Cancelled, SimulationError
 from .scene import Scene
 
 POLL_S = 0.5  # how often the parent asks should_stop while members run, s
@@ -52,12 +52,11 @@ def run_many(scenes: list, workers: int | None = None, progress: Callable[[float
     Cancelled. workers=1 runs the scenes here, one after the other. A run a guard stops
     (SimulationError) raises, unless `failed` is a list: then (index, message) goes there, its
     Result is None and the other runs go on."""
-    from .errors import SimulationError
     from .solver.timeloop import simulate
 
     workers = default_workers(len(scenes)) if workers is None else max(1, min(workers, len(scenes)))
     if workers == 1:
-        out = []
+        out: list = []  # Results, None where `failed` took a guard's stop
         for k, sc in enumerate(scenes):
             sub = None if progress is None else (lambda f, t, k=k: progress((k + f) / len(scenes), t))
             try:
