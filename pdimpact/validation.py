@@ -642,8 +642,9 @@ def discretisation_section(opts: Options, paper: dict) -> list[str]:
     lines += ["", "The ballistic limit has no calibration: near the limit lattices disagree by far more than the "
               "calibrated u (docs/stability.md), so V50 and v_bl here are those of this lattice, and their "
               "intervals leave its error out. On the tiny plate, coarse's lattice puts the hemispherical nose's "
-              "V50 8-9 m/s above the standard and fine lattices' (docs/ballistics.md, 'The limit on finer "
-              "lattices'); a finer preset's sweep was not run for this report.", ""]
+              "V50 8-9 m/s above the standard and fine lattices'; on this plate two standard registrations at "
+              "36.8 m/s both rebounded, so the shift depends on the plate (docs/ballistics.md, 'The limit on "
+              "finer lattices'). A finer preset's sweep was not run for this report.", ""]
     return lines
 
 
