@@ -90,6 +90,15 @@ def binomial_interval(k: int, n: int, level: float = CONFIDENCE) -> tuple[float,
     return lo, hi
 
 
+def shot_tally(summaries: list) -> tuple[int, int, tuple[float, float]]:
+    """(perforated, decided) members of a set of runs and the perforation probability's interval
+    over the decided ones: a run undecided at the cap has no outcome yet, so it is no shot ([0, 1]
+    where none is decided). What an ensemble and a sweep's point both count."""
+    k = sum(1 for s in summaries if s["perforated"])
+    shots = sum(1 for s in summaries if s["decided"])
+    return k, shots, (binomial_interval(k, shots) if shots else (0.0, 1.0))
+
+
 def _residual_uncertainty(scene: Scene, v0: float, perf: list, n: int) -> tuple[float | None, str]:
     """u of the mean residual velocity of the perforated members, and how it was obtained."""
     k = len(perf)
@@ -128,9 +137,7 @@ def aggregate(scene: Scene, summaries: list) -> dict:
     outcomes = sorted({s["outcome"] for s in summaries})
     decided = all(s["decided"] for s in summaries)
     perf = [s["residual_velocity"] for s in summaries if s["perforated"]]
-    k = len(perf)
-    shots = sum(1 for s in summaries if s["decided"])
-    lo, hi = binomial_interval(k, shots) if shots else (0.0, 1.0)
+    k, shots, (lo, hi) = shot_tally(summaries)
     at_cap = [abs(s["residual_velocity"]) for s in summaries if not s["decided"]]
     mean = _mean(perf) if decided and perf else max(perf + at_cap, default=0.0)
     v0 = scene.projectile.impact_velocity

@@ -172,14 +172,13 @@ ProgressFn = Callable[[int, int, str], None]  # (runs done, runs planned so far,
 def point(plan: Plan, nose: str, speed: float, summaries: list[dict]) -> dict[str, Any]:
     """One point of a curve from its members' summaries (plain dicts: the CLI's runs or the
     service's member jobs)."""
-    from .ensemble import aggregate, binomial_interval
+    from .ensemble import aggregate, shot_tally
 
     scene = plan.scene(nose, speed)
     s = summaries[0] if len(summaries) == 1 else aggregate(scene, summaries)
     n = len(summaries)
-    k = sum(1 for m in summaries if m["perforated"])
-    undecided = sum(1 for m in summaries if not m["decided"])  # no outcome: not a shot
-    lo, hi = binomial_interval(k, n - undecided) if n > undecided else (0.0, 1.0)
+    k, decided, (lo, hi) = shot_tally(summaries)
+    undecided = n - decided  # no outcome: not a shot
     u = s["residual_velocity_uncertainty"]
     mass = scene.projectile.mass
     if k:  # the perforated members' mean residual velocity, as the curve shows it
@@ -195,7 +194,7 @@ def point(plan: Plan, nose: str, speed: float, summaries: list[dict]) -> dict[st
     fail = s.get("failure") or {}
     return {"nose": nose, "impact_velocity": speed, "members": n, "perforated_members": k,
             "undecided_members": undecided,
-            "perforation_probability": k / (n - undecided) if n > undecided else None,
+            "perforation_probability": k / decided if decided else None,
             "perforation_interval": [lo, hi], "outcome": s["outcome"],
             "residual_velocity": s["residual_velocity"] if k else 0.0, "residual_velocity_uncertainty": u if k else None,
             "rebound_velocity": s.get("rebound_velocity"), "decided": s["decided"],
