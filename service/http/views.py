@@ -7,7 +7,7 @@ from datetime import datetime, timezone
 from typing import Any
 
 from ..jobs.database import TERMINAL
-from ..jobs.groups import group_status
+from ..jobs.groups import counted, first_problem, group_status
 from ..jobs.store import Store
 from ..problems import public_problem
 
@@ -120,7 +120,7 @@ def _settled(store: Store, row: dict, members: list) -> dict:
     from ..jobs.groups import AGGREGATES
     from ..jobs.sweeps import refine_state
 
-    status = group_status([m["status"] for m in members])
+    status = group_status(counted(row, members))
     if status == "succeeded" and refine_state(row) is not None:
         return row  # a refining sweep may add members: shown running until its next round is stored
     out: dict[str, Any] = {**row, "status": status}
@@ -132,7 +132,7 @@ def _settled(store: Store, row: dict, members: list) -> dict:
 def _sweep_common(row: dict, members: list, waiting: Waiting | None) -> dict:
     from ..jobs.sweeps import plan_of, point_done, points_of, runs_left
 
-    status = row["status"] if row["status"] in TERMINAL else group_status([m["status"] for m in members])
+    status = row["status"] if row["status"] in TERMINAL else group_status(counted(row, members))
     if status == "succeeded" and row["status"] not in TERMINAL:
         status = "running"  # its end (or a refinement's next round) is not stored yet
     counts = {s: 0 for s in ("queued", "running", "succeeded", "failed", "cancelled")}
@@ -156,7 +156,7 @@ def _sweep_common(row: dict, members: list, waiting: Waiting | None) -> dict:
                  "budget": plan.budget if plan.refine else None},
         "preset": row["preset"], "label": row.get("label"),
         "error": public_problem(row["error"] if row["status"] in TERMINAL and row.get("error") else
-                                next((m["error"] for m in members if m["status"] == "failed"), None)),
+                                first_problem(row, members)),
         "cancel_requested": any(m["cancel_requested"] for m in members),
         "waiting_for": waiting(first_queued) if waiting is not None and first_queued is not None else None,
         "engine_version": row["engine_version"], "created_at": _iso(row["created_at"]),
@@ -191,6 +191,7 @@ def sweep_view(row: dict, members: list, waiting: Waiting | None = None) -> tupl
     contract = {k: out.pop(k) for k in ("id", "kind", "status", "progress")}
     out = {**contract, **doc, **out}
     out["point_jobs"] = [{"nose": nose, "impact_velocity": v, "jobs": ids,
+                          # the members' own statuses: a point whose run a guard stopped shows failed
                           "status": group_status([r["status"] for r in rows]) if rows else "queued"}
                          for nose, v, ids, rows in points]
     out["links"]["members"] = [f"/jobs/{i}" for i in (row.get("members") or [])]

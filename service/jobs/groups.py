@@ -7,7 +7,8 @@ stored end wins, so what a client once read never changes.
 Ensembles (engine.ensemble aggregates their members) and sweeps (service.jobs.sweeps: the
 ballistic curve of engine.sweep from their members) are the kinds; another kind adds its
 aggregate to AGGREGATES. A kind in GROWTH may add members instead of ending when the last one
-succeeded (a refining sweep's next round), in that same transaction: the group runs on.
+succeeded (a refining sweep's next round), in that same transaction: the group runs on. A kind in
+NO_SHOT counts some failed members as done (a sweep's run an engine guard stopped: no shot).
 """
 from __future__ import annotations
 
@@ -51,6 +52,30 @@ AGGREGATES: dict[str, Callable[[dict, list[dict]], dict]] = {"ensemble": _ensemb
 GROWTH: dict[str, Callable[[dict, list[dict]], tuple[list[dict], dict] | None]] = {"sweep": _sweep_growth}
 
 
+def _sweep_no_shot(member: dict) -> bool:
+    from .sweeps import no_shot
+
+    return no_shot(member)
+
+
+# kind -> whether a failed member ended in a way its group takes as done (a sweep's run stopped by an
+# engine guard is no shot, as in pdimpact sweep: the sweep goes on and lists it in failed_runs)
+NO_SHOT: dict[str, Callable[[dict], bool]] = {"sweep": _sweep_no_shot}
+
+
+def counted(group: dict, members: Sequence[dict]) -> list[str]:
+    """Each member's status as its group counts it: a failed member its kind takes as done (NO_SHOT)
+    counts as succeeded; what group_status is given for a group."""
+    done = NO_SHOT.get(group.get("kind") or "")
+    return ["succeeded" if done is not None and m["status"] == "failed" and done(m) else m["status"]
+            for m in members]
+
+
+def first_problem(group: dict, members: Sequence[dict]) -> dict | None:
+    """The problem of the first member that fails its group (counted), or None."""
+    return next((m["error"] for m, s in zip(members, counted(group, members)) if s == "failed"), None)
+
+
 def group_status(statuses: Sequence[str]) -> str:
     """A group's status from its members': failed as soon as one failed, succeeded once all did,
     cancelled once all ended with one cancelled, running while any runs or ended, else queued."""
@@ -82,13 +107,13 @@ def settle(db: sqlite_utils.Database, group_id: str) -> dict | None:
     members = _members(db, group)
     if not members or any(m["status"] not in TERMINAL for m in members):
         return None
-    status = group_status([m["status"] for m in members])
+    status = group_status(counted(group, members))
     if status == "succeeded" and group["result"] is None and _grew(db, group, members):
         return None  # a refining sweep added its next round: it runs on
     result = None
     if status == "succeeded":  # one an older version recorded when first read is kept
         result = group["result"] if group["result"] is not None else AGGREGATES[group["kind"]](group, members)
-    error = next((m["error"] for m in members if m["status"] == "failed"), None)
+    error = first_problem(group, members)
     started = [m["started_at"] for m in members if m["started_at"]]
     finished = [m["finished_at"] for m in members if m["finished_at"]]
     db.execute("UPDATE jobs SET status = ?, result = ?, error = ?, progress = ?, started_at = ?, finished_at = ?, "

@@ -12,9 +12,11 @@ same transaction, appended to the record's members; the rounds so far and the bu
 spent) the group ends as any other, its aggregate holding the refinement record.
 
 The sweep's document (engine.sweep.document: per nose the curve, bracket, V50, Recht-Ipson fit,
-energy, refinement) comes from the summaries of the points whose members all succeeded, so the
-CLI and the service give the same numbers: partial while members run, stored once as the group's
-aggregate when the last member ends (service.jobs.groups).
+energy, refinement) comes from the summaries of the points whose members all ended, so the CLI
+and the service give the same numbers: partial while members run, stored once as the group's
+aggregate when the last member ends (service.jobs.groups). A member an engine guard stopped
+(problem `simulation-stopped`) is no shot, as in `pdimpact sweep`: the sweep goes on and its
+document lists it in `failed_runs`; any other failure fails the sweep.
 """
 from __future__ import annotations
 
@@ -22,6 +24,14 @@ from typing import Any
 
 KIND = "sweep"
 STOPPED_EARLY = {"cancelled": "the sweep was cancelled", "failed": "a member failed"}
+GUARD_STOPPED = "simulation-stopped"  # the problem of a run an engine guard stopped (results.recording)
+
+
+def no_shot(row: dict) -> bool:
+    """A member an engine guard stopped: it ended, but it is no shot of V50 and no point of the
+    curve (engine.sweep.run_sweep's failed runs); its sweep goes on."""
+    err = row.get("error") or {}
+    return row["status"] == "failed" and str(err.get("type", "")).endswith(":" + GUARD_STOPPED)
 
 
 def plan_of(group: dict):
@@ -76,13 +86,24 @@ def points_of(group: dict, members: list[dict]) -> list[tuple[str, float, list[s
 
 
 def point_done(ids: list[str], rows: list[dict]) -> bool:
-    """A point is on the curve once every one of its members succeeded."""
-    return bool(ids) and len(rows) == len(ids) and all(r["status"] == "succeeded" and r["result"] for r in rows)
+    """A point is tested once every one of its members succeeded or was stopped by a guard (no shot)."""
+    return bool(ids) and len(rows) == len(ids) and all(
+        (r["status"] == "succeeded" and r["result"]) or no_shot(r) for r in rows)
 
 
 def _summaries(group: dict, members: list[dict]) -> dict[tuple[str, float], list[dict]]:
-    return {(nose, v): [r["result"] for r in rows]
+    """The summaries of the succeeded members of each tested point (empty where a guard stopped
+    every one: the speed was tried, as run_sweep keeps it)."""
+    return {(nose, v): [r["result"] for r in rows if r["status"] == "succeeded"]
             for nose, v, ids, rows in points_of(group, members) if point_done(ids, rows)}
+
+
+def failed_runs(group: dict, members: list[dict]) -> list[dict[str, Any]]:
+    """The members a guard stopped, as run_sweep lists them: nose, impact_velocity (m/s),
+    registration (of dx), error (the guard's message)."""
+    return [{"nose": nose, "impact_velocity": v, "registration": list(r["scene"]["numerics"]["registration"]),
+             "error": (r["error"] or {}).get("detail", "")}
+            for nose, v, _, rows in points_of(group, members) for r in rows if no_shot(r)]
 
 
 def _by_nose(points: list) -> dict[str, list[float]]:
@@ -128,7 +149,7 @@ def _new_member(group: dict, scene, need_bytes: int | None) -> dict:
 
 
 def grow(group: dict, members: list[dict]) -> tuple[list[dict], dict] | None:
-    """A refining sweep whose members all succeeded: (the next round's member records, the
+    """A refining sweep whose members all succeeded (or were no shots): (the next round's member records, the
     record's new request), or None when the refinement stops (or the sweep does not refine).
     Each new point's members are the plan's member scenes, as at submission; the space a result
     needs is its nose's first point's (the same lattice and snapshots: only the speed differs)."""
@@ -154,7 +175,8 @@ def grow(group: dict, members: list[dict]) -> tuple[list[dict], dict] | None:
 
 
 def sweep_document(group: dict, members: list[dict], stopped: str | None = None) -> dict[str, Any]:
-    """The sweep's document (engine.sweep.document) from the members that succeeded. A refining
+    """The sweep's document (engine.sweep.document) from the members that succeeded, with those a
+    guard stopped as its failed_runs. A refining
     sweep's `refinement_stopped` is `stopped` (why it ended), else why it ended early (cancelled,
     failed), else null while it refines."""
     from engine.sweep import document
@@ -166,11 +188,13 @@ def sweep_document(group: dict, members: list[dict], stopped: str | None = None)
     finished = [m["finished_at"] for m in ran if m["finished_at"]]
     wall = max(finished) - min(started) if started and finished else 0.0
     state = refine_state(group)
+    failed = failed_runs(group, members)
+    runs = len(ran) + len(failed)  # as run_sweep counts: a guard-stopped run ran
     if state is None:
-        return document(plan, summaries, len(ran), max(wall, 0.0))
+        return document(plan, summaries, runs, max(wall, 0.0), failed=failed)
     why = stopped or STOPPED_EARLY.get(group["status"])
-    return document(plan, summaries, len(ran), max(wall, 0.0), refinement_of(group, plan, summaries),
-                    int(state["budget_left"]), why)
+    return document(plan, summaries, runs, max(wall, 0.0), refinement_of(group, plan, summaries),
+                    int(state["budget_left"]), why, failed)
 
 
 def final_document(group: dict, members: list[dict]) -> dict[str, Any]:

@@ -292,3 +292,32 @@ def test_a_refinement_budget_over_a_queue_cap_is_422_naming_the_cap(bare):
     assert bare.post("/sweeps", json={**body, "budget": 18}, headers={"Idempotency-Key": "refine-18"}).json()["id"] == ok["id"]
     assert bare.post(f"/sweeps/{ok['id']}/cancel").json()["status"] == "cancelled"
     assert bare.delete(f"/sweeps/{ok['id']}").status_code == 204
+
+
+def test_a_member_a_guard_stopped_is_no_shot_and_the_sweep_ends_as_the_cli_does(two):
+    # tiny hemispherical with a 1e-3 energy guard: the rebound at 40 m/s (ledger ~2.4e-3) is stopped, the
+    # perforation at 150 m/s (~4.6e-4) is not (tests/engine/test_sweep.py). The sweep once failed whole.
+    body = {"noses": ["hemispherical"], "velocities": [40, 150], "preset": "tiny",
+            "numerics": {"max_energy_error": 1e-3}}
+    sid = post(two, body).json()["id"]
+    done = wait_until(lambda: (s := two.get(f"/sweeps/{sid}").json())["status"] in ("succeeded", "failed") and s,
+                      2 * JOB_S, "the sweep to end", interval=0.5)
+    assert done["status"] == "succeeded" and done["error"] is None, done["error"]
+    assert done["members_by_status"] == {"queued": 0, "running": 0, "succeeded": 1, "failed": 1, "cancelled": 0}
+    assert done["points_done"] == 2 and [p["status"] for p in done["point_jobs"]] == ["failed", "succeeded"]
+    (failed,) = done["failed_runs"]
+    assert failed["nose"] == "hemispherical" and failed["impact_velocity"] == 40.0
+    assert "energy balance error" in failed["error"] and "max_energy_error = 0.001" in failed["error"]
+    curve = done["noses"]["hemispherical"]["curve"]
+    assert [p["impact_velocity"] for p in curve] == [150.0] and done["runs"] == 2
+    # the same document as pdimpact sweep's run_sweep on the same plan (its wall time aside)
+    cli = run_sweep(Plan(base=preset("tiny", nose="hemispherical", impact_velocity=150.0,
+                                     numerics={"max_energy_error": 1e-3}),
+                         noses=["hemispherical"], speeds=[40.0, 150.0], workers=1))
+    cli = json.loads(json.dumps(cli))
+    assert done["failed_runs"] == cli["failed_runs"] and done["warnings"] == cli["warnings"]
+    for doc in (done, cli):  # each run's own wall time aside
+        for pt in doc["noses"]["hemispherical"]["curve"]:
+            pt.pop("wall_time_s")
+    assert done["noses"] == cli["noses"] and done["final"]
+    assert two.delete(f"/sweeps/{sid}").status_code == 204

@@ -162,3 +162,20 @@ def test_cancel_and_delete_reach_the_members_a_refinement_added(store):
     assert store.get(added[0])["status"] == "cancelled" and store.get(sid)["status"] == "cancelled"
     assert store.delete(sid, store.get(sid)["members"]) is not None
     assert all(store.get(m) is None for m in first + added)
+
+
+def test_a_sweep_member_a_guard_stopped_counts_as_done_any_other_failure_fails_it(store):
+    from service.jobs.groups import counted, first_problem
+
+    stopped = {"type": "tag:pdimpact,2025:simulation-stopped", "title": "Simulation stopped", "status": 422,
+               "detail": "the energy balance error ..."}
+    crashed = {"type": "tag:pdimpact,2025:simulation-error", "title": "Simulation failed", "status": 500}
+    sweep = {"kind": "sweep"}
+    members = [{"status": "succeeded"}, {"status": "failed", "error": stopped}]
+    assert counted(sweep, members) == ["succeeded", "succeeded"] and first_problem(sweep, members) is None
+    assert group_status(counted(sweep, members)) == "succeeded"
+    members.append({"status": "failed", "error": crashed})
+    assert counted(sweep, members)[2] == "failed" and first_problem(sweep, members) == crashed
+    assert group_status(counted(sweep, members)) == "failed"
+    # an ensemble's member a guard stopped still fails it: its aggregate needs every member
+    assert counted({"kind": "ensemble"}, members[:2]) == ["succeeded", "failed"]
