@@ -8,8 +8,10 @@ from engine.solver.stepper import Stepper
 
 
 def test_energy_error_over_bound_stops_the_run():
-    scene = preset("tiny", nose="hemispherical", impact_velocity=150.0, numerics={"max_energy_error": 1e-9})
-    with pytest.raises(SimulationError, match=r"energy balance error .* at step \d+ \(t = .* us\).*dt_safety"):
+    scene = preset("tiny", nose="hemispherical", impact_velocity=150.0,
+                   numerics={"max_energy_error": 1e-9, "dt_safety": 0.7})
+    # the message names the dt_safety that ran, so a user knows where to go from
+    with pytest.raises(SimulationError, match=r"energy balance error .* at step \d+ \(t = .* us\).*dt_safety \(now 0.7;"):
         simulate(scene)
 
 
