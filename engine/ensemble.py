@@ -129,12 +129,15 @@ def aggregate(scene: Scene, summaries: list) -> dict:
     a shot: the perforation probability is perforated / decided members with its binomial interval
     (a member undecided at the cap has no outcome yet), the residual velocity the mean of the
     perforated members only (a member that stopped has no residual velocity to average in), the
-    outcome `mixed` where members disagree. While any member is undecided the residual velocity is
-    an upper bound: the largest of the perforated members' and the undecided members' speeds at the
-    cap (an undecided member either stops, or perforates no faster than it moves at the cap)."""
+    outcome `mixed` where decided members disagree. While any member is undecided the outcome is
+    `undecided` (unless the decided ones already disagree) and the residual velocity an upper bound:
+    the largest of the perforated members' and the undecided members' speeds at the cap (an
+    undecided member either stops, or perforates no faster than it moves at the cap); the
+    `ensemble` statistics stay those of the perforated members."""
     n = len(summaries)
     v = [s["residual_velocity"] for s in summaries]
-    outcomes = sorted({s["outcome"] for s in summaries})
+    # an undecided member has no outcome yet: it neither agrees nor disagrees
+    outcomes = sorted({s["outcome"] for s in summaries if s["decided"]}) or ["undecided"]
     decided = all(s["decided"] for s in summaries)
     perf = [s["residual_velocity"] for s in summaries if s["perforated"]]
     k, shots, (lo, hi) = shot_tally(summaries)
@@ -156,13 +159,18 @@ def aggregate(scene: Scene, summaries: list) -> dict:
     undecided_note = f", {n - shots} undecided at the cap" if shots < n else ""
     odds = (f"the perforation probability is {k / shots:.2f}, {CONFIDENCE:.0%} interval {lo:.2f}-{hi:.2f}"
             if shots else "no member is decided: no perforation probability")
+    bound = "the residual velocity is an upper bound (the undecided members' speeds at the cap)"
     if mixed:
         counts = (f"{k} of {shots} decided members perforated{undecided_note}, probability {k / shots:.2f}, "
-                  f"{CONFIDENCE:.0%} interval {lo:.2f}-{hi:.2f}" if shots else f"none of {n} decided")
-        residual = ("the residual velocity is the mean of the perforated members" if decided else
-                    "the residual velocity is an upper bound (undecided members' speeds at the cap)")
+                  f"{CONFIDENCE:.0%} interval {lo:.2f}-{hi:.2f}")
+        residual = "the residual velocity is the mean of the perforated members" if decided else bound
         warnings.append(f"members disagree on the outcome ({', '.join(outcomes)}: {counts}): near the ballistic "
                         f"limit; {residual}")
+    elif not decided:
+        agree = (f"the {shots} decided {'member' if shots == 1 else 'members'} {outcomes[0]}: {odds}" if shots
+                 else odds)
+        warnings.append(f"{n - shots} of {n} members reached the cap undecided, so the ensemble's outcome is open "
+                        f"({agree}); {bound}: raise numerics.max_time")
     elif close and k == n:
         warnings.append(f"all {n} members perforated but {close} lost over {CALIBRATED_DROP_FRACTION:.0%} of the "
                         f"speed, near the ballistic limit: {odds}; the residual velocity depends strongly on the lattice there")
@@ -177,7 +185,7 @@ def aggregate(scene: Scene, summaries: list) -> dict:
         "residual_velocity": mean, "residual_velocity_uncertainty": u, "uncertainty_method": method,
         "velocity_drop": v0 - mean, "perforated": k == n,
         "rebound_velocity": _mean(rebounds) if rebounds and k == 0 else None,
-        "outcome": "mixed" if mixed else outcomes[0], "decided": decided,
+        "outcome": "mixed" if mixed else outcomes[0] if decided else "undecided", "decided": decided,
         "outcome_confidence": "none" if not decided else "low" if mixed or close else
         "unchecked" if unchecked and not checks else "high",
         "footprint_damage": max(s.get("footprint_damage", 0.0) for s in summaries),
@@ -199,7 +207,7 @@ def aggregate(scene: Scene, summaries: list) -> dict:
                      "perforation_interval": [lo, hi], "perforation_interval_level": CONFIDENCE,
                      # statistics of the perforated members' residual velocities, m/s: None where they
                      # are not defined (no perforated member; a spread needs two)
-                     "mean": mean if k else None, "std": _std(perf) if k >= 2 else None,
+                     "mean": _mean(perf) if k else None, "std": _std(perf) if k >= 2 else None,
                      "min": min(perf) if k else None, "max": max(perf) if k else None,
                      "std_of_mean": _std(perf) / math.sqrt(k) if k >= 2 else None,
                      "rebound_velocity": [s.get("rebound_velocity") for s in summaries],

@@ -156,9 +156,13 @@ def check_time_step(scene: Scene, bound: float) -> float:
 
 def lowest_impact_velocity(scene: Scene) -> float:
     """The slowest impact the lattice resolves, m/s: the nose advancing one spacing (numerics.dx)
-    before the cap. Slower, nothing the model resolves happens, and near float64's smallest speeds
-    E0 = M v^2 / 2 underflows and only the energy guard (whose advice is the time step) would stop it."""
-    return scene.numerics.dx / scene.cap_time
+    along the plate normal before the cap, dx / (cap cos(obliquity)), rounded up to the 4 significant
+    digits every message prints (so the speed a message names is accepted). Slower, nothing the model
+    resolves happens, and near float64's smallest speeds E0 = M v^2 / 2 underflows and only the
+    energy guard (whose advice is the time step) would stop it."""
+    exact = scene.numerics.dx / (scene.cap_time * math.cos(math.radians(scene.projectile.obliquity_deg)))
+    step = 10.0 ** (math.floor(math.log10(exact)) - 3)
+    return float(f"{math.ceil(exact / step * (1.0 - 1e-12)) * step:.4g}")  # the guard: x/step = 5000.000...1
 
 
 def check_impact(scene: Scene) -> None:
@@ -171,7 +175,8 @@ def check_impact(scene: Scene) -> None:
         cap_name = "numerics.end_time" if scene.numerics.end_time is not None else "numerics.max_time"
         raise SceneError(
             f"projectile.impact_velocity ({v:.4g} m/s) moves the nose less than one lattice spacing (numerics.dx "
-            f"= {dx:g} m) before the cap ({cap_name} = {cap:g} s): nothing the model resolves would happen; "
+            f"= {dx:g} m) towards the sheet before the cap ({cap_name} = {cap:g} s): nothing the model resolves "
+            f"would happen; "
             f"use at least {lowest:.4g} m/s (up to 1500), a longer {cap_name} or a smaller numerics.dx")
 
 

@@ -133,8 +133,9 @@ class Plan:
         if bad:
             raise SweepError("--velocities", f"{bad[0]:g} m/s is outside the allowed range {lowest:.4g} <= v <= "
                                              f"{self.limit:.4g} m/s for this scene (preset {self.base.preset}: the "
-                                             f"nose must advance one spacing before the cap, and may move at most "
-                                             f"dx/4 per time step)")
+                                             f"nose must advance one spacing before the cap, {self.base.cap_time:g} "
+                                             f"s (numerics.max_time or end_time), and may move at most dx/4 per "
+                                             f"time step)")
         if self.runs() > MAX_SWEEP_MEMBERS:
             extra = f" + a refinement budget of {self.budget}" if self.refine else ""
             raise SweepError("--velocities", f"the sweep takes {self.runs()} runs ({len(self.noses)} nose(s) x "
@@ -181,13 +182,14 @@ def point(plan: Plan, nose: str, speed: float, summaries: list[dict]) -> dict[st
     undecided = n - decided  # no outcome: not a shot
     u = s["residual_velocity_uncertainty"]
     mass = scene.projectile.mass
-    if k:  # the perforated members' mean residual velocity, as the curve shows it
+    if not s["decided"]:  # a member still moving at the cap: what the sheet took so far, at least
+        v_end, u_end = abs(s["residual_velocity"]), None
+        basis = ("undecided: the largest speed at the cap or through the sheet, an upper bound (the energy is "
+                 "a lower bound)")
+    elif k:  # the perforated members' mean residual velocity, as the curve shows it
         v_end, u_end, basis = s["residual_velocity"], u, "residual velocity (mean of the perforated members)"
     elif s.get("rebound_velocity") is not None:
         v_end, u_end, basis = abs(s["rebound_velocity"]), None, "rebound speed (no u stated)"
-    elif not s["decided"]:  # still moving at the cap: what the sheet took so far, at least
-        v_end, u_end = abs(s["residual_velocity"]), None
-        basis = "undecided: the speed at the cap (the energy is a lower bound)"
     else:
         v_end, u_end, basis = 0.0, None, "stopped"
     e, ue = B.absorbed_energy(mass, speed, v_end, u_end)
@@ -212,7 +214,8 @@ def analyse(nose: str, points: list[dict], mass: float, link: str = "probit") ->
     speeds, perf = B.shots_of(pts)
     v50 = B.v50_fit(speeds, perf, link)
     br = B.bracket(speeds, perf)
-    through = [p for p in pts if p["perforated_members"] > 0]
+    # an undecided point's residual velocity is an upper bound, not a measurement: no point of the fit
+    through = [p for p in pts if p["perforated_members"] > 0 and p["decided"]]
     ri = B.recht_ipson_fit([p["impact_velocity"] for p in through], [p["residual_velocity"] for p in through],
                            [p["residual_velocity_uncertainty"] for p in through])
     if ri.get("fitted"):
@@ -325,8 +328,22 @@ NO_SPEED_LEFT = "no speed left to add inside the bracket (see each nose's refine
 NO_BRACKET = ("a nose's shots give no V50 to refine (every shot one outcome, or no law that grows with speed "
               "fits them): add speeds beyond the grid")
 BUDGET_SPENT = "the refinement budget is spent"
-CAPPED = ("a nose's runs reach the cap undecided at a speed (no shots there, and bisecting towards them "
-          "adds more): raise numerics.max_time")
+CAPPED = ("a nose's runs reach the cap undecided at a speed inside its bracket (no shots there, and bisecting "
+          "towards them adds more): raise numerics.max_time")
+GUARDED = ("a guard stopped every run of a nose at a speed inside its bracket (failed_runs: no shots there, and "
+           "bisecting towards them adds more): lower numerics.dt_safety or use a finer numerics.dx")
+
+
+def _in_bracket(limit: dict[str, Any], v: float) -> bool:
+    """Whether speed v (m/s) lies in a nose's bracket (its open sides unbounded): where refinement bisects."""
+    br = limit["bracket"]
+    ends = [x for x in (br["highest_without_perforation"], br["lowest_all_perforated"]) if x is not None]
+    if len(ends) == 2:
+        return min(ends) <= v <= max(ends)
+    if not ends:
+        return True
+    lo, hi = (ends[0], math.inf) if br["highest_without_perforation"] is not None else (-math.inf, ends[0])
+    return lo <= v <= hi
 
 
 def next_speeds(plan: Plan, summaries: dict[tuple[str, float], list[dict]],
@@ -338,24 +355,30 @@ def next_speeds(plan: Plan, summaries: dict[tuple[str, float], list[dict]],
     from .model import lowest_impact_velocity
 
     todo: list[tuple[str, float]] = []
-    within, unbracketed, capped = True, False, False
+    within, unbracketed, capped, guarded = True, False, False, False
     bottom = lowest_impact_velocity(plan.base)
     for nose in plan.noses:
         limit = _nose(plan, nose, summaries)["ballistic_limit"]
         if tolerance_met(limit, plan.tolerance):
             continue
         within = False
-        # a speed whose every run reached the cap: the limit's neighbourhood outlasts the cap (tiny at
-        # the standard lattice: 12 of a 16-run budget went undecided at 31-32.5 m/s), so stop this nose
-        if any(ms and not any(m["decided"] for m in ms) for (n, _), ms in summaries.items() if n == nose):
+        # a speed inside the bracket with no shot: its every run reached the cap (the limit's neighbourhood
+        # outlasts the cap; tiny at the standard lattice: 12 of a 16-run budget went undecided at 31-32.5
+        # m/s) or a guard stopped every one (failed_runs): bisecting adds more such runs, so stop this
+        # nose. A shotless speed outside the bracket is where bisection never goes: no reason to stop.
+        here = [ms for (n, v), ms in summaries.items() if n == nose and _in_bracket(limit, v)]
+        if any(ms and not any(m["decided"] for m in ms) for ms in here):
             capped = True
+            continue
+        if any(not ms for ms in here):
+            guarded = True
             continue
         unbracketed |= limit["v50"] is None
         tested = [v for (n, v) in summaries if n == nose]
         todo += [(nose, v) for v in propose(limit, tested, plan.limit, bottom)]
     if not todo:
-        return {}, (WITHIN_TOLERANCE if within else NO_BRACKET if unbracketed else CAPPED if capped
-                    else NO_SPEED_LEFT)
+        return {}, (WITHIN_TOLERANCE if within else CAPPED if capped else GUARDED if guarded
+                    else NO_BRACKET if unbracketed else NO_SPEED_LEFT)
     fit = budget_left // plan.members
     if fit == 0:
         return {}, BUDGET_SPENT

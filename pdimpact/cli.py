@@ -355,6 +355,11 @@ def cmd_sweep(args) -> int:
         print(describe_sweep(doc))
         if out is not None:
             print(f"curve written to {out / 'curve.csv'} and {out / 'curve.png'}")
+    if doc["failed_runs"] and len(doc["failed_runs"]) == doc["runs"]:  # no run ended: nothing was measured
+        first = doc["failed_runs"][0]
+        sys.stderr.write(f"pdimpact: every run of the sweep was stopped by a guard, e.g. {first['nose']} "
+                         f"{first['impact_velocity']:g} m/s: {first['error']}\n")
+        return 1
     return 0
 
 
@@ -446,7 +451,9 @@ def describe(summary: dict) -> str:
                 f"{summary['residual_velocity']:.2f} m/s, provisional; {contact}")
     back = summary.get("rebound_velocity")
     moving = f" (speed at the end {back:.2f} m/s, negative: moving back)" if back is not None else ""
-    doubt = {"low": " OUTCOME UNCERTAIN: run an ensemble.",
+    # an ensemble is that advice taken: more members narrow its probability
+    doubt = {"low": " OUTCOME UNCERTAIN: more members narrow it." if "ensemble" in summary else
+             " OUTCOME UNCERTAIN: run an ensemble.",
              "unchecked": " Outcome not checked against the ballistic limit for this scene (see warnings)."
              }.get(str(summary.get("outcome_confidence")), "")
     return (head + f"{summary['outcome']}{moving}, residual velocity {summary['residual_velocity']:.2f}{pm} m/s "

@@ -385,12 +385,15 @@ function pointRows(doc) {
           text: pj.jobs.length > 1 ? `run ${k + 1}` : "job", "aria-label": `the job of ${n.nose} at ${short(p.impact_velocity)} ${unit}${pj.jobs.length > 1 ? `, run ${k + 1}` : ""}` })]))));
     }
   }
-  // points still running: their jobs, so that a long run can be followed
+  // points not on the curve: still running (their jobs, so that a long run can be followed), or ended
+  // with no shot (a guard stopped every run: failed_runs, named in the warnings)
   const done = new Set(rows.map((r) => `${r.dataset.nose}@${r.dataset.v}`));
   for (const pj of doc.point_jobs || []) {
     if (done.has(`${pj.nose}@${pj.impact_velocity}`)) continue;
-    rows.push(el("tr", { class: "pending", "data-nose": pj.nose, "data-v": pj.impact_velocity },
-      el("td", { text: pj.nose }), el("td", { class: "num", text: short(pj.impact_velocity) }), el("td", { text: pj.status, colspan: 6 }),
+    const stopped = pj.status === "failed";
+    rows.push(el("tr", { class: stopped ? "pending no-shot" : "pending", "data-nose": pj.nose, "data-v": pj.impact_velocity },
+      el("td", { text: pj.nose }), el("td", { class: "num", text: short(pj.impact_velocity) }),
+      el("td", { text: stopped ? "no shot: stopped by a guard (see the warnings)" : pj.status, colspan: 6 }),
       el("td", {}, ...pj.jobs.flatMap((id, k) => [k ? " " : null, el("a", { class: "point-job", href: `#/jobs/${id}`, text: pj.jobs.length > 1 ? `run ${k + 1}` : "job" })]))));
   }
   return [head, ...rows];

@@ -7,7 +7,7 @@ from datetime import datetime, timezone
 from typing import Any
 
 from ..jobs.database import TERMINAL
-from ..jobs.groups import counted, first_problem, group_status
+from ..jobs.groups import counted, first_problem, group_status, work_done
 from ..jobs.store import Store
 from ..problems import public_problem
 
@@ -147,7 +147,7 @@ def _sweep_common(row: dict, members: list, waiting: Waiting | None) -> dict:
         "id": row["id"], "kind": "sweep", "status": status,
         # over the runs it may take: a refinement's budget left counts, so progress never falls as
         # rounds are added; it rises to 1 when the refinement stops short of its budget
-        "progress": sum((m["progress"] or 0.0) for m in members) / max(len(members) + runs_left(row), 1),
+        "progress": work_done(row, members) / max(len(members) + runs_left(row), 1),
         "members": len(row.get("members") or []), "members_by_status": counts,
         "points": len(points), "points_done": sum(1 for _, _, ids, rs in points if point_done(ids, rs)),
         "plan": {"noses": plan.noses, "speeds": plan.speeds, "members_per_point": plan.members,

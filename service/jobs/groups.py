@@ -65,10 +65,17 @@ NO_SHOT: dict[str, Callable[[dict], bool]] = {"sweep": _sweep_no_shot}
 
 def counted(group: dict, members: Sequence[dict]) -> list[str]:
     """Each member's status as its group counts it: a failed member its kind takes as done (NO_SHOT)
-    counts as succeeded; what group_status is given for a group."""
+    counts as succeeded, unless every member ended so; what group_status is given for a group."""
     done = NO_SHOT.get(group.get("kind") or "")
+    if done is not None and members and all(m["status"] == "failed" and done(m) for m in members):
+        done = None  # every member stopped so: nothing was measured, the group failed
     return ["succeeded" if done is not None and m["status"] == "failed" and done(m) else m["status"]
             for m in members]
+
+
+def work_done(group: dict, members: Sequence[dict]) -> float:
+    """The sum of the members' progress, a member counted as done (a guard-stopped sweep run) as 1."""
+    return sum(1.0 if s == "succeeded" else (m["progress"] or 0.0) for m, s in zip(members, counted(group, members)))
 
 
 def first_problem(group: dict, members: Sequence[dict]) -> dict | None:
@@ -119,7 +126,7 @@ def settle(db: sqlite_utils.Database, group_id: str) -> dict | None:
     db.execute("UPDATE jobs SET status = ?, result = ?, error = ?, progress = ?, started_at = ?, finished_at = ?, "
                "updated_at = ? WHERE id = ? AND status NOT IN ('succeeded', 'failed', 'cancelled')",
                [status, None if result is None else json.dumps(result), None if error is None else json.dumps(error),
-                sum((m["progress"] or 0.0) for m in members) / len(members), min(started, default=None),
+                work_done(group, members) / len(members), min(started, default=None),
                 max(finished, default=None), time.time(), group_id])
     log_event(db, group_id, status, None, "its last member ended")
     return decode(next(iter(db.query("SELECT * FROM jobs WHERE id = ?", [group_id])), None))

@@ -112,3 +112,21 @@ def test_bench_json_reports_the_issue_keys_from_its_fastest_repeat():
     assert d["precision"] == "mixed" and 4.0 < d["bytes_per_bond"] < 8.0  # float32 weight + float64 sp per pair
     assert d["cached_start_s"] < d["compile_s"]
     assert "lammps" not in d
+
+
+def test_an_ensembles_text_states_the_perforated_members_mean_and_what_narrows_it():
+    # tiny hemispherical at 41 m/s with a 0.6 ms cap: two members perforate, two are still moving at the
+    # cap. The mean of the perforated members once printed the upper bound (the fastest speed at the cap)
+    import re
+
+    out = run("simulate", "--preset", "tiny", "--velocity", "41", "--ensemble", "4", "--workers", "2",
+              "--set", "numerics.max_time=0.0006").stdout
+    m = re.search(r"ensemble of 4 lattice registrations: (\d) perforated .*, (\d) undecided at the cap", out)
+    assert m and int(m[1]) == 2 and int(m[2]) == 2, out  # the case under test
+    mean, lo, hi = map(float, re.search(r"perforated members: mean ([\d.]+) m/s, .*range ([\d.]+) to ([\d.]+)", out).groups())
+    assert lo < hi and mean == pytest.approx(0.5 * (lo + hi), abs=0.01)  # two members: the midpoint, to print
+    assert "so the ensemble's outcome is open" in out and "members disagree" not in out
+    # conical 40 m/s: four rebounds that came close. An ensemble is the advice taken: it says more members
+    first = run("simulate", "--preset", "tiny", "--nose", "conical", "--velocity", "40", "--ensemble", "4",
+                "--workers", "2").stdout.splitlines()[0]
+    assert "rebounded" in first and first.endswith("OUTCOME UNCERTAIN: more members narrow it."), first

@@ -151,7 +151,28 @@ def test_a_members_undecided_at_the_cap_leave_the_decided_ones_as_the_shots(at_c
     assert e["perforation_probability"] == 1.0
     # Clopper-Pearson for 2 of 2: lower bound 0.025^(1/2); over 4 members it would be 2 of 4
     assert e["perforation_interval"][0] == pytest.approx(0.025 ** 0.5) and e["perforation_interval"][1] == 1.0
-    warning = next(w for w in s["warnings"] if w.startswith("members disagree"))
-    assert "2 of 2 decided members perforated, 2 undecided at the cap" in warning and "upper bound" in warning
+    # the decided members agree; the undecided ones have no outcome to disagree with: open, not mixed
+    assert s["outcome"] == "undecided" and not s["decided"] and s["outcome_confidence"] == "none"
+    assert not any(w.startswith("members disagree") for w in s["warnings"]), s["warnings"]
+    warning = next(w for w in s["warnings"] if w.startswith("2 of 4 members reached the cap undecided"))
+    assert "the 2 decided members perforated" in warning and "upper bound" in warning
     assert s["residual_velocity"] == max(tiny_hemi_150.residual_velocity,
                                          *(abs(u["residual_velocity"]) for u in undecided))
+
+
+def test_with_members_undecided_the_ensemble_mean_stays_the_perforated_members(at_cap):
+    # two slow perforations (hemispherical 50 m/s, two registrations) slower than the undecided
+    # members' speeds at the 60 us cap: the top-level figure is that upper bound, the mean is the
+    # perforated members' (it once was the upper bound, with std and std_of_mean of the others)
+    from engine import simulate
+
+    slow = [simulate(sc).summary() for sc in member_scenes(preset("tiny", nose="hemispherical", impact_velocity=50.0,
+                                                                  numerics={"threads": 1}), 2)]
+    undecided = [r.summary() for r in at_cap[1]]
+    perf = [x["residual_velocity"] for x in slow]
+    top = max(abs(u["residual_velocity"]) for u in undecided)
+    assert all(x["perforated"] and x["decided"] for x in slow) and top > max(perf)  # the case under test
+    s = aggregate(preset("tiny", nose="hemispherical", impact_velocity=50.0), slow + undecided)
+    e = s["ensemble"]
+    assert s["residual_velocity"] == top and not s["decided"]
+    assert e["mean"] == pytest.approx(sum(perf) / 2, rel=1e-12) and e["max"] == max(perf) and e["min"] == min(perf)

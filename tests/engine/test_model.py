@@ -194,3 +194,17 @@ def test_an_impact_too_slow_for_the_lattice_is_refused():
     check_impact(preset("tiny", impact_velocity=0.5))
     with pytest.raises(SceneError, match=r"numerics\.max_time = 2e-06 s.*at least 250 m/s"):  # a short cap
         check_impact(preset("tiny", impact_velocity=150.0, numerics={"max_time": 2e-6}))
+
+
+def test_the_slowest_impact_named_is_accepted_and_counts_the_normal_advance():
+    # 0.5 mm over a 1.5 ms cap is 0.33333 m/s: the message once said "at least 0.3333 m/s", which it
+    # then refused; the floor is rounded up to the digits printed
+    short = {"max_time": 1.5e-3}
+    low = lowest_impact_velocity(preset("tiny", numerics=short))
+    assert low == 0.3334 and low >= 0.5e-3 / 1.5e-3
+    with pytest.raises(SceneError, match=r"at least 0\.3334 m/s"):
+        check_impact(preset("tiny", impact_velocity=0.3333, numerics=short))
+    check_impact(preset("tiny", impact_velocity=0.3334, numerics=short))
+    # an oblique flight advances v cos(theta) towards the sheet: at 60 degrees twice the speed is needed
+    tilt = lowest_impact_velocity(preset("tiny", projectile={"obliquity_deg": 60.0}, plate={"span_diameter": 0.06}))
+    assert tilt == pytest.approx(2 * lowest_impact_velocity(preset("tiny")), rel=1e-3)

@@ -194,3 +194,39 @@ def test_run_many_hands_back_a_guard_stop_when_asked_in_worker_processes():
     assert [k for k, _ in failed] == [0] and "energy balance error" in failed[0][1]
     with pytest.raises(SimulationError):  # not asked: raised as before
         run_many(scenes[:1], workers=1)
+
+
+def test_a_point_with_a_member_undecided_is_no_point_of_the_residual_velocity_fit():
+    # a 45 m/s point of two runs: a slow perforation (hemispherical 50 m/s) and a run undecided at a
+    # 60 us cap (conical 60 m/s, still moving at over 30 m/s): its residual velocity is that upper
+    # bound, which once entered the Recht-Ipson fit weighted as its most precise point (u floor 1 m/s)
+    from engine import preset, simulate
+    from engine.sweep import Plan, document
+
+    slow = simulate(preset("tiny", nose="hemispherical", impact_velocity=50.0, numerics={"threads": 1})).summary()
+    open_ = simulate(preset("tiny", nose="conical", impact_velocity=60.0,
+                            numerics={"max_time": 60e-6, "threads": 1})).summary()
+    fast = [simulate(preset("tiny", nose="hemispherical", impact_velocity=v, numerics={"threads": 1})).summary()
+            for v in (100.0, 150.0)]
+    assert slow["perforated"] and not open_["decided"] and all(f["perforated"] for f in fast)  # the case under test
+    plan = Plan(base=preset("tiny"), noses=["hemispherical"], speeds=[45.0, 100.0, 150.0])
+    doc = document(plan, {("hemispherical", 45.0): [slow, open_], ("hemispherical", 100.0): [fast[0]],
+                          ("hemispherical", 150.0): [fast[1]]}, 4, 0.0)
+    nd = doc["noses"]["hemispherical"]
+    p45 = nd["curve"][0]
+    assert not p45["decided"] and p45["outcome"] == "undecided" and p45["perforated_members"] == 1
+    assert p45["residual_velocity"] == abs(open_["residual_velocity"]) and p45["residual_velocity_uncertainty"] is None
+    assert p45["energy_basis"].startswith("undecided") and "lower bound" in p45["energy_basis"]
+    ri = nd["recht_ipson"]
+    assert ri["points"] == 2 and ri["residual_points"] == [100.0, 150.0]
+
+
+def test_a_sweep_whose_every_run_a_guard_stopped_prints_its_document_and_exits_1(capsys):
+    # it once exited 0 with an empty curve: a script took that as a measurement
+    code = main(["sweep", "--preset", "tiny", "--nose", "hemispherical", "--velocities", "40", "--workers", "1",
+                 "--set", "numerics.max_energy_error=1e-3", "--json"])
+    out, err = capsys.readouterr()
+    doc = json.loads(out)
+    assert code == 1 and len(doc["failed_runs"]) == 1 and doc["noses"]["hemispherical"]["curve"] == []
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("pdimpact: every run of the sweep was stopped by a guard") and "40 m/s" in last

@@ -11,6 +11,7 @@ from engine import preset
 from engine.sweep import (
     BUDGET_SPENT,
     CAPPED,
+    GUARDED,
     NO_BRACKET,
     NO_SPEED_LEFT,
     WITHIN_TOLERANCE,
@@ -190,3 +191,27 @@ def test_a_speed_whose_every_run_reached_the_cap_stops_that_noses_refinement():
     shots = ran(both)
     shots[("hemispherical", 90.0)] = [capped]
     assert next_speeds(both, shots, 48) == ({"blunt": [90.0]}, "")
+
+
+def test_a_shotless_speed_outside_the_bracket_does_not_stop_the_refinement():
+    # a run undecided at 1.05 m/s (far below the 30-150 m/s bracket) once stopped the nose as CAPPED,
+    # although bisecting 30-150 never goes near it
+    plan = plan_of([30.0, 150.0], noses=("hemispherical",))
+    shots = ran(plan)
+    shots[("hemispherical", 1.05)] = [{**shot("hemispherical", 1.05), "decided": False, "outcome": "undecided"}]
+    assert next_speeds(plan, shots, 48) == ({"hemispherical": [90.0]}, "")
+    del shots[("hemispherical", 1.05)]
+    shots[("hemispherical", 200.0)] = []  # a guard stopped every run there: above the bracket too
+    assert next_speeds(plan, shots, 48) == ({"hemispherical": [90.0]}, "")
+
+
+def test_a_speed_inside_the_bracket_whose_every_run_a_guard_stopped_stops_that_noses_refinement():
+    # refinement once spent 4 of 6 runs on speeds the energy guard stopped, V50 unchanged
+    plan = plan_of([30.0, 150.0])
+    shots = ran(plan)
+    shots[("hemispherical", 90.0)] = []  # tested, no run left: every one stopped by a guard
+    assert next_speeds(plan, shots, 48) == ({"blunt": [90.0]}, "")  # the other nose refines on
+    one = plan_of([30.0, 150.0], noses=("hemispherical",))
+    assert next_speeds(one, {k: v for k, v in shots.items() if k[0] == "hemispherical"}, 48) == ({}, GUARDED)
+    # every run of the sweep stopped: no shots at all, and the reason is the guard, not the grid
+    assert next_speeds(one, {("hemispherical", 30.0): [], ("hemispherical", 150.0): []}, 48) == ({}, GUARDED)

@@ -272,3 +272,18 @@ def test_a_running_sweep_shows_its_progress_and_is_cancelled(server, page):
     assert page.locator("#sweep-plot svg circle.pt").count() == done
     assert "Cancelled" in page.inner_text("#sweep-error")
     assert page.is_hidden("#sweep-cancel")
+
+
+def test_a_point_a_guard_stopped_shows_as_no_shot_not_as_running(server, page):
+    # tiny hemispherical with a 1e-3 energy guard: 40 m/s is stopped, 150 m/s runs (tests/engine/test_sweep.py)
+    body = {"noses": ["hemispherical"], "velocities": [40, 150], "preset": "tiny",
+            "numerics": {"max_energy_error": 1e-3}}
+    sid = server.client.post("/sweeps", json=body).json()["id"]
+    doc = wait_sweep(server.client, sid)
+    assert doc["status"] == "succeeded" and len(doc["failed_runs"]) == 1  # the case under test
+    page.goto(f"{server.url}/#/sweeps/{sid}")
+    row = page.locator('#sweep-table tr.no-shot[data-v="40"]')
+    row.wait_for()
+    assert "no shot: stopped by a guard" in row.inner_text()
+    assert page.locator("#sweep-table tr[data-nose]:not(.pending)").count() == 1  # 150 m/s on the curve
+    assert "stopped by a guard are no shots" in page.inner_text("#sweep-warnings")

@@ -320,4 +320,12 @@ def test_a_member_a_guard_stopped_is_no_shot_and_the_sweep_ends_as_the_cli_does(
         for pt in doc["noses"]["hemispherical"]["curve"]:
             pt.pop("wall_time_s")
     assert done["noses"] == cli["noses"] and done["final"]
+    assert done["progress"] == 1.0  # the stopped member ended: it once kept its partial progress (0.5 here)
+    assert two.delete(f"/sweeps/{sid}").status_code == 204
+    # every member stopped: nothing was measured, so the sweep fails with the first run's problem
+    sid = post(two, {**body, "velocities": [40]}).json()["id"]
+    gone = wait_until(lambda: (s := two.get(f"/sweeps/{sid}").json())["status"] in ("succeeded", "failed") and s,
+                      2 * JOB_S, "the sweep to end", interval=0.5)
+    assert gone["status"] == "failed" and gone["error"]["type"].endswith(":simulation-stopped")
+    assert len(gone["failed_runs"]) == 1 and gone["noses"]["hemispherical"]["curve"] == []
     assert two.delete(f"/sweeps/{sid}").status_code == 204

@@ -177,5 +177,8 @@ def test_a_sweep_member_a_guard_stopped_counts_as_done_any_other_failure_fails_i
     members.append({"status": "failed", "error": crashed})
     assert counted(sweep, members)[2] == "failed" and first_problem(sweep, members) == crashed
     assert group_status(counted(sweep, members)) == "failed"
+    # every member stopped so: nothing was measured, the sweep failed
+    alone = [{"status": "failed", "error": stopped}] * 2
+    assert counted(sweep, alone) == ["failed", "failed"] and first_problem(sweep, alone) == stopped
     # an ensemble's member a guard stopped still fails it: its aggregate needs every member
     assert counted({"kind": "ensemble"}, members[:2]) == ["succeeded", "failed"]
