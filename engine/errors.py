@@ -9,5 +9,10 @@ class SimulationError(RuntimeError):
     """A guard stopped the run: the message names the step, the time and what to change."""
 
 
+# how the drift guard's message starts (solver.stepper): a sweep tells that stop from the numerical ones,
+# since it depends on the outcome (a run that keeps flying drifts furthest)
+DRIFTED = "the oblique projectile drifted"
+
+
 class Cancelled(RuntimeError):
     """should_stop() asked the run to stop."""

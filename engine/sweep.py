@@ -427,6 +427,14 @@ def document(plan: Plan, summaries: dict[tuple[str, float], list[dict]], runs: i
         first = failed[0]
         warnings.append(f"{len(failed)} run(s) stopped by a guard are no shots of V50 and no point of the curve "
                         f"(failed_runs), e.g. {first['nose']} {first['impact_velocity']:g} m/s: {first['error']}")
+        from .errors import DRIFTED
+
+        drift = sorted({f["impact_velocity"] for f in failed if f["error"].startswith(DRIFTED)})
+        if drift:  # not a numerical stop: whether a run drifts that far depends on how far it flies
+            warnings.append(f"{len(drift)} speed(s) lost runs to the drift guard ({', '.join(f'{v:g}' for v in drift)} "
+                            f"m/s): such a run flew far enough to reach the clamp's horizon, most often through or "
+                            f"deep into the sheet, so dropping it can bias V50 and the curve; move projectile.axis_x "
+                            f"towards -x or use a larger plate.span_diameter")
     if plan.members == 1:
         warnings.append("one run per speed on the preset's own lattice: near the limit the outcome flips with the "
                         "lattice's registration, and V50's interval, which takes every run as an independent shot, "

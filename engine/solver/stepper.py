@@ -7,7 +7,7 @@ import numpy as np
 from numba import njit
 
 from ..discretization.lattice import CLAMP, FREE
-from ..errors import SimulationError
+from ..errors import DRIFTED, SimulationError
 from ..model import Model
 from ..result import Snapshot
 from ..scene import reach_limit, section_reach
@@ -263,7 +263,7 @@ class Stepper:
             reach = section_reach(m.scene, ax, ay)
             if reach > reach_limit(m.scene):
                 raise SimulationError(
-                    f"the oblique projectile drifted to x = {ax * 1e3:.3g} mm {where}: its section reaches "
+                    f"{DRIFTED} to x = {ax * 1e3:.3g} mm {where}: its section reaches "
                     f"{reach * 1e3:.3g} mm from the plate centre, within one horizon of the clamp, whose contact "
                     f"is not modelled: lower projectile.obliquity_deg, move projectile.axis_x towards -x or use a "
                     f"larger plate.span_diameter")

@@ -230,3 +230,21 @@ def test_a_sweep_whose_every_run_a_guard_stopped_prints_its_document_and_exits_1
     assert code == 1 and len(doc["failed_runs"]) == 1 and doc["noses"]["hemispherical"]["curve"] == []
     last = err.strip().splitlines()[-1]
     assert last.startswith("pdimpact: every run of the sweep was stopped by a guard") and "40 m/s" in last
+
+
+def test_runs_the_drift_guard_stopped_are_named_as_a_possible_bias_not_only_as_no_shots():
+    # the energy guard's stop is numerical; the drift guard's depends on how far the run flies, so
+    # dropping those runs can bias V50: the document says so, naming the speeds
+    from engine import preset
+    from engine.errors import DRIFTED
+    from engine.sweep import Plan, document
+
+    plan = Plan(base=preset("tiny"), noses=["hemispherical"], speeds=[40.0, 60.0])
+    energy = {"nose": "hemispherical", "impact_velocity": 40.0, "registration": [0.0, 0.0],
+              "error": "energy balance error 0.02 over numerics.max_energy_error = 0.01 at step 9 (t = 1 us): ..."}
+    doc = document(plan, {("hemispherical", 40.0): [], ("hemispherical", 60.0): []}, 2, 0.0, failed=[energy])
+    assert not any("drift guard" in w for w in doc["warnings"])
+    drift = {**energy, "impact_velocity": 60.0, "error": f"{DRIFTED} to x = 9 mm at step 9 (t = 1 us): ..."}
+    doc = document(plan, {("hemispherical", 40.0): [], ("hemispherical", 60.0): []}, 2, 0.0, failed=[energy, drift])
+    (w,) = [w for w in doc["warnings"] if "drift guard" in w]
+    assert w.startswith("1 speed(s) lost runs to the drift guard (60 m/s)") and "bias V50" in w
