@@ -51,7 +51,8 @@ def layer_count(thickness: float, dx: float) -> int:
 
 
 class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True)
+    # NaN and inf are refused as such (a range check would name a bound NaN never crossed)
+    model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True, allow_inf_nan=False)
 
 
 class Plate(_Frozen):

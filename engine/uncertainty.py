@@ -130,14 +130,21 @@ def _differs(section: str, value, default, fields) -> list:
     return [f"{section}.{f}" for f in fields if getattr(value, f) != getattr(default, f)]
 
 
+# material fields each bond law leaves unread (engine.physics.constants: ductile from s_y and s_u,
+# brittle from E and K_Ic)
+UNREAD_BY_LAW = {"ductile": ("fracture_toughness",), "brittle": ("yield_stretch", "ultimate_stretch")}
+
+
 def differing_fields(scene: Scene) -> list:
     """The scene fields (section.field) that differ from the paper's set-up the studies ran: the
     plate, material, projectile and the model's corrections (numerics.volume_correction and
     surface_correction change the drop by up to 3 m/s and are not in the calibration key)."""
     p, base = scene.projectile, Projectile()
     fields = _differs("plate", scene.plate, Plate(), Plate.model_fields)
+    # a field the scene's bond law never reads changes nothing (ductile: no fracture_toughness)
+    unread = UNREAD_BY_LAW[scene.material.bond_law]
     fields += _differs("material", scene.material, Material(), [f for f in Material.model_fields
-                                                                if f != "ultimate_stretch_horizon"])
+                                                                if f != "ultimate_stretch_horizon" and f not in unread])
     fields += _differs("projectile", p, base, ("mass", "diameter", "edge_radius"))
     if p.nose == "conical" and p.cone_angle_deg != base.cone_angle_deg:
         fields.append("projectile.cone_angle_deg")
@@ -170,7 +177,8 @@ def domain_differences(scene: Scene, drop: float | None = None, cal: Calibration
         if drop is not None:
             f, (flo, fhi) = drop / p.impact_velocity, cal.drop_fraction
             if not flo <= f <= fhi:
-                out.append(f"a drop of {f:.0%} of the impact speed, outside the calibration runs' {flo:.0%}-{fhi:.0%}")
+                # one decimal: at whole percent a 4.5 % drop read "5%, outside 5%-14%"
+                out.append(f"a drop of {f:.1%} of the impact speed, outside the calibration runs' {flo:.1%}-{fhi:.1%}")
     return out
 
 

@@ -58,6 +58,9 @@ def test_simulate_json_has_exactly_the_contract_keys(tmp_path):
      "projectile.impact_velocity (1e-300 m/s) moves the nose less than one lattice spacing"),
     (["simulate", "--nose", "conical", "--velocity", "0.3", "--preset", "tiny", "--ensemble", "2"],
      "use at least 0.5 m/s"),
+    # NaN and inf are no numbers: they once got a range message ("less than or equal to 10")
+    (["simulate", "--preset", "tiny", "--velocity", "nan"], "projectile.impact_velocity: Input should be a finite number"),
+    (["simulate", "--preset", "tiny", "--set", "projectile.mass=inf"], "projectile.mass: Input should be a finite number"),
     # the footprint over the clamped rim: contact with the clamp is not modelled, so it is refused
     (["simulate", "--preset", "tiny", "--velocity", "100", "--set", "plate.span_diameter=0.014", "--set",
       "projectile.axis_x=0.005"], "projectile.axis_x/axis_y (0.005, 0 m) with projectile.diameter"),

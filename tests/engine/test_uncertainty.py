@@ -126,7 +126,7 @@ def test_a_drop_outside_the_calibrated_fractions_is_named():
     cal = calibration(scene)
     assert domain_differences(scene, 10.0, cal) == []  # the paper's case: inside
     diff = domain_differences(scene, 16.0, cal)
-    assert len(diff) == 1 and "drop of 16% of the impact speed, outside" in diff[0]
+    assert len(diff) == 1 and "drop of 16.0% of the impact speed, outside" in diff[0]
 
 
 def test_a_calibration_from_older_runs_says_so(monkeypatch):
@@ -138,3 +138,14 @@ def test_a_calibration_from_older_runs_says_so(monkeypatch):
         cal.u_abs, 0.0, "test", engine_version="0.0.1"))
     _, method = uncertainty(result(scene, 12.0))
     assert f"built from engine 0.0.1 runs (this is {U.__version__})" in method
+
+
+def test_a_material_field_the_bond_law_never_reads_is_no_domain_difference():
+    # fracture_toughness sets only brittle bonds: on the ductile law it changes nothing, and once
+    # read "outside the calibration's domain: another material.fracture_toughness"
+    from engine.uncertainty import differing_fields
+
+    assert differing_fields(preset("coarse", material={"fracture_toughness": 1e8})) == []
+    assert differing_fields(preset("coarse", material={"yield_stretch": 0.005})) == ["material.yield_stretch"]
+    brittle = differing_fields(preset("coarse", material={"bond_law": "brittle", "ultimate_stretch": 0.05}))
+    assert brittle == ["material.bond_law"]  # s_u is unread by brittle bonds; the law itself differs
