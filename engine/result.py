@@ -178,6 +178,16 @@ class Result:
                        f"over the default guard {DEFAULT_MAX_ENERGY_ERROR:g} (numerics.max_energy_error is "
                        f"{self.scene.numerics.max_energy_error:g}): the sheet's share of the energy, and with it the "
                        f"residual velocity, is not trustworthy at that level")
+        f = self.failure or {}
+        span, delta = self.scene.plate.span_diameter, self.scene.horizon
+        if (f.get("plug_diameter") or 0.0) > span - 2.0 * delta:  # the plug reaches the clamp's horizon
+            out.append(f"the plug spans {f['plug_diameter'] * 1e3:.1f} mm of the {span * 1e3:.0f} mm free span: the sheet "
+                       f"sheared at the clamped rim, not around the nose, so the failure data and the absorbed energy "
+                       f"are this clamp's (docs/results.md, 'Failure at the clamp'); use a larger plate.span_diameter")
+        if self.scene.layers == 1:
+            out.append("one layer of points through the thickness: the sheet has almost no bending stiffness and comes "
+                       "out weaker than on two or more (docs/results.md, 'One layer'); use numerics.dx <= "
+                       "plate.thickness / 2")
         beyond = domain_warning(self)
         if beyond is not None:
             out.append(beyond)

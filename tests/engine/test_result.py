@@ -196,3 +196,21 @@ def test_an_energy_error_over_the_default_guard_is_a_warning_where_the_guard_was
     assert r.energy_balance_error_max > 0.01
     w = [x for x in r.warnings if x.startswith("the energy balance error reached")]
     assert len(w) == 1 and "numerics.max_energy_error is 0.2" in w[0], r.warnings
+
+
+def test_a_plug_as_wide_as_the_free_span_and_a_one_layer_sheet_are_warned():
+    # tiny's 20 mm span under the 13 mm blunt nose at 150 m/s: the "plug" is the whole span (sheared at
+    # the clamp); on the 40 mm coarse span it is the disc under the nose. Both perforate.
+    from engine import preset, simulate
+
+    clamp = simulate(preset("tiny", nose="blunt", impact_velocity=150.0, numerics={"threads": 1}))
+    f = clamp.failure
+    assert clamp.perforated and f["plug_diameter"] > clamp.scene.plate.span_diameter - 2 * clamp.scene.horizon
+    assert any(w.startswith("the plug spans") and "sheared at the clamped rim" in w for w in clamp.warnings)
+    open_ = simulate(preset("coarse", nose="blunt", impact_velocity=150.0, numerics={"threads": 1}))
+    assert open_.perforated and open_.failure["plug_diameter"] < 0.5 * open_.scene.plate.span_diameter
+    assert not any(w.startswith("the plug spans") for w in open_.warnings)
+    # a 0.5 mm sheet on tiny's 0.5 mm spacing: one plane of points
+    thin = simulate(preset("tiny", impact_velocity=20.0, plate={"thickness": 5e-4}, numerics={"threads": 1}))
+    assert thin.scene.layers == 1 and any(w.startswith("one layer of points") for w in thin.warnings)
+    assert not any(w.startswith("one layer of points") for w in open_.warnings)
