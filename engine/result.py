@@ -9,7 +9,15 @@ from .columns import HISTORY_FIELDS as HISTORY_FIELDS  # the history's column na
 from .physics.constants import bulk_modulus, ductile_fracture_energy
 from .scene import DEFAULT_MAX_ENERGY_ERROR, Scene
 from .solver.stop_rule import QUIET_WINDOW
-from .uncertainty import RUN_ONE, UNCHECKED, closeness_unchecked, domain_warning, near_ballistic_limit, uncertainty
+from .uncertainty import (
+    RUN_ONE,
+    UNCHECKED,
+    closeness_unchecked,
+    domain_warning,
+    near_ballistic_limit,
+    nose_angle_warnings,
+    uncertainty,
+)
 
 # A run that stopped came close when its footprint damage (Stepper.footprint_damage) reached this:
 # the outcome may then flip with the lattice's registration. Chosen from tiny-plate runs of the three
@@ -184,6 +192,7 @@ class Result:
             out.append(f"the plug spans {f['plug_diameter'] * 1e3:.1f} mm of the {span * 1e3:.0f} mm free span: the sheet "
                        f"sheared at the clamped rim, not around the nose, so the failure data and the absorbed energy "
                        f"are this clamp's (docs/results.md, 'Failure at the clamp'); use a larger plate.span_diameter")
+        out += nose_angle_warnings(self.scene)
         if self.scene.layers == 1:
             out.append("one layer of points through the thickness: the sheet has almost no bending stiffness and comes "
                        "out weaker than on two or more (docs/results.md, 'One layer'); use numerics.dx <= "

@@ -182,6 +182,30 @@ def domain_differences(scene: Scene, drop: float | None = None, cal: Calibration
     return out
 
 
+# Nose angles: the converged ladder has the 90 and 45 degree cones (docs/accuracy.md), 45 degrees the
+# sharper one (drop 8.87 against 11.90 m/s at 100 m/s). The standard preset's horizon keeps that order
+# (8.94 against 11.56); coarse's twice-as-long horizon reverses it (14.92 against 12.39).
+SHARPEST_VALIDATED_CONE = 45.0              # deg
+ANGLE_RESOLVED_HORIZON = 3.015 * 0.25e-3    # m: the standard preset's horizon, with a margin below
+
+
+def nose_angle_warnings(scene: Scene) -> list:
+    """Warnings for a cone whose angle this lattice, or any measured one, does not resolve."""
+    p = scene.projectile
+    if p.nose != "conical" or p.cone_angle_deg == 90.0:
+        return []
+    out = []
+    if scene.horizon > 1.01 * ANGLE_RESOLVED_HORIZON:
+        out.append(f"a {p.cone_angle_deg:g} degree cone on a horizon of {scene.horizon * 1e3:.2f} mm: this lattice does "
+                   f"not resolve the nose angle's effect (coarse makes the 45 degree cone harder to perforate than the "
+                   f"90 degree one, the reverse of the converged order; docs/results.md, 'Nose angles'): compare nose "
+                   f"angles on the standard preset or finer")
+    if p.cone_angle_deg < SHARPEST_VALIDATED_CONE:
+        out.append(f"a {p.cone_angle_deg:g} degree cone is sharper than any validated ({SHARPEST_VALIDATED_CONE:g} "
+                   f"degrees is the sharpest in the reference ladder): its drop and limit are unmeasured on every lattice")
+    return out
+
+
 # The closeness check of a stopped run (engine.result.came_close) was measured on this lattice only
 # (layers, horizon m: the tiny and coarse presets', docs/results.md) with the paper's sheet, material
 # and projectile; on the standard preset's lattice a rebound 1 m/s under the limit read a footprint

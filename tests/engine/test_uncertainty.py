@@ -149,3 +149,18 @@ def test_a_material_field_the_bond_law_never_reads_is_no_domain_difference():
     assert differing_fields(preset("coarse", material={"yield_stretch": 0.005})) == ["material.yield_stretch"]
     brittle = differing_fields(preset("coarse", material={"bond_law": "brittle", "ultimate_stretch": 0.05}))
     assert brittle == ["material.bond_law"]  # s_u is unread by brittle bonds; the law itself differs
+
+
+def test_a_cone_angle_the_lattice_or_the_ladder_does_not_resolve_is_warned():
+    # coarse's horizon (1.5 mm) reverses the 45/90 degree order the converged ladder and standard keep;
+    # below 45 degrees no lattice was measured
+    from engine.uncertainty import nose_angle_warnings
+
+    assert nose_angle_warnings(preset("coarse", nose="conical")) == []  # the paper's 90 degree cone
+    assert nose_angle_warnings(preset("coarse", nose="hemispherical")) == []
+    (w,) = nose_angle_warnings(preset("coarse", nose="conical", projectile={"cone_angle_deg": 45.0}))
+    assert "does not resolve the nose angle" in w and "standard preset or finer" in w
+    assert nose_angle_warnings(preset("standard", nose="conical", projectile={"cone_angle_deg": 45.0})) == []
+    (w,) = nose_angle_warnings(preset("standard", nose="conical", projectile={"cone_angle_deg": 30.0}))
+    assert w.startswith("a 30 degree cone is sharper than any validated")
+    assert len(nose_angle_warnings(preset("tiny", nose="conical", projectile={"cone_angle_deg": 20.0}))) == 2
