@@ -198,7 +198,9 @@ def point(plan: Plan, nose: str, speed: float, summaries: list[dict]) -> dict[st
             "undecided_members": undecided,
             "perforation_probability": k / decided if decided else None,
             "perforation_interval": [lo, hi], "outcome": s["outcome"],
-            "residual_velocity": s["residual_velocity"] if k else 0.0, "residual_velocity_uncertainty": u if k else None,
+            # undecided: the upper bound its energy is computed from, with or without a perforated member
+            "residual_velocity": s["residual_velocity"] if k or not s["decided"] else 0.0,
+            "residual_velocity_uncertainty": u if k else None,
             "rebound_velocity": s.get("rebound_velocity"), "decided": s["decided"],
             "outcome_confidence": s.get("outcome_confidence"),
             "energy_absorbed": e, "energy_absorbed_uncertainty": ue, "energy_basis": basis,
@@ -301,7 +303,8 @@ def run_sweep(plan: Plan, progress: ProgressFn | None = None,
                 if r is not None:
                     got.append(r.summary())
             failed.extend({"nose": part[k][0], "impact_velocity": part[k][1],
-                           "registration": list(part[k][2].numerics.registration), "error": msg} for k, msg in stops)
+                           "registration": list(part[k][2].numerics.registration), "error": msg}
+                          for k, msg in sorted(stops))  # plan order, as the service lists them (the pool's is finish order)
             done[0] = base + len(part)
             del results  # the Results (snapshots) go; the summaries stay
             if progress is not None:
@@ -331,7 +334,8 @@ BUDGET_SPENT = "the refinement budget is spent"
 CAPPED = ("a nose's runs reach the cap undecided at a speed inside its bracket (no shots there, and bisecting "
           "towards them adds more): raise numerics.max_time")
 GUARDED = ("a guard stopped every run of a nose at a speed inside its bracket (failed_runs: no shots there, and "
-           "bisecting towards them adds more): lower numerics.dt_safety or use a finer numerics.dx")
+           "bisecting towards them adds more): for the energy guard lower numerics.dt_safety or use a finer "
+           "numerics.dx, for the drift guard move projectile.axis_x or use a larger plate.span_diameter")
 
 
 def _in_bracket(limit: dict[str, Any], v: float) -> bool:

@@ -186,13 +186,13 @@ def domain_differences(scene: Scene, drop: float | None = None, cal: Calibration
 # sharper one (drop 8.87 against 11.90 m/s at 100 m/s). The standard preset's horizon keeps that order
 # (8.94 against 11.56); coarse's twice-as-long horizon reverses it (14.92 against 12.39).
 SHARPEST_VALIDATED_CONE = 45.0              # deg
-ANGLE_RESOLVED_HORIZON = 3.015 * 0.25e-3    # m: the standard preset's horizon, with a margin below
+ANGLE_RESOLVED_HORIZON = 3.015 * 0.25e-3    # m: the standard preset's horizon (checked with a 1 % margin)
 
 
 def nose_angle_warnings(scene: Scene) -> list:
     """Warnings for a cone whose angle this lattice, or any measured one, does not resolve."""
     p = scene.projectile
-    if p.nose != "conical" or p.cone_angle_deg == 90.0:
+    if p.nose != "conical" or p.cone_angle_deg == Projectile().cone_angle_deg:  # the paper's, in the ladder
         return []
     out = []
     if scene.horizon > 1.01 * ANGLE_RESOLVED_HORIZON:

@@ -133,7 +133,8 @@ function summaryRows(r) {
             ["energy balance error", `${r.energy_balance_error.toExponential(2)} (worst ${r.energy_balance_error_max.toExponential(2)})`],
             ["max damage", fixed(r.max_damage, 2)], ["wall time", `${fixed(r.wall_time_s, 2)} s`], ["scene hash", r.scene_hash]);
   if (isNum(r.rebound_velocity)) rows.splice(2, 0, ["speed at the end", `${ms(r.rebound_velocity)} (negative: moving back)`]);
-  if (r.outcome_confidence === "low") rows.splice(1, 0, ["outcome confidence", "LOW: outcome uncertain, run an ensemble"]);
+  if (r.outcome_confidence === "low") rows.splice(1, 0, ["outcome confidence", r.ensemble ? "LOW: outcome uncertain, more members narrow it"
+                                                                                             : "LOW: outcome uncertain, run an ensemble"]);
   if (r.outcome_confidence === "unchecked") rows.splice(1, 0, ["outcome confidence",
     "UNCHECKED: not checked against the ballistic limit for this scene (see warnings); near the limit, run an ensemble"]);
   if (r.ensemble) {

@@ -390,7 +390,7 @@ function pointRows(doc) {
   const done = new Set(rows.map((r) => `${r.dataset.nose}@${r.dataset.v}`));
   for (const pj of doc.point_jobs || []) {
     if (done.has(`${pj.nose}@${pj.impact_velocity}`)) continue;
-    const stopped = pj.status === "failed";
+    const stopped = pj.status === "no_shot";
     rows.push(el("tr", { class: stopped ? "pending no-shot" : "pending", "data-nose": pj.nose, "data-v": pj.impact_velocity },
       el("td", { text: pj.nose }), el("td", { class: "num", text: short(pj.impact_velocity) }),
       el("td", { text: stopped ? "no shot: stopped by a guard (see the warnings)" : pj.status, colspan: 6 }),

@@ -272,7 +272,7 @@ class Stepper:
             raise SimulationError(
                 f"energy balance error {energy['balance_error']:.3g} over numerics.max_energy_error = {lim} {where}: "
                 f"lower numerics.dt_safety (now {m.scene.numerics.dt_safety:g}; the error falls with it, about in "
-                f"proportion for the ductile law: docs/stability.md) or use a finer numerics.dx")
+                f"proportion for the ductile law: docs/results.md, 'Energy guard') or use a finer numerics.dx")
 
 
 @njit(cache=True)

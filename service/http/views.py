@@ -176,6 +176,19 @@ def sweep_summary(row: dict, members: list, waiting: Waiting | None = None) -> d
     return out
 
 
+def point_status(row: dict, ids: list, rows: list) -> str:
+    """A sweep point's status: `no_shot` once its members ended with none succeeded and every one
+    stopped by a guard (tested, no shot: failed_runs), else its members' status as the sweep counts
+    them (a guard-stopped member among running ones: the point runs on)."""
+    from ..jobs.sweeps import no_shot, point_done
+
+    if not rows:
+        return "queued"
+    if point_done(ids, rows) and all(no_shot(r) for r in rows):
+        return "no_shot"
+    return group_status(counted(row, rows))
+
+
 def sweep_view(row: dict, members: list, waiting: Waiting | None = None) -> tuple[dict, dict, bool]:
     """(the sweep's JSON, its curve document, final). The document (engine.sweep.document: per nose
     the curve, bracket, V50, Recht-Ipson fit, absorbed energy) is the aggregate stored when the
@@ -190,9 +203,7 @@ def sweep_view(row: dict, members: list, waiting: Waiting | None = None) -> tupl
     out["final"] = final
     contract = {k: out.pop(k) for k in ("id", "kind", "status", "progress")}
     out = {**contract, **doc, **out}
-    out["point_jobs"] = [{"nose": nose, "impact_velocity": v, "jobs": ids,
-                          # the members' own statuses: a point whose run a guard stopped shows failed
-                          "status": group_status([r["status"] for r in rows]) if rows else "queued"}
+    out["point_jobs"] = [{"nose": nose, "impact_velocity": v, "jobs": ids, "status": point_status(row, ids, rows)}
                          for nose, v, ids, rows in points]
     out["links"]["members"] = [f"/jobs/{i}" for i in (row.get("members") or [])]
     return out, doc, final

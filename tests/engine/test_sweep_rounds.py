@@ -172,6 +172,7 @@ def test_an_undecided_point_is_not_called_stopped():
     s = {**shot("hemispherical", 30.0), "decided": False, "outcome": "undecided", "residual_velocity": 12.0}
     pt = point(plan, "hemispherical", 30.0, [s])
     assert pt["energy_basis"].startswith("undecided") and pt["undecided_members"] == 1
+    assert pt["residual_velocity"] == 12.0  # the bound the energy is from (it once showed 0 beside it)
     assert pt["energy_absorbed"] == pytest.approx(0.5 * plan.base.projectile.mass * (30.0**2 - 12.0**2), rel=1e-12)
 
 

@@ -304,7 +304,7 @@ def test_a_member_a_guard_stopped_is_no_shot_and_the_sweep_ends_as_the_cli_does(
                       2 * JOB_S, "the sweep to end", interval=0.5)
     assert done["status"] == "succeeded" and done["error"] is None, done["error"]
     assert done["members_by_status"] == {"queued": 0, "running": 0, "succeeded": 1, "failed": 1, "cancelled": 0}
-    assert done["points_done"] == 2 and [p["status"] for p in done["point_jobs"]] == ["failed", "succeeded"]
+    assert done["points_done"] == 2 and [p["status"] for p in done["point_jobs"]] == ["no_shot", "succeeded"]
     (failed,) = done["failed_runs"]
     assert failed["nose"] == "hemispherical" and failed["impact_velocity"] == 40.0
     assert "energy balance error" in failed["error"] and "max_energy_error = 0.001" in failed["error"]
