@@ -565,7 +565,8 @@ def _validation_section(records, cal) -> list:
              "by shrinking steps, the whole last step where they oscillate) "
              "with that level's std/sqrt(N). A preset's u holds out of sample where |its drop - converged| <= "
              "2 sqrt(u^2 + u_ref^2) on the held-out cases. `fine` is the 5-layer lattice: against a converged "
-             "drop from 4 and 5 layers its distance is its registration part only, until the 6-layer level exists.",
+             "drop from 4 and 5 layers its distance is its registration part only; only where a case has its "
+             "6-layer level does it include fine's discretisation error.",
              ""]
     want = reference_ladder()
     have = {r["physics_hash"] for r in records if "error" not in r}
