@@ -183,7 +183,7 @@ def domain_differences(scene: Scene, drop: float | None = None, cal: Calibration
 
 
 # Nose angles: the converged ladder has the 90 and 45 degree cones (docs/accuracy.md), 45 degrees the
-# sharper one (drop 8.87 against 11.90 m/s at 100 m/s). The standard preset's horizon keeps that order
+# sharper one (drop 8.87 against 10.46 m/s at 100 m/s). The standard preset's horizon keeps that order
 # (8.94 against 11.56); coarse's twice-as-long horizon reverses it (14.92 against 12.39).
 SHARPEST_VALIDATED_CONE = 45.0              # deg
 ANGLE_RESOLVED_HORIZON = 3.015 * 0.25e-3    # m: the standard preset's horizon (checked with a 1 % margin)

@@ -252,7 +252,7 @@ def write_report(out_dir: str | Path = "docs", store: Path = STORE, cases=CASES)
         "standard preset's stated uncertainty (`residual_velocity_uncertainty` of the standard run; where that",
         "has none, the paper plate's standard calibration for the same drop, marked extrapolated). Coarse and",
         "standard differ in the horizon too (coarse: 2 delta), so 'no' says the coarse answer is a quick look,",
-        "as README's accuracy table states (coarse u = 2.4 m/s). A wall time includes compiling the kernels",
+        "as README's accuracy table states with coarse's u. A wall time includes compiling the kernels",
         "where the run was the first of its variant in the process (the float64 row).",
         "",
         f"The ballistic limit of coarse hemispherical on this plate lies in ({LIMIT_BELOW:g}, {LIMIT_ABOVE:g}] m/s,",
