@@ -193,6 +193,8 @@ def sweep_document(group: dict, members: list[dict], stopped: str | None = None)
     if state is None:
         return document(plan, summaries, runs, max(wall, 0.0), failed=failed)
     why = stopped or STOPPED_EARLY.get(group["status"])
+    if group["status"] == "failed" and members and all(no_shot(m) for m in members):
+        why = next_round(group, members)[1] or why  # a guard stopped every run: why, as the CLI says (GUARDED)
     return document(plan, summaries, runs, max(wall, 0.0), refinement_of(group, plan, summaries),
                     int(state["budget_left"]), why, failed)
 

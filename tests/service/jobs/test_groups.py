@@ -182,3 +182,19 @@ def test_a_sweep_member_a_guard_stopped_counts_as_done_any_other_failure_fails_i
     assert counted(sweep, alone) == ["failed", "failed"] and first_problem(sweep, alone) == stopped
     # an ensemble's member a guard stopped still fails it: its aggregate needs every member
     assert counted({"kind": "ensemble"}, members[:2]) == ["succeeded", "failed"]
+
+
+def test_a_refining_sweep_whose_every_run_a_guard_stopped_fails_saying_why_as_the_cli_does(store):
+    from engine.sweep import GUARDED
+    from service.jobs.sweeps import sweep_document
+
+    stopped = {"type": "tag:pdimpact,2025:simulation-stopped", "title": "Simulation stopped", "status": 422,
+               "detail": "energy balance error 0.02 over numerics.max_energy_error = 0.01 at step 9 (t = 1 us): ..."}
+    sid, first = make_refining_sweep(store)
+    for m in first:
+        assert store.claim("w", 0, 60.0)["id"] == m
+        assert store.fail(m, "w", stopped)
+    group = store.get(sid)
+    assert group["status"] == "failed" and group["error"] == stopped and len(group["members"]) == 2  # nothing added
+    doc = sweep_document(group, [store.get(m) for m in first])
+    assert doc["refinement_stopped"] == GUARDED and len(doc["failed_runs"]) == 2  # it once said "a member failed"
