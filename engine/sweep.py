@@ -341,13 +341,9 @@ GUARDED = ("a guard stopped every run of a nose at a speed inside its bracket (f
 def _in_bracket(limit: dict[str, Any], v: float) -> bool:
     """Whether speed v (m/s) lies in a nose's bracket (its open sides unbounded): where refinement bisects."""
     br = limit["bracket"]
-    ends = [x for x in (br["highest_without_perforation"], br["lowest_all_perforated"]) if x is not None]
-    if len(ends) == 2:
-        return min(ends) <= v <= max(ends)
-    if not ends:
-        return True
-    lo, hi = (ends[0], math.inf) if br["highest_without_perforation"] is not None else (-math.inf, ends[0])
-    return lo <= v <= hi
+    lo, hi = br["highest_without_perforation"], br["lowest_all_perforated"]
+    a, b = -math.inf if lo is None else lo, math.inf if hi is None else hi
+    return min(a, b) <= v <= max(a, b)  # min/max: an unordered bracket is still the span between its ends
 
 
 def next_speeds(plan: Plan, summaries: dict[tuple[str, float], list[dict]],

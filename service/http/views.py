@@ -132,7 +132,8 @@ def _settled(store: Store, row: dict, members: list) -> dict:
 def _sweep_common(row: dict, members: list, waiting: Waiting | None) -> dict:
     from ..jobs.sweeps import plan_of, point_done, points_of, runs_left
 
-    status = row["status"] if row["status"] in TERMINAL else group_status(counted(row, members))
+    statuses = counted(row, members)  # once: status, progress and error all read it
+    status = row["status"] if row["status"] in TERMINAL else group_status(statuses)
     if status == "succeeded" and row["status"] not in TERMINAL:
         status = "running"  # its end (or a refinement's next round) is not stored yet
     counts = {s: 0 for s in ("queued", "running", "succeeded", "failed", "cancelled")}
@@ -147,7 +148,7 @@ def _sweep_common(row: dict, members: list, waiting: Waiting | None) -> dict:
         "id": row["id"], "kind": "sweep", "status": status,
         # over the runs it may take: a refinement's budget left counts, so progress never falls as
         # rounds are added; it rises to 1 when the refinement stops short of its budget
-        "progress": work_done(row, members) / max(len(members) + runs_left(row), 1),
+        "progress": work_done(members, statuses) / max(len(members) + runs_left(row), 1),
         "members": len(row.get("members") or []), "members_by_status": counts,
         "points": len(points), "points_done": sum(1 for _, _, ids, rs in points if point_done(ids, rs)),
         "plan": {"noses": plan.noses, "speeds": plan.speeds, "members_per_point": plan.members,
@@ -156,7 +157,7 @@ def _sweep_common(row: dict, members: list, waiting: Waiting | None) -> dict:
                  "budget": plan.budget if plan.refine else None},
         "preset": row["preset"], "label": row.get("label"),
         "error": public_problem(row["error"] if row["status"] in TERMINAL and row.get("error") else
-                                first_problem(row, members)),
+                                first_problem(members, statuses)),
         "cancel_requested": any(m["cancel_requested"] for m in members),
         "waiting_for": waiting(first_queued) if waiting is not None and first_queued is not None else None,
         "engine_version": row["engine_version"], "created_at": _iso(row["created_at"]),

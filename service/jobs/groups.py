@@ -73,14 +73,15 @@ def counted(group: dict, members: Sequence[dict]) -> list[str]:
             for m in members]
 
 
-def work_done(group: dict, members: Sequence[dict]) -> float:
-    """The sum of the members' progress, a member counted as done (a guard-stopped sweep run) as 1."""
-    return sum(1.0 if s == "succeeded" else (m["progress"] or 0.0) for m, s in zip(members, counted(group, members)))
+def work_done(members: Sequence[dict], statuses: Sequence[str]) -> float:
+    """The sum of the members' progress given their counted statuses: a member counted as succeeded
+    (a guard-stopped sweep run among them) as 1."""
+    return sum(1.0 if s == "succeeded" else (m["progress"] or 0.0) for m, s in zip(members, statuses))
 
 
-def first_problem(group: dict, members: Sequence[dict]) -> dict | None:
-    """The problem of the first member that fails its group (counted), or None."""
-    return next((m["error"] for m, s in zip(members, counted(group, members)) if s == "failed"), None)
+def first_problem(members: Sequence[dict], statuses: Sequence[str]) -> dict | None:
+    """The problem of the first member whose counted status is failed, or None."""
+    return next((m["error"] for m, s in zip(members, statuses) if s == "failed"), None)
 
 
 def group_status(statuses: Sequence[str]) -> str:
@@ -114,19 +115,20 @@ def settle(db: sqlite_utils.Database, group_id: str) -> dict | None:
     members = _members(db, group)
     if not members or any(m["status"] not in TERMINAL for m in members):
         return None
-    status = group_status(counted(group, members))
+    statuses = counted(group, members)
+    status = group_status(statuses)
     if status == "succeeded" and group["result"] is None and _grew(db, group, members):
         return None  # a refining sweep added its next round: it runs on
     result = None
     if status == "succeeded":  # one an older version recorded when first read is kept
         result = group["result"] if group["result"] is not None else AGGREGATES[group["kind"]](group, members)
-    error = first_problem(group, members)
+    error = first_problem(members, statuses)
     started = [m["started_at"] for m in members if m["started_at"]]
     finished = [m["finished_at"] for m in members if m["finished_at"]]
     db.execute("UPDATE jobs SET status = ?, result = ?, error = ?, progress = ?, started_at = ?, finished_at = ?, "
                "updated_at = ? WHERE id = ? AND status NOT IN ('succeeded', 'failed', 'cancelled')",
                [status, None if result is None else json.dumps(result), None if error is None else json.dumps(error),
-                work_done(group, members) / len(members), min(started, default=None),
+                work_done(members, statuses) / len(members), min(started, default=None),
                 max(finished, default=None), time.time(), group_id])
     log_event(db, group_id, status, None, "its last member ended")
     return decode(next(iter(db.query("SELECT * FROM jobs WHERE id = ?", [group_id])), None))

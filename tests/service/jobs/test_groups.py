@@ -172,14 +172,14 @@ def test_a_sweep_member_a_guard_stopped_counts_as_done_any_other_failure_fails_i
     crashed = {"type": "tag:pdimpact,2025:simulation-error", "title": "Simulation failed", "status": 500}
     sweep = {"kind": "sweep"}
     members = [{"status": "succeeded"}, {"status": "failed", "error": stopped}]
-    assert counted(sweep, members) == ["succeeded", "succeeded"] and first_problem(sweep, members) is None
+    assert counted(sweep, members) == ["succeeded", "succeeded"] and first_problem(members, counted(sweep, members)) is None
     assert group_status(counted(sweep, members)) == "succeeded"
     members.append({"status": "failed", "error": crashed})
-    assert counted(sweep, members)[2] == "failed" and first_problem(sweep, members) == crashed
+    assert counted(sweep, members)[2] == "failed" and first_problem(members, counted(sweep, members)) == crashed
     assert group_status(counted(sweep, members)) == "failed"
     # every member stopped so: nothing was measured, the sweep failed
     alone = [{"status": "failed", "error": stopped}] * 2
-    assert counted(sweep, alone) == ["failed", "failed"] and first_problem(sweep, alone) == stopped
+    assert counted(sweep, alone) == ["failed", "failed"] and first_problem(alone, counted(sweep, alone)) == stopped
     # an ensemble's member a guard stopped still fails it: its aggregate needs every member
     assert counted({"kind": "ensemble"}, members[:2]) == ["succeeded", "failed"]
 
