@@ -12,6 +12,7 @@ members as jobs of their own, report an ensemble the same way.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable
 
 from .failure import aggregate_failure
@@ -123,6 +124,35 @@ def _residual_uncertainty(scene: Scene, v0: float, perf: list, n: int) -> tuple[
         how += "; outside the calibration's domain: extrapolated"
     return u, how
 
+# a number in a warning's text (not the minus of a range such as "4.8%-14.5%")
+_NUMBER = re.compile(r"(?<![\w%.])-?\d+(?:\.\d+)?(?:[eE][+-]?\d+)?")
+
+
+def merge_member_warnings(member_warnings: list, n: int) -> list:
+    """The members' warnings once each: those that differ only in their figures (one per member that
+    gave it) become one text whose figures are the members' range ("44 to 53%"), "(k of n members)"
+    after it; a single run's came-close advice is reworded for an ensemble, which is what it asks for."""
+    groups: dict = {}
+    for ws in member_warnings:
+        for w in dict.fromkeys(ws):  # a member's own repeats count once
+            groups.setdefault(_NUMBER.sub("{}", w.replace("{", "{{").replace("}", "}}")), []).append(w)
+    out = []
+    for template, texts in groups.items():
+        k = len(texts)
+        figures = [_NUMBER.findall(t) for t in texts]
+        slots = []
+        for column in zip(*figures):
+            lo, hi = min(column, key=float), max(column, key=float)
+            slots.append(lo if float(lo) == float(hi) else f"{lo} to {hi}")
+        text = template.format(*slots)
+        if text.startswith(RUN_ONE):
+            who = "a member's outcome is" if k == 1 else f"{k} of {n} members' outcomes are"
+            text = f"{who} uncertain: {text[len(RUN_ONE):]}"
+        elif k > 1 or n > 1:
+            text += f" ({k} of {n} members)"
+        out.append(text)
+    return sorted(out)
+
 
 def aggregate(scene: Scene, summaries: list) -> dict:
     """One summary for the ensemble of `scene` from its members' summaries. Every decided member is
@@ -152,8 +182,8 @@ def aggregate(scene: Scene, summaries: list) -> dict:
     last = [s["last_contact_time"] for s in summaries if s["last_contact_time"] is not None]
     # a member's "not checked" is what an ensemble of CHECKING_MEMBERS or more decided members checks: its shots
     checks = shots >= CHECKING_MEMBERS
-    warnings = sorted({w.replace(RUN_ONE, "a member's outcome is uncertain: ", 1)
-                       for s in summaries for w in s["warnings"] if not (checks and w.startswith(UNCHECKED))})
+    warnings = merge_member_warnings([[w for w in s["warnings"] if not (checks and w.startswith(UNCHECKED))]
+                                      for s in summaries], n)
     close = sum(s.get("outcome_confidence") == "low" for s in summaries)  # stopped close, or perforated near the limit
     mixed = len(outcomes) > 1
     undecided_note = f", {n - shots} undecided at the cap" if shots < n else ""

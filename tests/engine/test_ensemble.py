@@ -176,3 +176,36 @@ def test_with_members_undecided_the_ensemble_mean_stays_the_perforated_members(a
     e = s["ensemble"]
     assert s["residual_velocity"] == top and not s["decided"]
     assert e["mean"] == pytest.approx(sum(perf) / 2, rel=1e-12) and e["max"] == max(perf) and e["min"] == min(perf)
+
+
+def test_member_warnings_that_differ_only_in_figures_are_stated_once_with_their_range():
+    from engine.ensemble import merge_member_warnings
+    from engine.uncertainty import RUN_ONE
+
+    close = RUN_ONE + "Near the ballistic limit (the sheet took {}% of the impact speed) the residual velocity"
+    domain = "a drop of {}% of the impact speed, outside the calibration runs' 4.8%-14.5% {{sic}}"
+    members = [[close.format(44), domain.format(43.6)], [close.format(53), domain.format(52.7), domain.format(52.7)],
+               [domain.format(-1.5)], []]
+    out = merge_member_warnings(members, 4)
+    assert out == sorted([
+        "2 of 4 members' outcomes are uncertain: "
+        + "Near the ballistic limit (the sheet took 44 to 53% of the impact speed) the residual velocity",
+        # the range keeps the calibration's own "4.8%-14.5%" and a literal brace; a member's repeat counts once
+        "a drop of -1.5 to 52.7% of the impact speed, outside the calibration runs' 4.8%-14.5% {sic} (3 of 4 members)",
+    ]), out
+    # one member's warning says which share of the ensemble gave it; one text alone stays as it was
+    assert merge_member_warnings([[close.format(44)], []], 2) == [
+        "a member's outcome is uncertain: Near the ballistic limit (the sheet took 44% of the impact speed) the "
+        "residual velocity"]
+
+
+def test_an_ensembles_warnings_hold_no_two_texts_that_differ_only_in_figures(four):
+    import re
+
+    from engine.ensemble import _NUMBER
+
+    summary, results = four
+    assert any(w for r in results for w in r.summary()["warnings"])  # the members do warn
+    templates = [_NUMBER.sub("#", w) for w in summary["warnings"]]
+    assert len(templates) == len(set(templates)), summary["warnings"]
+    assert not any(re.match(r"outcome uncertain: run an ensemble", w) for w in summary["warnings"])
