@@ -270,6 +270,19 @@ def propose(limit: dict[str, Any], tested: Sequence[float], top: float, bottom: 
     return [v for v in out if fresh(v)]
 
 
+def outside(limit: dict[str, Any], tested: Sequence[float], top: float, bottom: float = 0.0) -> list[float]:
+    """A speed (m/s) to look for a limit the tested speeds do not bracket: half the slowest where every
+    shot perforated (at least `bottom`), twice the fastest (at most `top`) where none did; nothing where
+    V50 is bracketed or the speed was run already."""
+    if limit["v50"] is not None or not tested or not limit["shots"]:
+        return []
+    if limit["perforating_shots"] == limit["shots"]:
+        v = round(max(0.5 * min(tested), bottom), 3)
+    else:
+        v = round(min(2.0 * max(tested), top), 3)
+    return [v] if all(abs(v - t) >= SPEED_RESOLUTION for t in tested) else []
+
+
 def run_sweep(plan: Plan, progress: ProgressFn | None = None,
               should_stop: Callable[[], bool] | None = None) -> dict[str, Any]:
     """Run the plan (Plan.check first) and return the sweep's document (docs/ballistics.md)."""
@@ -347,11 +360,13 @@ def _in_bracket(limit: dict[str, Any], v: float) -> bool:
 
 
 def next_speeds(plan: Plan, summaries: dict[tuple[str, float], list[dict]],
-                budget_left: int) -> tuple[dict[str, list[float]], str]:
+                budget_left: int, search_outside: bool = False) -> tuple[dict[str, list[float]], str]:
     """A refinement's next round from the points run so far (summaries by (nose, speed m/s)): the
     speeds to add per nose (propose, for each nose whose V50 interval is wider than the tolerance;
     at most budget_left runs in all, nose by nose), or none and why the refinement stops. What
-    run_sweep's loop and the service's refining sweeps (service.jobs.sweeps) both ask."""
+    run_sweep's loop and the service's refining sweeps (service.jobs.sweeps) both ask; pdimpact
+    validate asks with search_outside, which looks beyond the tested speeds (outside) for a limit
+    they do not bracket instead of stopping there (a sweep's contract: NO_BRACKET)."""
     from .model import lowest_impact_velocity
 
     todo: list[tuple[str, float]] = []
@@ -375,7 +390,8 @@ def next_speeds(plan: Plan, summaries: dict[tuple[str, float], list[dict]],
             continue
         unbracketed |= limit["v50"] is None
         tested = [v for (n, v) in summaries if n == nose]
-        todo += [(nose, v) for v in propose(limit, tested, plan.limit, bottom)]
+        todo += [(nose, v) for v in propose(limit, tested, plan.limit, bottom)
+                 or (outside(limit, tested, plan.limit, bottom) if search_outside else [])]
     if not todo:
         return {}, (WITHIN_TOLERANCE if within else CAPPED if capped else GUARDED if guarded
                     else NO_BRACKET if unbracketed else NO_SPEED_LEFT)

@@ -354,7 +354,8 @@ def _plan(opts: Options, speeds: list[float]):
         raise ValidationError("--refine-budget", "at least 0")
     if not (opts.near_limit_members == 0 or 2 <= opts.near_limit_members <= 64):
         raise ValidationError("--near-limit-ensemble", f"{opts.near_limit_members} (allowed: 0, or 2 to 64)")
-    plan = Plan(base=preset(opts.preset), noses=list(NOSES), speeds=speeds, members=1, workers=opts.workers)
+    plan = Plan(base=preset(opts.preset), noses=list(NOSES), speeds=speeds, members=1, workers=opts.workers,
+                tolerance=opts.tolerance)
     try:
         plan.check()
     except SweepError as e:
@@ -362,23 +363,9 @@ def _plan(opts: Options, speeds: list[float]):
     return plan
 
 
-def outside(limit: dict[str, Any], tested: Sequence[float], top: float) -> list[float]:
-    """A speed (m/s) to look for a limit the grid does not bracket: half the slowest where every shot
-    perforated, twice the fastest (at most `top`) where none did; nothing where V50 is bracketed."""
-    if limit["v50"] is not None or not tested or not limit["shots"]:
-        return []
-    if limit["perforating_shots"] == limit["shots"]:
-        v = round(0.5 * min(tested), 3)
-    else:
-        v = round(min(2.0 * max(tested), top), 3)
-    from engine.sweep import SPEED_RESOLUTION
-
-    return [v] if all(abs(v - t) >= SPEED_RESOLUTION for t in tested) else []
-
-
 def run_study(opts: Options) -> dict[str, Any]:
     """Run (or read from the store) every run of the report; returns what the report is built from."""
-    from engine.sweep import SweepError, nose_document, parse_velocities, propose, tolerance_met
+    from engine.sweep import SweepError, next_speeds, nose_document, parse_velocities
 
     try:
         grid = parse_velocities(list(opts.velocities))
@@ -398,16 +385,12 @@ def run_study(opts: Options) -> dict[str, Any]:
     budget = opts.refine_budget
     added: dict[str, list[float]] = {n: [] for n in NOSES}
     while budget > 0:
-        todo = []
-        for n in NOSES:
-            lim = nose_document(plan, n, summaries)["ballistic_limit"]
-            if tolerance_met(lim, opts.tolerance):
-                continue
-            tested = [v for (m, v) in summaries if m == n]
-            todo += [(n, v) for v in propose(lim, tested, plan.limit) or outside(lim, tested, plan.limit)]
+        # the sweep's refinement rule (engine.sweep.next_speeds), looking beyond the grid for a limit it
+        # does not bracket
+        adds, _ = next_speeds(plan, summaries, budget, search_outside=True)
+        todo = [(n, v) for n, vs in adds.items() for v in vs]
         if not todo:
             break
-        todo = todo[:budget]
         budget -= len(todo)
         for (n, v), rec in zip(todo, runner.run([(plan.scene(n, v), False) for n, v in todo])):
             summaries[(n, v)] = [rec["summary"]]

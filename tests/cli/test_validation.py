@@ -73,13 +73,16 @@ def test_slowdown_of_a_constant_deceleration():
 
 
 def test_a_limit_outside_the_grid_is_looked_for_below_or_above():
+    from engine.sweep import outside
+
     every = {"v50": None, "shots": 3, "perforating_shots": 3}
     none = {"v50": None, "shots": 3, "perforating_shots": 0}
-    assert V.outside(every, [30.0, 40.0, 50.0], 400.0) == [15.0]
-    assert V.outside(none, [30.0, 40.0, 50.0], 400.0) == [100.0]
-    assert V.outside(none, [30.0, 40.0, 250.0], 400.0) == [400.0]  # not past the scene's speed limit
-    assert V.outside(none, [30.0, 400.0], 400.0) == []  # the limit was run already
-    assert V.outside({"v50": 35.0, "shots": 3, "perforating_shots": 2}, [30.0, 40.0], 400.0) == []
+    assert outside(every, [30.0, 40.0, 50.0], 400.0) == [15.0]
+    assert outside(none, [30.0, 40.0, 50.0], 400.0) == [100.0]
+    assert outside(none, [30.0, 40.0, 250.0], 400.0) == [400.0]  # not past the scene's speed limit
+    assert outside(none, [30.0, 400.0], 400.0) == []  # the limit was run already
+    assert outside({"v50": 35.0, "shots": 3, "perforating_shots": 2}, [30.0, 40.0], 400.0) == []
+    assert outside(every, [30.0, 40.0], 400.0, bottom=20.0) == [20.0]  # not below the slowest accepted impact
 
 
 def test_the_registrations_own_bracket_leaves_the_single_runs_out():

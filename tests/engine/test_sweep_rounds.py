@@ -68,6 +68,18 @@ def test_it_stops_and_says_why(budget, tolerance, noses, speeds, shots, why):
     assert next_speeds(plan, ran(plan, shots=shots), budget) == ({}, why)
 
 
+
+def test_searching_outside_looks_beyond_an_unbracketed_grid_where_a_sweep_stops():
+    # pdimpact validate's rule: every shot perforated at 100 and 150 m/s, so half the slowest (50: still
+    # through for the hemispherical nose, limit 47.3), then half of that, then bisection once bracketed
+    plan = plan_of([100.0, 150.0], noses=("hemispherical", "blunt"))
+    shots = ran(plan)
+    assert next_speeds(plan, shots, 48) == ({}, NO_BRACKET)
+    assert next_speeds(plan, shots, 48, search_outside=True) == ({"hemispherical": [50.0], "blunt": [50.0]}, "")
+    shots.update({(n, 50.0): [shot(n, 50.0)] for n in plan.noses})  # blunt stops at 50 (limit 61.8)
+    adds, _ = next_speeds(plan, shots, 48, search_outside=True)
+    assert adds == {"hemispherical": [25.0], "blunt": [75.0]}, adds  # below for one, bisection for the other
+
 def stop_at(nose: str, v: float) -> dict:
     """shot() at v, but stopped: a lattice whose limit lies above v."""
     return {**shot(nose, v), "perforated": False, "outcome": "stopped", "residual_velocity": 0.0,
