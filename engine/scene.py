@@ -24,7 +24,8 @@ Family = Literal["centre", "overlap"]
 
 # Guards against runs too big for one machine (a 24 GiB, 2-core box); the service may lower them.
 MAX_POINTS = 2_000_000
-MAX_BONDS = 250_000_000  # directed bonds of the model that runs (set-up holds ~60 bytes each)
+MAX_BONDS = 200_000_000  # directed bonds of the model that runs: ~18 GB to set up at SETUP_BYTES_PER_BOND
+SETUP_BYTES_PER_BOND = 90  # peak memory growth of build_model per directed bond (docs/model.md)
 MAX_END_TIME = 5e-3  # s
 MAX_HORIZON_FACTOR = 8.0
 # Obliquity bound, deg. The projectile is a rigid body that translates without rotating (no yaw) and

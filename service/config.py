@@ -104,6 +104,9 @@ class Settings:
     workers: int = 1
     threads: int = 1                   # Numba threads per worker
     max_points: int = 500_000          # points of the model actually run (after symmetry)
+    # directed bonds of the model that runs: a job's set-up memory, ~90 bytes each (engine.scene
+    # SETUP_BYTES_PER_BOND), ~9 GB at 100 M; 3.6 x fine's 27.5 M, and the 6-layer reference's 81 M passes
+    max_bonds: int = 100_000_000
     max_end_time: float = 2e-3         # s of simulated time per job
     # time steps to the cap, ceil(cap / dt): 16 x the most a preset takes at its own cap (standard,
     # 62 k), and standard or fine at the 2 ms cap with the smallest dt accepted (0.05 x the bound,
@@ -180,6 +183,7 @@ class Settings:
             workers=workers,
             threads=threads,
             max_points=_env(env, "MAX_POINTS", int, cls.max_points),
+            max_bonds=_env(env, "MAX_BONDS", int, cls.max_bonds),
             max_end_time=_env(env, "MAX_END_TIME", float, cls.max_end_time),
             max_steps=_env(env, "MAX_STEPS", int, cls.max_steps),
             max_snapshot_bytes=_env(env, "MAX_SNAPSHOT_BYTES", int, cls.max_snapshot_bytes),
@@ -222,9 +226,9 @@ class Settings:
             problems.append(f"lease_s ({self.lease_s}) must exceed 2 x heartbeat_s ({self.heartbeat_s}) > 0")
         if self.max_attempts < 1:
             problems.append(f"max_attempts {self.max_attempts} must be >= 1")
-        if (self.max_points < 1 or self.max_end_time <= 0 or self.max_steps < 1 or self.max_snapshot_bytes < 1
-                or self.max_body_bytes < 1024):
-            problems.append("max_points, max_end_time, max_steps, max_snapshot_bytes must be > 0 "
+        if (self.max_points < 1 or self.max_bonds < 1 or self.max_end_time <= 0 or self.max_steps < 1
+                or self.max_snapshot_bytes < 1 or self.max_body_bytes < 1024):
+            problems.append("max_points, max_bonds, max_end_time, max_steps, max_snapshot_bytes must be > 0 "
                             "and max_body_bytes >= 1024")
         if self.max_queued < 1 or self.max_queued_per_client < 1:
             problems.append(f"max_queued ({self.max_queued}) and max_queued_per_client "

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import re
 
-from engine.scene import SHARE, Scene, estimated_points, resolve_symmetry
+from engine.scene import SETUP_BYTES_PER_BOND, SHARE, Scene, estimated_bonds, estimated_points, resolve_symmetry
 
 from .scene_request import SceneRejected
 
@@ -53,13 +53,28 @@ def _too_large(msg: str, field: str, allowed: dict, limit: dict) -> SceneRejecte
                          title="Scene too large", limit=limit)
 
 
-def check_limits(scene: Scene, max_points: int, max_end_time: float) -> None:
+def setup_bytes(scene: Scene) -> int:
+    """Memory a worker needs to set the scene's model up, bytes (its peak: the bonds dominate)."""
+    return estimated_bonds(scene) * SETUP_BYTES_PER_BOND
+
+
+def check_limits(scene: Scene, max_points: int, max_end_time: float, max_bonds: int) -> None:
     """Refuse scenes over the service's configured size; the message names the limit."""
     n = model_points(scene)
     if n > max_points:
         msg = (f"numerics.dx ({scene.numerics.dx} m) gives a model of about {n:,} points, over this "
                f"service's limit of {max_points:,}: use a larger numerics.dx or a smaller plate.span_diameter")
         raise _too_large(msg, "numerics.dx", {"max_points": max_points}, {"max_points": max_points, "points": n})
+    nb = estimated_bonds(scene)
+    if nb > max_bonds:
+        num = scene.numerics
+        field = "numerics.horizon" if num.horizon is not None else "numerics.horizon_factor"
+        msg = (f"{field} ({num.horizon if num.horizon is not None else num.horizon_factor}"
+               f"{' m' if num.horizon is not None else ''}) with numerics.dx ({num.dx} m) and plate.thickness "
+               f"({scene.plate.thickness} m) gives a model of about {nb:,} bonds (about "
+               f"{nb * SETUP_BYTES_PER_BOND / 1e9:.1f} GB of memory to set up), over this service's limit of "
+               f"{max_bonds:,}: use a smaller {field}, a larger numerics.dx or a smaller plate.span_diameter")
+        raise _too_large(msg, field, {"max_bonds": max_bonds}, {"max_bonds": max_bonds, "bonds": nb})
     t = scene.cap_time
     if t > max_end_time:
         name = "numerics.end_time" if scene.numerics.end_time is not None else "numerics.max_time"

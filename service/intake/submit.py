@@ -67,7 +67,7 @@ def checked_scene(settings: Settings, body):
         scene, members = build_scene(body)
         check_impact(scene)
         for sc in (members[:1] or [scene]):  # members differ only by their impact point
-            check_limits(sc, settings.max_points, settings.max_end_time)
+            check_limits(sc, settings.max_points, settings.max_end_time, settings.max_bonds)
         dt = accepted_time_step(scene)
         for sc in (members[:1] or [scene]):
             check_run_limits(sc, dt, settings.max_steps, settings.max_snapshot_bytes)

@@ -208,7 +208,7 @@ def checked_plan(settings: Settings, body: Any) -> Plan:
             for v in plan.speeds:
                 sc = plan.member_scenes(nose, v)[0] if plan.members > 1 else plan.scene(nose, v)
                 check_impact(sc)
-                check_limits(sc, settings.max_points, settings.max_end_time)
+                check_limits(sc, settings.max_points, settings.max_end_time, settings.max_bonds)
                 check_run_limits(sc, dt, settings.max_steps, settings.max_snapshot_bytes)
     except SceneRejected as e:
         kind = "scene-too-large" if e.limit else "invalid-scene"

@@ -74,7 +74,8 @@ def health(settings: SettingsDep, store: StoreDep, executor: ExecutorDep) -> dic
             workers[k] = public_text(workers[k])
     return {"status": "degraded" if causes else "ok", "causes": causes, "executor": settings.executor,
             "engine_version": engine.__version__, "queue": queue, "workers": workers, "disk": disk,
-            "limits": {"max_points": settings.max_points, "max_end_time": settings.max_end_time,
+            "limits": {"max_points": settings.max_points, "max_bonds": settings.max_bonds,
+                       "max_end_time": settings.max_end_time,
                        "max_steps": settings.max_steps, "max_snapshot_bytes": settings.max_snapshot_bytes,
                        "min_dt_fraction": MIN_DT_FRACTION, "max_body_bytes": settings.max_body_bytes},
             "admission": {"max_queued": settings.max_queued, "max_queued_per_client": settings.max_queued_per_client,

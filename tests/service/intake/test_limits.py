@@ -138,3 +138,43 @@ def test_a_job_cancelled_while_running_stays_cancelled_after_a_graceful_restart(
     kinds = second.events(jid)
     assert job["status"] == "cancelled" and job["result"] is None, job
     assert kinds.count("claimed") == 1 and kinds[-1] == "cancelled" and "requeued" not in kinds, kinds
+
+
+# a tiny-lattice plate 2 mm thick on a 0.1 m span with an 8 dx horizon: 147 k points, within the
+# 500 k-point limit, but ~113 M bonds (773 per point, against 83 on standard), about 10 GB to set up
+WIDE_HORIZON = {"plate": {"thickness": 0.002, "span_diameter": 0.1},
+                "numerics": {"horizon_factor": 8, "horizon": None, "symmetry": "full"}}
+
+
+def test_too_many_bonds_is_scene_too_large_naming_the_horizon(limited):
+    from engine.scene import SETUP_BYTES_PER_BOND, estimated_bonds
+    from service.config import Settings
+
+    from service.intake.scene_request import build_scene
+
+    p = assert_problem(post(limited, tiny("conical", 100.0, **WIDE_HORIZON)), 422)
+    assert p["type"].endswith(":scene-too-large"), p
+    bonds = estimated_bonds(build_scene(tiny("conical", 100.0, **WIDE_HORIZON))[0])
+    assert p["limit"] == {"max_bonds": Settings.max_bonds, "bonds": bonds} and bonds > Settings.max_bonds, p
+    err = p["errors"][0]
+    assert err["field"] == "numerics.horizon_factor" and err["allowed"] == {"max_bonds": Settings.max_bonds}
+    assert f"{bonds * SETUP_BYTES_PER_BOND / 1e9:.1f} GB" in p["detail"] and "100,000,000" in p["detail"]
+    # the same plate with the presets' horizon has a tenth of the bonds and is accepted
+    narrow = {"plate": WIDE_HORIZON["plate"], "numerics": {"symmetry": "full"}}
+    assert post(limited, tiny("conical", 100.0, **narrow)).status_code == 202
+    assert limited.get("/health").json()["limits"]["max_bonds"] == Settings.max_bonds
+
+
+def test_the_estimate_counts_bonds_not_points(limited):
+    # the same plate with an 8 dx horizon: 1.2 x the points (a wider clamped ring) but 8.8 x the bonds;
+    # the estimate's cost of a step follows the bonds (by 5.5 x: a tiny plate's fixed part per step
+    # is about its bonds' part), where counting points gave 1.2 x
+    body = tiny("conical", 100.0, plate={"span_diameter": 0.05})
+    est = limited.post("/estimate", json=body).json()["estimate"]
+    wide = limited.post("/estimate", json={**body, "numerics": {"horizon_factor": 8, "horizon": None}}).json()["estimate"]
+    points, bonds = wide["points"] / est["points"], wide["bonds"] / est["bonds"]
+    assert points < 1.5 and bonds > 5, (est, wide)
+    assert wide["setup_memory_bytes"] == 90 * wide["bonds"]
+    per_step = (wide["wall_time_s"]["high"] / wide["steps_to_expected_end"]) / \
+        (est["wall_time_s"]["high"] / est["steps_to_expected_end"])
+    assert per_step > 3 * points, (per_step, points, bonds)
