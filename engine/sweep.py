@@ -63,7 +63,11 @@ def parse_velocities(specs: Sequence[str]) -> list[float]:
                 raise SweepError("--velocities", f"'{spec}': the step must be > 0 m/s")
             if a > b:
                 raise SweepError("--velocities", f"'{spec}': empty range (A = {a:g} must not exceed B = {b:g})")
-            count = int(math.floor((b - a) / step + 1e-9)) + 1
+            span = (b - a) / step + 1e-9  # inf for a step far below the range: no count to take
+            if not span < MAX_SWEEP_MEMBERS:
+                raise SweepError("--velocities", f"'{spec}' holds over {MAX_SWEEP_MEMBERS} speeds: a sweep is capped "
+                                                 f"at {MAX_SWEEP_MEMBERS} runs")
+            count = int(math.floor(span)) + 1
             if count > MAX_SWEEP_MEMBERS:
                 raise SweepError("--velocities", f"'{spec}' holds {count} speeds: a sweep is capped at "
                                                  f"{MAX_SWEEP_MEMBERS} runs")

@@ -170,8 +170,37 @@ def _scene_from_args(args):
         _fail(f"--scene: cannot read {args.scene} as a JSON file ({e.strerror})")
     except json.JSONDecodeError as e:
         _fail(f"--scene: not valid JSON ({e})")
+    except RecursionError:
+        _fail("--scene: nested too deeply to be a scene")
+    except UnicodeDecodeError as e:
+        _fail(f"--scene: not a UTF-8 text file ({e.reason} at byte {e.start})")
     except ValueError as e:
         _fail(describe_error(e))
+
+
+def _writable_file(flag: str, path: str) -> None:
+    """Refuse, before anything runs, an output file the run could not write at its end (its answer
+    would be lost): a folder, or one whose folder is missing or read-only."""
+    import os
+
+    target = Path(path)
+    folder = target.parent
+    if target.is_dir():
+        _fail(f"{flag} {path}: is a folder; name a file in it (e.g. {target / 'run.h5'})")
+    if not folder.is_dir():
+        _fail(f"{flag} {path}: {folder} is a file, not a folder" if folder.exists()
+              else f"{flag} {path}: the folder {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK) or (target.exists() and not os.access(target, os.W_OK)):
+        _fail(f"{flag} {path}: not writable")
+
+
+def _write_fields(write, path: str) -> str | None:
+    """write(path); the OS's message where it failed (the summary is still printed: nothing is lost)."""
+    try:
+        write()
+    except OSError as e:
+        return f"pdimpact: could not write --out {path}: {e.strerror or e}"
+    return None
 
 
 def _guarded(run):
@@ -201,6 +230,8 @@ def cmd_simulate(args) -> int:
 
     if args.out and Path(args.out).suffix.lower() == ".xdmf":  # the sidecar would overwrite the fields
         _fail(f"--out {args.out}: name the HDF5 file (e.g. run.h5); its .xdmf sidecar is written beside it")
+    if args.out:
+        _writable_file("--out", args.out)
     scene = _scene_from_args(args)
     if args.ensemble is not None:
         return _simulate_ensemble(scene, args)
@@ -212,8 +243,7 @@ def cmd_simulate(args) -> int:
     result, rc = _guarded(lambda bar: run_model(model, progress=bar))
     if rc is not None:
         return rc
-    if args.out:
-        write_result(result, args.out)
+    failed = _write_fields(lambda: write_result(result, args.out), args.out) if args.out else None
     summary = result.summary()
     if args.json:
         print(json.dumps(summary))
@@ -226,8 +256,11 @@ def cmd_simulate(args) -> int:
               f"mechanical only {result.mechanical_balance_error:.2e}), max damage {summary['max_damage']:.2f}")
         for w in summary["warnings"]:
             print(f"warning: {w}")
-        if args.out:
+        if args.out and not failed:
             print(f"fields written to {args.out}")
+    if failed:
+        sys.stderr.write(failed + "\n")
+        return 1
     return 0
 
 
@@ -249,14 +282,19 @@ def _simulate_ensemble(scene, args) -> int:
         _fail(str(e))
     if args.workers is not None and args.workers < 1:
         _fail("--workers: at least 1")
+    stem = (args.out[:-3] if args.out.endswith(".h5") else args.out) if args.out else None
+    if stem is not None:
+        _writable_file("--out", f"{stem}-0.h5")
     out, rc = _guarded(lambda bar: simulate_ensemble_parallel(scene, args.ensemble, args.workers, progress=bar))
     if rc is not None:
         return rc
     summary, results = out
-    if args.out:  # member k goes to FILE-k.h5
-        stem = args.out[:-3] if args.out.endswith(".h5") else args.out
+
+    def write_members() -> None:  # member k goes to FILE-k.h5
         for k, r in enumerate(results):
             write_result(r, f"{stem}-{k}.h5")
+
+    failed = _write_fields(write_members, args.out) if stem is not None else None
     if args.json:
         print(json.dumps(summary))
     else:
@@ -275,6 +313,9 @@ def _simulate_ensemble(scene, args) -> int:
                   f"range {ens['min']:.2f} to {ens['max']:.2f} m/s; {summary['wall_time_s']:.1f} s wall")
         for w in summary["warnings"]:
             print(f"warning: {w}")
+    if failed:
+        sys.stderr.write(failed + "\n")
+        return 1
     return 0
 
 
@@ -411,6 +452,12 @@ def cmd_validate(args) -> int:
     from engine import SimulationError
     from pdimpact.validation import DEFAULT_SPEEDS, Options, ValidationError, validate
 
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        _fail(f"--out {args.out}: is a file, not a folder")
+    try:  # the report and its run store go there: refused before any run, not after
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        _fail(f"--out {args.out}: cannot make the folder ({e.strerror or e})")
     opts = Options(preset=args.preset, out=Path(args.out), velocities=args.velocities or list(DEFAULT_SPEEDS),
                    workers=args.workers, refresh=args.refresh, refine_budget=args.refine_budget,
                    tolerance=args.tolerance, near_limit_members=args.near_limit_ensemble)

@@ -76,7 +76,14 @@ def serve(host: str | None = None, port: int | None = None, data: str | Path | N
         return 2
     logging.basicConfig(level=settings.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    settings.data.mkdir(parents=True, exist_ok=True)
+    try:
+        if settings.data.exists() and not settings.data.is_dir():
+            raise NotADirectoryError(0, "a file, not a folder")
+        settings.data.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        sock.close()
+        sys.stderr.write(f"pdimpact serve: --data {settings.data}: cannot make the folder ({e.strerror or e})\n")
+        return 2
     from .app import create_app  # imported here so a bad setting fails before the heavy imports
 
     app = create_app(settings)

@@ -133,3 +133,37 @@ def test_an_ensembles_text_states_the_perforated_members_mean_and_what_narrows_i
     first = run("simulate", "--preset", "tiny", "--nose", "conical", "--velocity", "40", "--ensemble", "4",
                 "--workers", "2").stdout.splitlines()[0]
     assert "rebounded" in first and first.endswith("OUTCOME UNCERTAIN: more members narrow it."), first
+
+
+@pytest.fixture
+def awkward(tmp_path):
+    """A regular file, a folder, a deeply nested JSON file and a non-UTF-8 one."""
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "adir").mkdir()
+    (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
+    (tmp_path / "latin.json").write_bytes(b"\xff\xfe{")
+    return tmp_path
+
+
+@pytest.mark.parametrize("args,needle", [
+    # an output the run could not write at its end is refused before it runs (its answer would be lost)
+    (["simulate", "--preset", "tiny", "--out", "{t}/missing/run.h5"], "the folder {t}/missing does not exist"),
+    (["simulate", "--preset", "tiny", "--out", "{t}/adir"], "is a folder; name a file in it"),
+    (["simulate", "--preset", "tiny", "--out", "{t}/afile/run.h5"], "{t}/afile is a file, not a folder"),
+    (["simulate", "--preset", "tiny", "--ensemble", "2", "--out", "{t}/missing/run.h5"], "does not exist"),
+    (["simulate", "--scene", "{t}/deep.json"], "--scene: nested too deeply"),
+    (["simulate", "--scene", "{t}/latin.json"], "--scene: not a UTF-8 text file"),
+    (["validate", "--preset", "tiny", "--out", "{t}/afile"], "--out {t}/afile: is a file, not a folder"),
+])
+def test_unusable_files_exit_2_with_one_line_before_any_run(awkward, args, needle):
+    p = run(*[a.format(t=awkward) for a in args])
+    assert p.returncode == 2, (p.stdout, p.stderr)
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle.format(t=awkward) in lines[0], p.stderr
+    assert p.stdout == "" and not (awkward / "adir.part").exists()  # nothing ran, nothing half-written
+
+
+def test_serve_refuses_a_data_path_that_is_a_file_in_one_line(awkward):
+    p = run("serve", "--data", str(awkward / "afile"), "--port", "0")
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert p.stderr.strip().splitlines()[-1].endswith("cannot make the folder (a file, not a folder)"), p.stderr

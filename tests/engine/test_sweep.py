@@ -21,6 +21,8 @@ def test_velocities_from_ranges_and_lists():
 @pytest.mark.parametrize("spec,needle", [
     ("60:30:10", "empty range"), ("30:60:0", "step must be > 0"), ("30:60:-5", "step must be > 0"),
     ("fast", "is not a number"), ("30:60", "A:B:STEP"), (",", "empty list"), ("nan", "finite"),
+    # a step so small that the count overflows (once an OverflowError: a 500 over HTTP, a traceback here)
+    ("30:40:1e-320", "holds over"), ("30:40:5e-324", "holds over"), ("30:1e308:1e-308", "holds over"),
 ])
 def test_bad_velocities_name_the_flag(spec, needle):
     with pytest.raises(SweepError, match=needle) as e:

@@ -149,7 +149,6 @@ WIDE_HORIZON = {"plate": {"thickness": 0.002, "span_diameter": 0.1},
 def test_too_many_bonds_is_scene_too_large_naming_the_horizon(limited):
     from engine.scene import SETUP_BYTES_PER_BOND, estimated_bonds
     from service.config import Settings
-
     from service.intake.scene_request import build_scene
 
     p = assert_problem(post(limited, tiny("conical", 100.0, **WIDE_HORIZON)), 422)
