@@ -169,12 +169,36 @@ def settle_guarded(db: sqlite_utils.Database, group_id: str) -> None:
     db.execute("RELEASE settle_group")
 
 
+def cancel_open_members(db: sqlite_utils.Database, group_id: str, why: str) -> None:
+    """Cancel every member of a group that has not ended (inside the caller's transaction): queued
+    ones now, running ones flagged (their worker stops them within about a second)."""
+    now = time.time()
+    rows = list(db.query("SELECT id, status FROM jobs WHERE parent = ? AND status IN ('queued', 'running')",
+                         [group_id]))
+    for r in rows:
+        if r["status"] == "queued":
+            db.execute("UPDATE jobs SET status = 'cancelled', cancel_requested = 1, finished_at = ?, "
+                       "updated_at = ? WHERE id = ? AND status = 'queued'", [now, now, r["id"]])
+            log_event(db, r["id"], "cancelled", None, f"while queued, {why}")
+        else:
+            db.execute("UPDATE jobs SET cancel_requested = 1, updated_at = ? WHERE id = ? "
+                       "AND status = 'running'", [now, r["id"]])
+            log_event(db, r["id"], "cancel-requested", None, why)
+
+
 def member_ended(db: sqlite_utils.Database, job_id: str) -> None:
     """After a job ended (inside the transaction that ended it): if it was its group's last member
-    running, store the group's end."""
-    row = next(iter(db.query("SELECT parent FROM jobs WHERE id = ?", [job_id])), None)
-    if row is not None and row["parent"] is not None:
-        settle_guarded(db, row["parent"])
+    running, store the group's end. An ensemble's member that failed has failed the ensemble: its
+    other members are cancelled, not run for an answer already given (a sweep runs on: its other
+    points stand)."""
+    row = next(iter(db.query("SELECT parent, status FROM jobs WHERE id = ?", [job_id])), None)
+    if row is None or row["parent"] is None:
+        return
+    if row["status"] == "failed":
+        group = next(iter(db.query("SELECT kind FROM jobs WHERE id = ?", [row["parent"]])), None)
+        if group is not None and group["kind"] == "ensemble":
+            cancel_open_members(db, row["parent"], f"member {job_id} failed the ensemble {row['parent']}")
+    settle_guarded(db, row["parent"])
 
 
 class Groups(JobDatabase):

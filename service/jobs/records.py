@@ -9,7 +9,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from .database import STATUSES, TERMINAL, JobDatabase, decode, log_event
-from .groups import member_ended, settle_guarded
+from .groups import cancel_open_members, member_ended, settle_guarded
 
 
 class Records(JobDatabase):
@@ -75,19 +75,8 @@ class Records(JobDatabase):
     def cancel_members(self, group_id: str) -> None:
         """Cancel every member of a group that has not ended, in one write: queued ones now,
         running ones flagged (as request_cancel); the group's end is stored if that ended it."""
-        now = time.time()
         with self._write() as db:
-            rows = list(db.query("SELECT id, status FROM jobs WHERE parent = ? AND status IN ('queued', 'running')",
-                                 [group_id]))
-            for r in rows:
-                if r["status"] == "queued":
-                    db.execute("UPDATE jobs SET status = 'cancelled', cancel_requested = 1, finished_at = ?, "
-                               "updated_at = ? WHERE id = ? AND status = 'queued'", [now, now, r["id"]])
-                    log_event(db, r["id"], "cancelled", None, f"while queued, with its group {group_id}")
-                else:
-                    db.execute("UPDATE jobs SET cancel_requested = 1, updated_at = ? WHERE id = ? "
-                               "AND status = 'running'", [now, r["id"]])
-                    log_event(db, r["id"], "cancel-requested", None, f"with its group {group_id}")
+            cancel_open_members(db, group_id, f"with its group {group_id}")
             settle_guarded(db, group_id)
 
     def delete(self, job_id: str, members: Iterable[str] = ()) -> dict | None:

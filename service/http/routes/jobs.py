@@ -167,13 +167,13 @@ def cancel_job(job_id: str, store: StoreDep):
     job = load_job(store, job_id)
     _whole_group(store, job, "cancel")
     shown = view(store, job)
-    if shown["status"] in ("succeeded", "failed"):
+    # an ensemble failed by one member while others still stop can be cancelled: they end so
+    open_members = job.get("kind") == "ensemble" and any(m["status"] not in TERMINAL for m in store.members(job_id))
+    if shown["status"] in ("succeeded", "failed") and not open_members:
         raise ProblemError(409, "job-finished", "Job already finished",
                            f"job {job_id} already {shown['status']}", job_status=shown["status"])
     if job.get("kind") == "ensemble":  # cancel every member that has not finished
-        for m in store.members(job_id):
-            if m["status"] not in TERMINAL:
-                store.request_cancel(m["id"])
+        store.cancel_members(job_id)
     else:
         store.request_cancel(job_id)
     shown = view(store, load_job(store, job_id))
@@ -194,8 +194,10 @@ def delete_finished(settings, store, noun: str, record_id: str, members: list, s
     """Delete a finished job or group with its members and their files (204), or 409 `{noun}-active`
     while it is queued or running."""
     if status not in TERMINAL or store.delete(record_id, members) is None:
+        how = ("cancel it first" if status not in TERMINAL else
+               "its other members are still stopping; delete it once they have (within about a second)")
         raise ProblemError(409, f"{noun}-active", f"{noun.capitalize()} not finished",
-                           f"{noun} {record_id} is {status}: cancel it first", job_status=status)
+                           f"{noun} {record_id} is {status}: {how}", job_status=status)
     for jid in [record_id, *members]:
         remove_job_files(settings.results_dir, jid)
     return Response(status_code=204)

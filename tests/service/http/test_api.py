@@ -366,3 +366,23 @@ def test_pngs_render_in_processes_of_their_own_and_survive_one_dying(api, done):
     figure_path(figures.results_dir, jid, f"snapshot-{n - 1}.png").unlink(missing_ok=True)  # must render again
     r = api.get(f"/jobs/{jid}/snapshots/{n - 1}.png")  # rendered by a fresh pool
     assert r.status_code == 200 and png_size(r.content) == SNAPSHOT_SIZE
+
+
+def test_an_ensemble_a_member_failed_while_another_runs_can_be_cancelled_then_deleted(bare):
+    # once 409 job-finished on cancel and 409 "cancel it first" on delete at the same time
+    store = bare.app.state.store
+    group = bare.post("/jobs", json={**tiny("conical", 163.0), "ensemble": 3}).json()
+    members = [m["id"] for m in group["ensemble_members"]]
+    running = [store.claim("w", 0, 60.0)["id"] for _ in range(2)]  # two members run, one is queued
+    assert set(running) < set(members)
+    assert store.fail(running[0], "w", {"type": "tag:pdimpact,2025:worker-lost", "title": "Worker lost", "status": 500})
+    store.db.execute("UPDATE jobs SET cancel_requested = 0 WHERE id = ?", [running[1]])  # as before the failure's own cancel
+    shown = bare.get(f"/jobs/{group['id']}").json()
+    assert shown["status"] == "failed"
+    r = bare.post(f"/jobs/{group['id']}/cancel")
+    assert r.status_code == 202, r.json()
+    assert store.get(running[1])["cancel_requested"]
+    p = assert_problem(bare.delete(f"/jobs/{group['id']}"), 409)
+    assert "still stopping" in p["detail"], p
+    assert store.cancelled(running[1], "w")
+    assert bare.delete(f"/jobs/{group['id']}").status_code == 204

@@ -44,9 +44,30 @@ def test_a_failed_member_fails_the_group_with_its_problem_once_all_ended(store):
     assert store.fail(a, "w1", problem)
     assert store.get(gid)["status"] == "queued"  # b still runs: the group is not ended yet
     assert group_status([store.get(m)["status"] for m in (a, b)]) == "failed"  # what a read shows meanwhile
-    assert store.requeue(b, "w2", "worker process died", max_attempts=1) == "failed"
+    assert store.get(b)["cancel_requested"]  # a failed the ensemble: b is asked to stop
+    assert store.requeue(b, "w2", "worker process died", max_attempts=1) == "cancelled"
     group = store.get(gid)
     assert group["status"] == "failed" and group["error"] == problem
+
+
+def test_a_failed_member_cancels_the_rest_of_its_ensemble_not_of_its_sweep(store):
+    # the ensemble's answer is given (failed): its queued members are cancelled at once, a running one
+    # stops; they once ran on for nothing, and the ensemble could be neither cancelled nor deleted
+    problem = {"type": "tag:pdimpact,2025:worker-lost", "title": "Worker lost", "status": 500}
+    gid, (a, b, c) = make_group(store, 3)
+    assert store.claim("w1", 0, 60.0)["id"] == a and store.claim("w2", 0, 60.0)["id"] == b
+    assert store.fail(a, "w1", problem)
+    assert store.get(c)["status"] == "cancelled" and store.get(b)["status"] == "running"
+    assert store.get(b)["cancel_requested"]
+    assert store.cancelled(b, "w2")
+    group = store.get(gid)
+    assert group["status"] == "failed" and group["error"] == problem
+    assert store.delete(gid, group["members"]) is not None  # ended: it can go
+    # a sweep's other points stand: its members run on
+    sid, first = make_refining_sweep(store)
+    assert store.claim("w1", 0, 60.0)["id"] == first[0]
+    assert store.fail(first[0], "w1", problem)
+    assert store.get(first[1])["status"] == "queued" and not store.get(first[1])["cancel_requested"]
 
 
 def test_group_status_from_its_members():
