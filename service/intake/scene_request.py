@@ -29,7 +29,7 @@ from engine.scene import (
 DEFAULT_PRESET = "standard"  # same default as `pdimpact simulate`: one request, one answer
 
 MAX_LABEL = 200  # characters
-LABEL_PATTERN = r"^[^\x00-\x1f\x7f]*$"  # any text but control characters (one line in a listing)
+LABEL_PATTERN = r"^[^\x00-\x1f\x7f-\x9f\u2028\u2029]*$"  # no control characters nor line breaks (one line in a listing)
 
 PresetName = Literal[PRESET_NAMES]  # type: ignore[valid-type]
 

@@ -76,7 +76,8 @@ def test_a_label_is_stored_returned_and_searched_and_never_changes_the_scene(api
     assert len(api.get(page["next"]).json()["jobs"]) == 1
 
 
-@pytest.mark.parametrize("label, why", [("x" * 201, "at most 200"), ("two\nlines", "pattern"), (7, "string"),
+@pytest.mark.parametrize("label, why", [("x" * 201, "at most 200"), ("two\nlines", "pattern"),
+                                        ("two\u2028lines", "pattern"), ("c1\x85", "pattern"), (7, "string"),
                                         ("", "at least 1")])
 def test_a_bad_label_is_422_naming_it(bare, label, why):
     body = assert_problem(bare.post("/jobs", json={**tiny(), "label": label}), 422)
