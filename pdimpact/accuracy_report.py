@@ -531,6 +531,19 @@ def ladder_levels(records) -> dict:
     return out
 
 
+SHED_MASS = 5e-5  # kg: a detached piece this heavy or more is sheet shed, not a few lattice points (a 2.9 mm disc)
+
+
+def _shedding(records, case, layers: int) -> str:
+    """'k of N (masses g)': the members of a case's ladder level whose detached mass is SHED_MASS or more."""
+    runs = [r for r in records if r["study"] == "reference-ladder" and _ok(r) and _case3(r) == case
+            and r["discretisation"]["layers"] == layers]
+    shed = [r["detached_mass"] for r in runs if (r.get("detached_mass") or 0.0) >= SHED_MASS]
+    if not shed:
+        return f"0 of {len(runs)}"
+    return f"{len(shed)} of {len(runs)} ({', '.join(f'{m * 1e3:.2f}' for m in sorted(shed))})"
+
+
 def converged(levels: dict) -> tuple | None:
     """(estimate, u_ref, finest layers) from one case's ensemble means per level, or None with fewer
     than two levels of two or more members: the finest mean; u_ref the last step between means, or
@@ -583,10 +596,15 @@ def _validation_section(records, cal) -> list:
             v = levels[c].get(k, [])
             cells.append(f"{sum(v) / len(v):.2f} ± {_std(v):.2f} (N {len(v)})" if v else "-")
         conv = converged(levels[c])
-        rows.append([_case_label(c)] + cells + ([f"{conv[0]:.2f}", f"{conv[1]:.2f}"] if conv else ["-", "-"]))
+        rows.append([_case_label(c)] + cells + ([f"{conv[0]:.2f}", f"{conv[1]:.2f}"] if conv else ["-", "-"])
+                    + [_shedding(records, c, conv[2]) if conv else "-"])
     if rows:
-        lines += _table(["case", "4 layers: mean ± std", "5 layers", "6 layers", "converged drop (m/s)", "u_ref (m/s)"],
-                        rows) + [""]
+        lines += ["The last column counts the finest level's members that shed sheet (a detached piece or pieces of "
+                  f"{SHED_MASS * 1e3:g} g or more, their mass in g): where members differ, their failure differs, "
+                  "and the spread of that level is mostly that split (a piece that leaves takes less bending work "
+                  "with it than a petal that stays).", ""]
+        lines += _table(["case", "4 layers: mean ± std", "5 layers", "6 layers", "converged drop (m/s)", "u_ref (m/s)",
+                         "members shedding sheet"], rows) + [""]
     held = {(n, v, tuple(sorted(p.items()))) for n, v, p in VALIDATION_CASES}
     cover = []
     for name in HELD_OUT_PRESETS:

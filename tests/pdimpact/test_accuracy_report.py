@@ -87,10 +87,17 @@ def test_a_paper_case_with_two_ladder_levels_is_compared_with_its_converged_drop
             converged_cases += 1
     assert converged_cases == len(PAPER_CASES)  # every paper case has its 4- and 5-layer levels stored
     cal = calibrate(records)
-    ladder_regs = {tuple(round(x, 4) for x in r["discretisation"]["registration"]) for r in records
-                   if r["study"] == "reference-ladder" and r["discretisation"]["layers"] == 5}
+
+    def ladder_regs(layers: int) -> set:  # the same R2 registrations (lattice spacings) at every level
+        return {tuple(round(x, 4) for x in r["discretisation"]["registration"]) for r in records
+                if r["study"] == "reference-ladder" and r["discretisation"]["layers"] == layers}
+
     fine = next(c for c in cal.values() if c["layers"] == 5 and c["family"] == "centre" and c["precision"] == "mixed")
-    assert not ladder_regs & {tuple(round(x, 4) for x in reg) for reg in fine["registrations"]}
+    counted = {tuple(round(x, 4) for x in reg) for reg in fine["registrations"]}
+    if any(ref[c].layers == 5 for c in PAPER_CASES):  # a case whose reference is the 5-layer mean
+        assert not ladder_regs(5) & counted
+    else:  # every reference is the 6-layer mean: the 5-layer members are fine's runs against it
+        assert ladder_regs(5) <= counted
     standard = next(c for c in cal.values() if c["layers"] == 4 and c["family"] == "centre" and c["precision"] == "mixed")
     assert len(standard["registrations"]) >= 5  # the 4-layer members are measured against the 5-layer means
 
