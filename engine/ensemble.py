@@ -124,31 +124,33 @@ def _residual_uncertainty(scene: Scene, v0: float, perf: list, n: int) -> tuple[
         how += "; outside the calibration's domain: extrapolated"
     return u, how
 
-# a number in a warning's text (not the minus of a range such as "4.8%-14.5%")
-_NUMBER = re.compile(r"(?<![\w%.])-?\d+(?:\.\d+)?(?:[eE][+-]?\d+)?")
+# a figure in a warning's text: a number standing alone (a minus sign may lead it); digits joined to
+# a word, or to another number by "-" or "," (a range "4.8%-14.5%", "1,234", a hash), are text
+_NUMBER = re.compile(r"(?<![\w%.,-])-?\d+(?:\.\d+)?(?:[eE][+-]?\d+)?(?![\w.]|[-,]\d)")
 
 
 def merge_member_warnings(member_warnings: list, n: int) -> list:
-    """The members' warnings once each: those that differ only in their figures (one per member that
-    gave it) become one text whose figures are the members' range ("44 to 53%"), "(k of n members)"
-    after it; a single run's came-close advice is reworded for an ensemble, which is what it asks for."""
+    """The members' warnings once each: those that differ only in their figures become one text whose
+    figures are the members' range ("44 to 53%"), with "(k of n members)" after it, k the members
+    that gave it; a single run's came-close advice is reworded for an ensemble, which is what it asks for."""
     groups: dict = {}
-    for ws in member_warnings:
-        for w in dict.fromkeys(ws):  # a member's own repeats count once
-            groups.setdefault(_NUMBER.sub("{}", w.replace("{", "{{").replace("}", "}}")), []).append(w)
+    for member, ws in enumerate(member_warnings):
+        for w in ws:
+            texts, who = groups.setdefault(_NUMBER.sub("{}", w.replace("{", "{{").replace("}", "}}")), ([], set()))
+            texts.append(w)
+            who.add(member)
     out = []
-    for template, texts in groups.items():
-        k = len(texts)
-        figures = [_NUMBER.findall(t) for t in texts]
+    for template, (texts, who) in groups.items():
+        k = len(who)
         slots = []
-        for column in zip(*figures):
+        for column in zip(*(_NUMBER.findall(t) for t in texts)):
             lo, hi = min(column, key=float), max(column, key=float)
             slots.append(lo if float(lo) == float(hi) else f"{lo} to {hi}")
         text = template.format(*slots)
         if text.startswith(RUN_ONE):
-            who = "a member's outcome is" if k == 1 else f"{k} of {n} members' outcomes are"
-            text = f"{who} uncertain: {text[len(RUN_ONE):]}"
-        elif k > 1 or n > 1:
+            who_text = "a member's outcome is" if k == 1 else f"{k} of {n} members' outcomes are"
+            text = f"{who_text} uncertain: {text[len(RUN_ONE):]}"
+        elif n > 1:
             text += f" ({k} of {n} members)"
         out.append(text)
     return sorted(out)

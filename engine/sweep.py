@@ -64,7 +64,7 @@ def parse_velocities(specs: Sequence[str]) -> list[float]:
             if a > b:
                 raise SweepError("--velocities", f"'{spec}': empty range (A = {a:g} must not exceed B = {b:g})")
             span = (b - a) / step + 1e-9  # inf for a step far below the range: no count to take
-            if not span < MAX_SWEEP_MEMBERS:
+            if not math.isfinite(span) or span > 1e15:
                 raise SweepError("--velocities", f"'{spec}' holds over {MAX_SWEEP_MEMBERS} speeds: a sweep is capped "
                                                  f"at {MAX_SWEEP_MEMBERS} runs")
             count = int(math.floor(span)) + 1
@@ -277,9 +277,11 @@ def propose(limit: dict[str, Any], tested: Sequence[float], top: float, bottom: 
 def outside(limit: dict[str, Any], tested: Sequence[float], top: float, bottom: float = 0.0) -> list[float]:
     """A speed (m/s) to look for a limit the tested speeds do not bracket: half the slowest where every
     shot perforated (at least `bottom`), twice the fastest (at most `top`) where none did; nothing where
-    V50 is bracketed or the speed was run already."""
+    the shots had both outcomes or the speed was run already."""
     if limit["v50"] is not None or not tested or not limit["shots"]:
         return []
+    if 0 < limit["perforating_shots"] < limit["shots"]:
+        return []  # both outcomes but no V50 (no increasing law fits): the limit lies among the tested speeds
     if limit["perforating_shots"] == limit["shots"]:
         v = round(max(0.5 * min(tested), bottom), 3)
     else:

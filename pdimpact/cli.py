@@ -46,7 +46,8 @@ examples:
   pdimpact simulate --nose conical --velocity 180 --preset coarse --ensemble 4
   pdimpact simulate --scene scene.json --set numerics.max_time=0.001
 
-Exit codes: 0 done, 1 a guard stopped the simulation, 2 bad input, 130 interrupted.""",
+Exit codes: 0 done, 1 a guard stopped the simulation (or --out could not be written: the summary is
+printed), 2 bad input, 130 interrupted.""",
     "sweep": """\
 examples:
   pdimpact sweep --nose hemispherical --velocities 30:200:10 --preset coarse
@@ -190,8 +191,25 @@ def _writable_file(flag: str, path: str) -> None:
     if not folder.is_dir():
         _fail(f"{flag} {path}: {folder} is a file, not a folder" if folder.exists()
               else f"{flag} {path}: the folder {folder} does not exist")
-    if not os.access(folder, os.W_OK | os.X_OK) or (target.exists() and not os.access(target, os.W_OK)):
-        _fail(f"{flag} {path}: not writable")
+    if not os.access(folder, os.W_OK | os.X_OK):  # the file is written beside itself, then renamed over it
+        _fail(f"{flag} {path}: the folder {folder} is not writable")
+
+
+def _usable_folder(flag: str, path: str) -> None:
+    """Refuse a folder that could not be made or written (a file, or under a read-only folder),
+    without making it: the options are checked first."""
+    import os
+
+    target = Path(path)
+    if target.exists() and not target.is_dir():
+        _fail(f"{flag} {path}: is a file, not a folder")
+    above = target
+    while not above.exists():
+        above = above.parent
+    if not above.is_dir():
+        _fail(f"{flag} {path}: {above} is a file, not a folder")
+    if not os.access(above, os.W_OK | os.X_OK):
+        _fail(f"{flag} {path}: {above} is not writable")
 
 
 def _write_fields(write, path: str) -> str | None:
@@ -230,11 +248,11 @@ def cmd_simulate(args) -> int:
 
     if args.out and Path(args.out).suffix.lower() == ".xdmf":  # the sidecar would overwrite the fields
         _fail(f"--out {args.out}: name the HDF5 file (e.g. run.h5); its .xdmf sidecar is written beside it")
-    if args.out:
-        _writable_file("--out", args.out)
     scene = _scene_from_args(args)
     if args.ensemble is not None:
         return _simulate_ensemble(scene, args)
+    if args.out:
+        _writable_file("--out", args.out)
     try:
         check_impact(scene)
         model = build_model(scene)
@@ -452,12 +470,7 @@ def cmd_validate(args) -> int:
     from engine import SimulationError
     from pdimpact.validation import DEFAULT_SPEEDS, Options, ValidationError, validate
 
-    if Path(args.out).exists() and not Path(args.out).is_dir():
-        _fail(f"--out {args.out}: is a file, not a folder")
-    try:  # the report and its run store go there: refused before any run, not after
-        Path(args.out).mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        _fail(f"--out {args.out}: cannot make the folder ({e.strerror or e})")
+    _usable_folder("--out", args.out)  # the report and its run store go there: refused before any run
     opts = Options(preset=args.preset, out=Path(args.out), velocities=args.velocities or list(DEFAULT_SPEEDS),
                    workers=args.workers, refresh=args.refresh, refine_budget=args.refine_budget,
                    tolerance=args.tolerance, near_limit_members=args.near_limit_ensemble)

@@ -365,7 +365,7 @@ def _plan(opts: Options, speeds: list[float]):
 
 def run_study(opts: Options) -> dict[str, Any]:
     """Run (or read from the store) every run of the report; returns what the report is built from."""
-    from engine.sweep import SweepError, next_speeds, nose_document, parse_velocities
+    from engine.sweep import BUDGET_SPENT, SweepError, next_speeds, nose_document, parse_velocities
 
     try:
         grid = parse_velocities(list(opts.velocities))
@@ -384,12 +384,14 @@ def run_study(opts: Options) -> dict[str, Any]:
             paper[(n, v)] = rec
     budget = opts.refine_budget
     added: dict[str, list[float]] = {n: [] for n in NOSES}
+    stopped = BUDGET_SPENT
     while budget > 0:
         # the sweep's refinement rule (engine.sweep.next_speeds), looking beyond the grid for a limit it
         # does not bracket
-        adds, _ = next_speeds(plan, summaries, budget, search_outside=True)
+        adds, why = next_speeds(plan, summaries, budget, search_outside=True)
         todo = [(n, v) for n, vs in adds.items() for v in vs]
         if not todo:
+            stopped = why
             break
         budget -= len(todo)
         for (n, v), rec in zip(todo, runner.run([(plan.scene(n, v), False) for n, v in todo])):
@@ -432,6 +434,7 @@ def run_study(opts: Options) -> dict[str, Any]:
     for n in NOSES:
         noses[n]["refinement"] = {"added": added[n]}
     return {"plan": plan, "grid": grid, "speeds": speeds, "paper": paper, "noses": noses, "near_limit": near,
+            "refinement_stopped": stopped if opts.refine_budget else "no refinement asked (budget 0)",
             "new_runs": runner.new, "reused_runs": runner.reused, "store": runner.path,
             "stored_wall_s": sum(r["summary"]["wall_time_s"] for r in runner.have.values()
                                  if r["preset"] == opts.preset)}
@@ -685,7 +688,7 @@ def write_report(opts: Options, study: dict, wall_s: float, load_start: tuple, l
         + (", the paper's 100 and 180 m/s added" if not set(PAPER_SPEEDS) <= set(grid) else "")
         + f"), one run per speed on the preset's own lattice; where the grid does not bracket a nose's limit, half its "
         f"slowest speed (or twice its fastest) is added, and the bracket is bisected until V50's interval is at most "
-        f"{opts.tolerance:g} m/s wide (budget {opts.refine_budget} runs)"
+        f"{opts.tolerance:g} m/s wide (budget {opts.refine_budget} runs; it stopped: {study['refinement_stopped']})"
         + (f"; then {opts.near_limit_members} lattice registrations (full plate) at each nose's V50 estimate and, "
            f"while they all agree, {NEAR_LIMIT_STEP:g} m/s below it (all perforated) or above (none did), up to "
            f"{opts.near_limit_points} speeds: the registration scatter of the limit."

@@ -23,11 +23,12 @@ from engine.solver.stop_rule import expected_duration
 
 from .limits import accepted_time_step, model_points, setup_bytes, steps_to_cap
 
-# the cost of a step on 2 threads: the standard full plate (86 k points, 7.17 M bonds) at 5.2-5.9 ms
-# per step (docs/performance.md) gives the part per bond, 7e-8 s per point rounded up for the ledger
-# and history a service run also does, over its 82.8 bonds per point; tiny (832 points) at about 1 ms
-# per step on a busy 2-core machine the fixed part
-BOND_STEP_S = 7e-8 / 82.8
+# the cost of a step on 2 threads: the standard full plate (86,640 points, 7,428,200 directed bonds)
+# at 5.2-5.9 ms per step (docs/performance.md) gives the part per bond, 7e-8 s per point rounded up
+# for the ledger and history a service run also does, over its 85.7 bonds per point; tiny (832
+# points) at about 1 ms per step on a busy 2-core machine the fixed part. A scene's bonds are
+# estimated (engine.scene.estimated_bonds, within 10 %): a finished run's are its own count
+BOND_STEP_S = 7e-8 / 85.7
 STEP_S = 3e-4
 BENCH_SPREAD = (0.5, 3.0)     # the range around the benchmark figures: another machine, a busy one
 MEASURED_SPREAD = (0.8, 1.5)  # around the measured costs: load changes, runs differ

@@ -72,7 +72,7 @@ def check_limits(scene: Scene, max_points: int, max_end_time: float, max_bonds: 
         msg = (f"{field} ({num.horizon if num.horizon is not None else num.horizon_factor}"
                f"{' m' if num.horizon is not None else ''}) with numerics.dx ({num.dx} m) and plate.thickness "
                f"({scene.plate.thickness} m) gives a model of about {nb:,} bonds (about "
-               f"{nb * SETUP_BYTES_PER_BOND / 1e9:.1f} GB of memory to set up), over this service's limit of "
+               f"{setup_bytes(scene) / 1e9:.1f} GB of memory to set up), over this service's limit of "
                f"{max_bonds:,}: use a smaller {field}, a larger numerics.dx or a smaller plate.span_diameter")
         raise _too_large(msg, field, {"max_bonds": max_bonds}, {"max_bonds": max_bonds, "bonds": nb})
     t = scene.cap_time

@@ -84,6 +84,12 @@ def first_problem(members: Sequence[dict], statuses: Sequence[str]) -> dict | No
     return next((m["error"] for m, s in zip(members, statuses) if s == "failed"), None)
 
 
+def cancellable(status: str, members: Sequence[dict]) -> bool:
+    """Whether a job or group shown as `status` can still be cancelled: while it has not ended, and
+    a group that failed by one member while others have not ended (they stop)."""
+    return status not in ("succeeded", "failed") or any(m["status"] not in TERMINAL for m in members)
+
+
 def group_status(statuses: Sequence[str]) -> str:
     """A group's status from its members': failed as soon as one failed, succeeded once all did,
     cancelled once all ended with one cancelled, running while any runs or ended, else queued."""
@@ -173,8 +179,8 @@ def cancel_open_members(db: sqlite_utils.Database, group_id: str, why: str) -> N
     """Cancel every member of a group that has not ended (inside the caller's transaction): queued
     ones now, running ones flagged (their worker stops them within about a second)."""
     now = time.time()
-    rows = list(db.query("SELECT id, status FROM jobs WHERE parent = ? AND status IN ('queued', 'running')",
-                         [group_id]))
+    rows = list(db.query("SELECT id, status FROM jobs WHERE parent = ? AND (status = 'queued' OR "
+                         "(status = 'running' AND cancel_requested = 0))", [group_id]))  # flagged ones once
     for r in rows:
         if r["status"] == "queued":
             db.execute("UPDATE jobs SET status = 'cancelled', cancel_requested = 1, finished_at = ?, "

@@ -154,13 +154,16 @@ def awkward(tmp_path):
     (["simulate", "--scene", "{t}/deep.json"], "--scene: nested too deeply"),
     (["simulate", "--scene", "{t}/latin.json"], "--scene: not a UTF-8 text file"),
     (["validate", "--preset", "tiny", "--out", "{t}/afile"], "--out {t}/afile: is a file, not a folder"),
+    (["validate", "--preset", "tiny", "--out", "{t}/afile/sub"], "{t}/afile is a file, not a folder"),
+    # the options are checked before the folder is made: none is left behind
+    (["validate", "--preset", "tiny", "--tolerance", "0", "--out", "{t}/new/sub"], "--tolerance"),
 ])
 def test_unusable_files_exit_2_with_one_line_before_any_run(awkward, args, needle):
     p = run(*[a.format(t=awkward) for a in args])
     assert p.returncode == 2, (p.stdout, p.stderr)
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and needle.format(t=awkward) in lines[0], p.stderr
-    assert p.stdout == "" and not (awkward / "adir.part").exists()  # nothing ran, nothing half-written
+    assert p.stdout == "" and sorted(x.name for x in awkward.iterdir()) == ["adir", "afile", "deep.json", "latin.json"]
 
 
 def test_serve_refuses_a_data_path_that_is_a_file_in_one_line(awkward):

@@ -193,7 +193,10 @@ def test_member_warnings_that_differ_only_in_figures_are_stated_once_with_their_
         # the range keeps the calibration's own "4.8%-14.5%" and a literal brace; a member's repeat counts once
         "a drop of -1.5 to 52.7% of the impact speed, outside the calibration runs' 4.8%-14.5% {sic} (3 of 4 members)",
     ]), out
-    # one member's warning says which share of the ensemble gave it; one text alone stays as it was
+    # a came-close text of one member says "a member's"; a hyphenated range or a thousands separator is text,
+    # never merged into a range of its own
+    assert merge_member_warnings([["range 30-40, 1,234 left"], ["range 35-50, 2,001 left"]], 2) == [
+        "range 30-40, 1,234 left (1 of 2 members)", "range 35-50, 2,001 left (1 of 2 members)"]
     assert merge_member_warnings([[close.format(44)], []], 2) == [
         "a member's outcome is uncertain: Near the ballistic limit (the sheet took 44% of the impact speed) the "
         "residual velocity"]

@@ -12,6 +12,7 @@ from fastapi.responses import JSONResponse, Response
 from ...intake.scene_request import MAX_LABEL, request_schema
 from ...intake.submit import scene_estimate, submit
 from ...jobs.database import STATUSES, TERMINAL
+from ...jobs.groups import cancellable
 from ...problems import ProblemError
 from ...results.files import remove_job_files
 from ..access import (
@@ -167,9 +168,7 @@ def cancel_job(job_id: str, store: StoreDep):
     job = load_job(store, job_id)
     _whole_group(store, job, "cancel")
     shown = view(store, job)
-    # an ensemble failed by one member while others still stop can be cancelled: they end so
-    open_members = job.get("kind") == "ensemble" and any(m["status"] not in TERMINAL for m in store.members(job_id))
-    if shown["status"] in ("succeeded", "failed") and not open_members:
+    if not cancellable(shown["status"], store.members(job_id) if job.get("kind") == "ensemble" else []):
         raise ProblemError(409, "job-finished", "Job already finished",
                            f"job {job_id} already {shown['status']}", job_status=shown["status"])
     if job.get("kind") == "ensemble":  # cancel every member that has not finished
@@ -194,8 +193,11 @@ def delete_finished(settings, store, noun: str, record_id: str, members: list, s
     """Delete a finished job or group with its members and their files (204), or 409 `{noun}-active`
     while it is queued or running."""
     if status not in TERMINAL or store.delete(record_id, members) is None:
-        how = ("cancel it first" if status not in TERMINAL else
-               "its other members are still stopping; delete it once they have (within about a second)")
+        open_members = [m for m in store.members(record_id) if m["status"] not in TERMINAL]
+        stopping = status in TERMINAL and open_members and all(m["cancel_requested"] for m in open_members)
+        where = f"/{noun}s/{record_id}" if noun == "sweep" else f"/jobs/{record_id}"
+        how = ("members of it are still stopping; delete it once they have" if stopping else
+               f"cancel it first (POST {where}/cancel), then delete it")
         raise ProblemError(409, f"{noun}-active", f"{noun.capitalize()} not finished",
                            f"{noun} {record_id} is {status}: {how}", job_status=status)
     for jid in [record_id, *members]:

@@ -17,7 +17,8 @@ from engine.sweep import csv_text
 
 from ...intake.scene_request import MAX_LABEL
 from ...intake.sweeps import request_schema, submit_sweep
-from ...jobs.database import STATUSES, TERMINAL
+from ...jobs.database import STATUSES
+from ...jobs.groups import cancellable
 from ...problems import ProblemError
 from ...results.render import MEDIA_TYPES
 from ..access import (
@@ -141,7 +142,7 @@ def cancel_sweep(sweep_id: str, store: StoreDep):
     sweep that failed (one member failed) while others still run can be cancelled: they stop."""
     row, members = sweep_of(store, load_sweep(store, sweep_id))
     shown = sweep_summary(row, members)
-    if shown["status"] in ("succeeded", "failed") and all(m["status"] in TERMINAL for m in members):
+    if not cancellable(shown["status"], members):
         raise ProblemError(409, "sweep-finished", "Sweep already finished",
                            f"sweep {sweep_id} already {shown['status']}", job_status=shown["status"])
     store.cancel_members(sweep_id)

@@ -379,6 +379,8 @@ def test_an_ensemble_a_member_failed_while_another_runs_can_be_cancelled_then_de
     store.db.execute("UPDATE jobs SET cancel_requested = 0 WHERE id = ?", [running[1]])  # as before the failure's own cancel
     shown = bare.get(f"/jobs/{group['id']}").json()
     assert shown["status"] == "failed"
+    p = assert_problem(bare.delete(f"/jobs/{group['id']}"), 409)  # a member runs unasked to stop: cancel first
+    assert f"cancel it first (POST /jobs/{group['id']}/cancel)" in p["detail"], p
     r = bare.post(f"/jobs/{group['id']}/cancel")
     assert r.status_code == 202, r.json()
     assert store.get(running[1])["cancel_requested"]

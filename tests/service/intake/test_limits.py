@@ -173,7 +173,9 @@ def test_the_estimate_counts_bonds_not_points(limited):
     wide = limited.post("/estimate", json={**body, "numerics": {"horizon_factor": 8, "horizon": None}}).json()["estimate"]
     points, bonds = wide["points"] / est["points"], wide["bonds"] / est["bonds"]
     assert points < 1.5 and bonds > 5, (est, wide)
-    assert wide["setup_memory_bytes"] == 90 * wide["bonds"]
+    from engine.scene import SETUP_BYTES_PER_BOND
+
+    assert wide["setup_memory_bytes"] == SETUP_BYTES_PER_BOND * wide["bonds"]
     per_step = (wide["wall_time_s"]["high"] / wide["steps_to_expected_end"]) / \
         (est["wall_time_s"]["high"] / est["steps_to_expected_end"])
     assert per_step > 3 * points, (per_step, points, bonds)
