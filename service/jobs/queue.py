@@ -191,7 +191,9 @@ class Queue(JobDatabase):
         for job in self.running():
             alive = owner_alive(job)
             if alive is False:
-                reason = "worker process died"
+                # past its lease the worker had stopped its heartbeat: the supervisor kills a hung one
+                reason = ("worker process died after its lease expired (no heartbeat: a hung worker is killed)"
+                          if (job["lease_until"] or 0) < now else "worker process died")
             elif (job["lease_until"] or 0) < now and alive is not True:
                 reason = "lease expired"
             else:

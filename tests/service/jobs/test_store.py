@@ -134,3 +134,13 @@ def test_delete_only_finished_jobs(store):
     assert store.delete(jid) is None
     store.request_cancel(jid)
     assert store.delete(jid)["id"] == jid and store.get(jid) is None
+
+
+def test_a_dead_owner_past_its_lease_is_said_to_have_hung(store):
+    # the supervisor kills a worker that holds a job past its lease: the requeue says so, not only "died"
+    jid = make_job(store)
+    store.claim("hung", 0, lease_s=0.2)
+    time.sleep(0.3)
+    assert store.reap(lambda job: False, max_attempts=3) == [(jid, "queued")]
+    (detail,) = [e["detail"] for e in store.events(jid) if e["kind"] == "requeued"]
+    assert detail.startswith("worker process died after its lease expired"), detail
