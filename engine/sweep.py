@@ -64,7 +64,7 @@ def parse_velocities(specs: Sequence[str]) -> list[float]:
             if a > b:
                 raise SweepError("--velocities", f"'{spec}': empty range (A = {a:g} must not exceed B = {b:g})")
             span = (b - a) / step + 1e-9  # inf for a step far below the range: no count to take
-            if not math.isfinite(span) or span > 1e15:
+            if not math.isfinite(span) or span > 1e15:  # past 1e15 the count is no figure to print
                 raise SweepError("--velocities", f"'{spec}' holds over {MAX_SWEEP_MEMBERS} speeds: a sweep is capped "
                                                  f"at {MAX_SWEEP_MEMBERS} runs")
             count = int(math.floor(span)) + 1
