@@ -627,6 +627,8 @@ def _interim_section(records, levels, held, cal) -> list:
     registration-ensemble mean of that case (standard's own lattice: for standard the registration
     and mirror part of its error, for coarse also its step from 2 to 4 layers), not the converged
     reference: the 4 -> 5 -> 6 layer steps still to come are not in it."""
+    if all(converged(levels.get(case, {})) for case in held):
+        return []  # every held-out case has its converged drop: the comparison above is the one to read
     rows: list = []
     worst: dict[str, float] = {}
     for name in ("coarse", "standard"):
