@@ -601,8 +601,8 @@ def _validation_section(records, cal) -> list:
     if rows:
         lines += ["The last column counts the finest level's members that shed sheet (a detached piece or pieces of "
                   f"{SHED_MASS * 1e3:g} g or more, their mass in g): where members differ, their failure differs, "
-                  "and the spread of that level is mostly that split (a piece that leaves takes less bending work "
-                  "with it than a petal that stays).", ""]
+                  "and the spread of that level is mostly that split (at hemispherical 100 m/s, 6 layers, and conical "
+                  "130 m/s, 5 layers, the members that shed lost 2-3 m/s less than the others).", ""]
         lines += _table(["case", "4 layers: mean ± std", "5 layers", "6 layers", "converged drop (m/s)", "u_ref (m/s)",
                          "members shedding sheet"], rows) + [""]
     held = {(n, v, tuple(sorted(p.items()))) for n, v, p in VALIDATION_CASES}
