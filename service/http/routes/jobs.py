@@ -147,6 +147,11 @@ def live_velocity(job_id: str, store: StoreDep) -> dict:
             "time": [r[0] for r in rows], "velocity": [r[1] for r in rows]}
 
 
+def _path_of(kind: str, record_id: str) -> str:
+    """The route of a record: a sweep's under /sweeps, any other (an ensemble, a job) under /jobs."""
+    return f"/sweeps/{record_id}" if kind == "sweep" else f"/jobs/{record_id}"
+
+
 def _whole_group(store, job: dict, action: str) -> None:
     """A member of an ensemble or a sweep is cancelled or deleted only with its group: one member
     gone would change the group's answer (its mean, its curve) behind the back of whoever read it."""
@@ -154,7 +159,7 @@ def _whole_group(store, job: dict, action: str) -> None:
     if group:
         parent = store.get(group)
         kind = (parent or {}).get("kind") or "ensemble"
-        where = f"/sweeps/{group}" if kind == "sweep" else f"/jobs/{group}"
+        where = _path_of(kind, group)
         raise ProblemError(409, "job-in-group", "Job belongs to a group",
                            f"job {job['id']} is a member of {kind} {group}: {action} the {kind} "
                            f"({where}), which acts on all its members", group=group,
@@ -195,7 +200,7 @@ def delete_finished(settings, store, noun: str, record_id: str, members: list, s
     if status not in TERMINAL or store.delete(record_id, members) is None:
         open_members = [m for m in store.members(record_id) if m["status"] not in TERMINAL]
         stopping = status in TERMINAL and open_members and all(m["cancel_requested"] for m in open_members)
-        where = f"/{noun}s/{record_id}" if noun == "sweep" else f"/jobs/{record_id}"
+        where = _path_of(noun, record_id)
         how = ("members of it are still stopping; delete it once they have" if stopping else
                f"cancel it first (POST {where}/cancel), then delete it")
         raise ProblemError(409, f"{noun}-active", f"{noun.capitalize()} not finished",
